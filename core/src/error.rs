@@ -1,0 +1,160 @@
+//! The one error type of fourd-core. Every variant names what was wrong and,
+//! where it applies, by how much (expected vs got, capacity vs requested).
+
+use core::fmt;
+
+/// Result alias used throughout fourd-core.
+pub type Result<T> = core::result::Result<T, Error>;
+
+/// Every failure fourd-core can report. `Copy` and allocation-free, so it can
+/// be returned from any depth and logged over a serial line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Error {
+    /// A tensor, slice or dimension has the wrong size.
+    ShapeMismatch {
+        /// What was checked, e.g. `"linear.weights"`.
+        what: &'static str,
+        /// The size the operation needs.
+        expected: usize,
+        /// The size it was given.
+        got: usize,
+    },
+    /// A fixed capacity (points, voxels, hash slots, parts...) would be exceeded.
+    CapacityExceeded {
+        /// Which capacity.
+        what: &'static str,
+        /// The configured capacity.
+        capacity: usize,
+        /// How many were requested.
+        requested: usize,
+    },
+    /// The arena cannot hold what was asked of it.
+    ArenaTooSmall {
+        /// Bytes the allocation needs in total (from the arena's aligned start).
+        needed: usize,
+        /// Bytes the arena has (after aligning its start).
+        available: usize,
+    },
+    /// A buffer is not aligned as required.
+    Misaligned {
+        /// Which buffer.
+        what: &'static str,
+        /// Required alignment in bytes.
+        align: usize,
+        /// The address (or offset) that was given.
+        addr: usize,
+    },
+    /// A parameter is outside its valid domain (negative scale, zero stride...).
+    InvalidParameter {
+        /// Which parameter.
+        what: &'static str,
+        /// Why it is invalid.
+        reason: &'static str,
+    },
+    /// A float input that must be finite is NaN or infinite.
+    NonFinite {
+        /// Which input.
+        what: &'static str,
+        /// Index of the first offending element.
+        index: usize,
+    },
+    /// An integer value (index, coordinate, shift) is outside its allowed range.
+    OutOfRange {
+        /// Which value.
+        what: &'static str,
+        /// Index of the offending element (0 for scalars).
+        index: usize,
+        /// The value that was given.
+        value: i64,
+        /// Smallest allowed value.
+        min: i64,
+        /// Largest allowed value.
+        max: i64,
+    },
+    /// A matrix that must be invertible (camera intrinsics, pose) is singular.
+    Singular {
+        /// Which matrix.
+        what: &'static str,
+    },
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Error::ShapeMismatch {
+                what,
+                expected,
+                got,
+            } => {
+                write!(f, "{what}: expected size {expected}, got {got}")
+            }
+            Error::CapacityExceeded {
+                what,
+                capacity,
+                requested,
+            } => write!(
+                f,
+                "{what}: capacity {capacity} exceeded by {} (requested {requested})",
+                requested.saturating_sub(capacity)
+            ),
+            Error::ArenaTooSmall { needed, available } => write!(
+                f,
+                "arena too small: needs {needed} bytes, has {available} ({} short)",
+                needed.saturating_sub(available)
+            ),
+            Error::Misaligned { what, align, addr } => {
+                write!(f, "{what}: address {addr:#x} is not {align}-byte aligned")
+            }
+            Error::InvalidParameter { what, reason } => write!(f, "{what}: {reason}"),
+            Error::NonFinite { what, index } => {
+                write!(f, "{what}: element {index} is NaN or infinite")
+            }
+            Error::OutOfRange {
+                what,
+                index,
+                value,
+                min,
+                max,
+            } => write!(f, "{what}[{index}] = {value} is outside [{min}, {max}]"),
+            Error::Singular { what } => write!(f, "{what} is singular or degenerate"),
+        }
+    }
+}
+
+/// Returns `ShapeMismatch` unless `got == expected`.
+#[inline]
+pub fn check_len(what: &'static str, expected: usize, got: usize) -> Result<()> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(Error::ShapeMismatch {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
+/// Returns `CapacityExceeded` when `requested > capacity`.
+#[inline]
+pub fn check_capacity(what: &'static str, capacity: usize, requested: usize) -> Result<()> {
+    if requested <= capacity {
+        Ok(())
+    } else {
+        Err(Error::CapacityExceeded {
+            what,
+            capacity,
+            requested,
+        })
+    }
+}
+
+/// `a * b`, or `CapacityExceeded` naming `what` when it overflows `usize`.
+#[inline]
+pub fn checked_mul(what: &'static str, a: usize, b: usize) -> Result<usize> {
+    a.checked_mul(b).ok_or(Error::CapacityExceeded {
+        what,
+        capacity: usize::MAX,
+        requested: usize::MAX,
+    })
+}

@@ -1,0 +1,1 @@
+//! add (being written).

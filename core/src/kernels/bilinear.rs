@@ -1,0 +1,1 @@
+//! bilinear (being written).

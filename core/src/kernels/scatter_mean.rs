@@ -1,0 +1,1 @@
+//! scatter_mean (being written).

@@ -1,0 +1,1 @@
+//! kernel_map (being written).

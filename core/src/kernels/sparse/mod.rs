@@ -1,0 +1,8 @@
+//! Sparse 3D convolution: voxel coordinates, the coordinate hash table in
+//! the arena, kernel maps (submanifold k3, strided k2 s2, transposed k2 s2
+//! reusing the down map) and gather-GEMM-scatter convolution.
+
+pub mod conv;
+pub mod hash;
+pub mod kernel_map;
+pub mod voxelize;

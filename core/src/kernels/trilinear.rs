@@ -1,0 +1,1 @@
+//! trilinear (being written).

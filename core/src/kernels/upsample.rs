@@ -1,0 +1,1 @@
+//! upsample (being written).

@@ -1,0 +1,29 @@
+//! fourd-core: the int8 (and f32 reference) inference core of fourd.
+//!
+//! `#![no_std]` and no `alloc`: every byte of working memory comes from one
+//! caller-provided [`arena::Arena`]. Kernels never panic on input; they check
+//! shapes, strides and capacities first and return an [`Error`] naming what
+//! mismatched.
+//!
+//! Module map:
+//! - [`arena`]: typed, aligned slices carved from one byte buffer, scoped
+//!   scratch frames and a const planner giving exact byte counts.
+//! - [`exec`]: the executor trait that splits a kernel's rows into parts.
+//! - [`quant`]: the int8 spec: quantisation parameters, requantisation
+//!   (Q0.31 multiplier + shift, single rounding), saturating casts, LUTs.
+//! - [`fmath`]: accurate f32 elementary functions for no_std (exp, sqrt,
+//!   tanh, erf, sin/cos, floor) used by the f32 reference and at load time.
+//! - [`kernels`]: every operation of the network, f32 and int8, one per file.
+#![no_std]
+#![deny(unsafe_op_in_unsafe_fn)]
+#![warn(missing_docs)]
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
+pub mod arena;
+pub mod error;
+pub mod exec;
+pub mod fmath;
+pub mod kernels;
+pub mod quant;
+
+pub use error::{Error, Result};
