@@ -121,7 +121,8 @@ impl<'a> Arena<'a> {
         let (mine, rest) = rest.split_at_mut(bytes);
         self.rest = rest;
         self.offset = end;
-        if size == 0 {
+        if bytes == 0 {
+            // Empty (or zero-sized-type) slices need no aligned bytes.
             return Ok(&mut []);
         }
         bytemuck::try_cast_slice_mut(mine).map_err(|_| Error::Misaligned {
@@ -198,6 +199,10 @@ impl ArenaPlan {
     /// Adds a scoped frame needing `inner_bytes` from its aligned start (for
     /// example a kernel's `*_scratch_bytes()`).
     pub const fn frame_bytes(self, inner_bytes: usize) -> Self {
+        if inner_bytes == 0 {
+            // An empty frame touches no bytes (and is not aligned).
+            return self;
+        }
         let end = round_up(self.offset, ARENA_ALIGN) + inner_bytes;
         ArenaPlan {
             offset: self.offset,

@@ -11,9 +11,9 @@
 
 /// ln(2) split in a high part with trailing zero bits and a low correction,
 /// so `n * LN2_HI` is exact for |n| < 2^11.
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
-const FRAC_2_SQRT_PI: f64 = 1.128_379_167_095_512_573_9;
+const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000); // 6.93147180369123816490e-1
+const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76); // 1.90821492927058770002e-10
+const FRAC_2_SQRT_PI: f64 = core::f64::consts::FRAC_2_SQRT_PI;
 
 /// `2^n` for n in [-1022, 1023] built from the exponent bits.
 fn pow2i(n: i32) -> f64 {
@@ -181,15 +181,48 @@ pub fn erf64(x: f64) -> f64 {
     }
 }
 
+/// Complementary error function `1 - erf(x)` in f64, without the
+/// cancellation of `1 - erf`: for x >= 2 by its continued fraction
+/// `e^{-x^2}/sqrt(pi) / (x + (1/2)/(x + 1/(x + (3/2)/(x + ...))))`
+/// (120 terms: converged to ~1e-16 relative for x >= 2); below, `1 - erf`
+/// loses at most ~2e-14 relative because erfc(2) > 4e-3.
+pub fn erfc64(x: f64) -> f64 {
+    if x.is_nan() {
+        return x;
+    }
+    if x < 2.0 {
+        return 1.0 - erf64(x);
+    }
+    if x > 27.0 {
+        return 0.0; // below the f64 range
+    }
+    let mut cf = x;
+    let mut k = 120;
+    while k > 0 {
+        cf = x + (k as f64 / 2.0) / cf;
+        k -= 1;
+    }
+    // 2 / FRAC_2_SQRT_PI = sqrt(pi).
+    exp64(-x * x) * FRAC_2_SQRT_PI / (2.0 * cf)
+}
+
 /// Error function.
 pub fn erf(x: f32) -> f32 {
     erf64(x as f64) as f32
 }
 
 /// GELU, exact (erf) form as PyTorch's default: `x/2 (1 + erf(x/sqrt 2))`.
+/// For x < 0 it uses `x/2 erfc(-x/sqrt 2)`, keeping full relative precision
+/// in the tail.
 pub fn gelu(x: f32) -> f32 {
     let x = x as f64;
-    (0.5 * x * (1.0 + erf64(x * core::f64::consts::FRAC_1_SQRT_2))) as f32
+    let t = x * core::f64::consts::FRAC_1_SQRT_2;
+    let g = if x < 0.0 {
+        0.5 * x * erfc64(-t)
+    } else {
+        0.5 * x * (1.0 + erf64(t))
+    };
+    g as f32
 }
 
 /// `(sin x, cos x)` in f64: reduction by pi/2 (two-part constant), Taylor on
@@ -199,8 +232,8 @@ pub fn sin_cos64(x: f64) -> (f64, f64) {
     if !x.is_finite() {
         return (f64::NAN, f64::NAN);
     }
-    const PIO2_HI: f64 = 1.570_796_326_734_125_614_17;
-    const PIO2_LO: f64 = 6.077_100_506_506_192_249_73e-11;
+    const PIO2_HI: f64 = f64::from_bits(0x3ff9_21fb_5440_0000); // first 33 bits of pi/2
+    const PIO2_LO: f64 = f64::from_bits(0x3dd0_b461_1a62_6331); // pi/2 - PIO2_HI
     let k = round64(x / core::f64::consts::FRAC_PI_2);
     let r = (x - k * PIO2_HI) - k * PIO2_LO;
     let r2 = r * r;
