@@ -1,1 +1,593 @@
-//! conv2d (being written).
+//! Dense 2D convolution for the image encoder (ResNet-18/50 stem and blocks,
+//! FPN lateral and output convs), f32 and int8, with fused bias, optional
+//! residual add (the ResNet shortcut) and activation.
+//!
+//! # Layout and shape
+//! - Input: one NHWC image without the batch dim, `h x w x c_in` row-major
+//!   (`input[(y * w + x) * c_in + ci]`).
+//! - Weights: `[c_out][k][k][c_in]`; bias `[c_out]`.
+//! - Output (and residual): `out_h x out_w x c_out`.
+//! - Square kernels of any **odd** size `k >= 1` (1, 3 and 7 are the ones the
+//!   network uses); even `k` is rejected, so "same" padding is always
+//!   `pad = k / 2`. `stride >= 1`, symmetric zero padding `pad >= 0`.
+//! - Output size (floor, as PyTorch): `out = (in + 2 * pad - k) / stride + 1`,
+//!   for each of h and w (see [`conv_out_dim`]). An empty input dimension
+//!   (`in == 0`) gives an empty output dimension; a kernel larger than the
+//!   padded input (`in + 2 * pad < k`, `in > 0`) is an error.
+//!
+//! # Padding
+//! Padded taps are *skipped* (they contribute real 0). In f32 a NaN/inf
+//! weight therefore never meets padding (no `0 * inf`). In int8 real 0 is the
+//! input zero point, so a padded tap would contribute `w * (zp_in - zp_in) =
+//! 0`; skipping it is the same thing.
+//!
+//! # int8 zero-point handling (the choice)
+//! The accumulator is `acc = bias[c] + sum_taps w * (x - zp_in)`, the zero
+//! point subtracted **inside the loop** (TFLite's reference kernel and
+//! CMSIS-NN's im2col both add the input offset per element). The TFLite
+//! optimisation of folding `-zp_in * sum(w)` into the bias is only valid for
+//! output pixels whose window touches no padding; doing it here would need a
+//! separate border path. The in-loop form is correct everywhere and is the
+//! oracle later SIMD kernels (which may fold in the interior and correct the
+//! borders) must match bit for bit.
+//!
+//! # Accumulator bound
+//! `|w| <= 127` (checked at prepare: -128 is rejected) and
+//! `|x - zp_in| <= X = max(127 - zp_in, 128 + zp_in)` (X = 128 for zp_in = 0,
+//! 255 at most), so every partial sum satisfies
+//! `|acc| <= max|bias| + k*k*c_in * 127 * X`, which [`Conv2dI8::prepare`]
+//! checks is `< 2^31` (for symmetric inputs this is the usual
+//! `k*k*c_in*128*127 < 2^31`, i.e. `k*k*c_in <= 132104`).
+//!
+//! # int8 output stage
+//! - No residual: `q = sat_i8(Requant(s_in*s_w[c]/s_out)(acc) + zp_out)`: one
+//!   rounding, `|q - y/s_out - zp_out| <= 1/2 + 2^-31 |y|/s_out` LSB before
+//!   saturation (y the exact real output).
+//! - Residual `r` (params `s_r, zp_r`): both terms are brought into one
+//!   fixed-point domain, output LSBs with [`ADD_FRAC_BITS`] = 12 fractional
+//!   bits (Q19.12), like TFLite's ADD: `t1 = Requant(s_in*s_w[c]/s_out*2^12)(acc)`,
+//!   `t2 = Requant(s_r/s_out*2^12)(r - zp_r)`, then
+//!   `q = sat_i8(floor((t1 + t2) / 2^12 + 1/2) + zp_out)` (see [`AddTerm`]).
+//!   Error: `1/2 + 2 * 2^-13 + 2^-31 (|y_conv| + |y_res|)/s_out` LSB.
+//! - Activation ([`ActI8`]): `Relu` clamps at `zp_out` (exact: quantisation
+//!   is monotone and maps real 0 to `zp_out`, so no extra rounding); `Lut`
+//!   maps the requantised value through a [`Lut256`] whose input parameters
+//!   must be the `output` parameters given to prepare (adds the LUT's own
+//!   rounding).
+//!
+//! # Parallelism
+//! Output image rows `y` are split into parts through the executor; each
+//! output value is computed from its inputs alone in the fixed order bias,
+//! taps `ky, kx, ci` ascending, residual, activation. Any part count gives
+//! bit-identical results, f32 included. No scratch is needed.
+
+use crate::error::{check_len, checked_mul, Error, Result};
+use crate::exec::{for_each_row_part, Executor, RowPart};
+use crate::kernels::upsample::{finish_q12, AddTerm};
+use crate::quant::{requantize_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
+
+pub use crate::kernels::upsample::ADD_FRAC_BITS;
+
+/// Output size of a convolution or pooling window along one dimension:
+/// `(input + 2 * pad - k) / stride + 1` (floor), `Some(0)` for `input == 0`,
+/// `None` when `stride == 0`, `k == 0`, `input + 2 * pad` overflows or the
+/// window is larger than the padded input. Shared with `pool`.
+pub const fn conv_out_dim(input: usize, k: usize, stride: usize, pad: usize) -> Option<usize> {
+    if stride == 0 || k == 0 {
+        return None;
+    }
+    if input == 0 {
+        return Some(0);
+    }
+    let padded = match pad.checked_mul(2) {
+        Some(p2) => match input.checked_add(p2) {
+            Some(v) => v,
+            None => return None,
+        },
+        None => return None,
+    };
+    if padded < k {
+        None
+    } else {
+        Some((padded - k) / stride + 1)
+    }
+}
+
+/// Geometry of one convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dShape {
+    /// Input height (rows).
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Input channels.
+    pub c_in: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// Kernel size (odd, >= 1).
+    pub k: usize,
+    /// Stride (>= 1), the same along h and w.
+    pub stride: usize,
+    /// Zero padding on each side, the same along h and w.
+    pub pad: usize,
+}
+
+/// Derived sizes of a validated [`Conv2dShape`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dDims {
+    /// Output height.
+    pub out_h: usize,
+    /// Output width.
+    pub out_w: usize,
+    /// `h * w * c_in`.
+    pub input_len: usize,
+    /// `c_out * k * k * c_in`.
+    pub weights_len: usize,
+    /// `out_h * out_w * c_out` (also the residual length).
+    pub output_len: usize,
+}
+
+impl Conv2dShape {
+    /// Checks the parameters and computes the output size and slice lengths.
+    ///
+    /// Errors: `InvalidParameter` for `stride == 0` (`"conv2d.stride"`), even
+    /// or zero `k` (`"conv2d.k"`), a kernel larger than the padded input
+    /// (`"conv2d.k"`); `CapacityExceeded` when a size overflows `usize`.
+    pub fn validate(&self) -> Result<Conv2dDims> {
+        if self.stride == 0 {
+            return Err(Error::InvalidParameter {
+                what: "conv2d.stride",
+                reason: "must be >= 1",
+            });
+        }
+        if self.k % 2 == 0 {
+            return Err(Error::InvalidParameter {
+                what: "conv2d.k",
+                reason: "kernel size must be odd (1, 3, 5, 7, ...)",
+            });
+        }
+        checked_mul("conv2d.pad", self.pad, 2)?
+            .checked_add(self.h.max(self.w))
+            .ok_or(Error::CapacityExceeded {
+                what: "conv2d.pad",
+                capacity: usize::MAX,
+                requested: usize::MAX,
+            })?;
+        let too_big = Error::InvalidParameter {
+            what: "conv2d.k",
+            reason: "kernel larger than the padded input",
+        };
+        let out_h = conv_out_dim(self.h, self.k, self.stride, self.pad).ok_or(too_big)?;
+        let out_w = conv_out_dim(self.w, self.k, self.stride, self.pad).ok_or(too_big)?;
+        let input_len = checked_mul(
+            "conv2d.input",
+            checked_mul("conv2d.input", self.h, self.w)?,
+            self.c_in,
+        )?;
+        let kk = checked_mul("conv2d.weights", self.k, self.k)?;
+        let weights_len = checked_mul(
+            "conv2d.weights",
+            checked_mul("conv2d.weights", self.c_out, kk)?,
+            self.c_in,
+        )?;
+        let output_len = checked_mul(
+            "conv2d.output",
+            checked_mul("conv2d.output", out_h, out_w)?,
+            self.c_out,
+        )?;
+        Ok(Conv2dDims {
+            out_h,
+            out_w,
+            input_len,
+            weights_len,
+            output_len,
+        })
+    }
+
+    /// Multiply-accumulates of one full evaluation counting padded taps
+    /// (`out_h * out_w * c_out * k * k * c_in`), for throughput reports;
+    /// 0 when the shape is invalid or the count overflows.
+    pub fn macs(&self) -> u64 {
+        match self.validate() {
+            Ok(d) => (d.out_h as u64)
+                .saturating_mul(d.out_w as u64)
+                .saturating_mul(d.weights_len as u64),
+            Err(_) => 0,
+        }
+    }
+}
+
+/// Valid kernel taps along one dimension for the output coordinate `o`:
+/// `t` in `lo..hi` has input coordinate `o * stride + t - pad` in `0..len`.
+/// `lo <= hi <= k`; the range is empty for outputs whose window lies
+/// entirely in the padding. `len + pad` must not overflow (validated).
+#[inline(always)]
+fn tap_range(o: usize, stride: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
+    let base = o * stride;
+    let lo = pad.saturating_sub(base).min(k);
+    let hi = k.min((len + pad).saturating_sub(base));
+    (lo, hi.max(lo))
+}
+
+// ---------------------------------------------------------------------------
+// f32
+// ---------------------------------------------------------------------------
+
+/// The f32 convolution: weights, bias and activation bound to a shape.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv2dF32<'a> {
+    shape: Conv2dShape,
+    dims: Conv2dDims,
+    weights: &'a [f32],
+    bias: Option<&'a [f32]>,
+    act: Activation,
+}
+
+impl<'a> Conv2dF32<'a> {
+    /// Checks the shape (see [`Conv2dShape::validate`]), the weight length
+    /// (`"conv2d.weights"`) and the bias length (`"conv2d.bias"`, `c_out`).
+    pub fn new(
+        shape: Conv2dShape,
+        weights: &'a [f32],
+        bias: Option<&'a [f32]>,
+        act: Activation,
+    ) -> Result<Self> {
+        let dims = shape.validate()?;
+        check_len("conv2d.weights", dims.weights_len, weights.len())?;
+        if let Some(b) = bias {
+            check_len("conv2d.bias", shape.c_out, b.len())?;
+        }
+        Ok(Conv2dF32 {
+            shape,
+            dims,
+            weights,
+            bias,
+            act,
+        })
+    }
+
+    /// The validated sizes.
+    pub fn dims(&self) -> Conv2dDims {
+        self.dims
+    }
+
+    /// `out = act(bias + conv(input) + residual)`.
+    ///
+    /// NaN: a NaN (or inf) input value reaches every output whose window
+    /// covers it (ReLU keeps NaN: [`Activation::eval`]); outputs whose window
+    /// does not cover it are unaffected (padding taps are skipped, not
+    /// multiplied). NaN weights/bias/residual propagate likewise.
+    ///
+    /// Errors: `ShapeMismatch` for `"conv2d.input"`, `"conv2d.residual"`,
+    /// `"conv2d.output"`.
+    pub fn run<E: Executor>(
+        &self,
+        exec: &E,
+        input: &[f32],
+        residual: Option<&[f32]>,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let d = self.dims;
+        check_len("conv2d.input", d.input_len, input.len())?;
+        if let Some(r) = residual {
+            check_len("conv2d.residual", d.output_len, r.len())?;
+        }
+        check_len("conv2d.output", d.output_len, out.len())?;
+        let row_len = d.out_w * self.shape.c_out;
+        let mut no_scratch: [u8; 0] = [];
+        for_each_row_part(
+            exec,
+            d.out_h,
+            row_len,
+            out,
+            &mut no_scratch,
+            0,
+            |p: &mut RowPart<'_, f32>| self.rows(input, residual, p),
+        );
+        Ok(())
+    }
+
+    fn rows(&self, input: &[f32], residual: Option<&[f32]>, p: &mut RowPart<'_, f32>) {
+        let s = &self.shape;
+        let (k, c_in, c_out) = (s.k, s.c_in, s.c_out);
+        let out_w = self.dims.out_w;
+        for (j, oy) in p.rows.clone().enumerate() {
+            let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, k, s.h);
+            for ox in 0..out_w {
+                let (kx_lo, kx_hi) = tap_range(ox, s.stride, s.pad, k, s.w);
+                // Input columns kx_lo..kx_hi of one kernel row are contiguous,
+                // and so are the matching weights: one dot of `span` values.
+                let span = (kx_hi - kx_lo) * c_in;
+                let o_at = (j * out_w + ox) * c_out;
+                let r_at = (oy * out_w + ox) * c_out;
+                for co in 0..c_out {
+                    let mut acc = match self.bias {
+                        Some(b) => b[co],
+                        None => 0.0,
+                    };
+                    if span > 0 {
+                        // span > 0: kx_lo < k and ox*stride + kx_lo >= pad.
+                        let ix0 = ox * s.stride + kx_lo - s.pad;
+                        for ky in ky_lo..ky_hi {
+                            let iy = oy * s.stride + ky - s.pad;
+                            let xs = &input[(iy * s.w + ix0) * c_in..][..span];
+                            let ws = &self.weights[((co * k + ky) * k + kx_lo) * c_in..][..span];
+                            for (x, w) in xs.iter().zip(ws) {
+                                acc += w * x;
+                            }
+                        }
+                    }
+                    if let Some(r) = residual {
+                        acc += r[r_at + co];
+                    }
+                    p.out[o_at + co] = self.act.eval(acc);
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// int8
+// ---------------------------------------------------------------------------
+
+/// Activation of the int8 convolution (applied after requantisation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActI8<'a> {
+    /// None.
+    Identity,
+    /// ReLU as a clamp at the output zero point (exact).
+    Relu,
+    /// Any element-wise function as a table from the `output` parameters
+    /// given to prepare to the table's own output parameters.
+    Lut(&'a Lut256),
+}
+
+/// One-time parameters of an int8 convolution (float scales, read once).
+#[derive(Clone, Copy, Debug)]
+pub struct Conv2dI8Config<'a> {
+    /// Geometry.
+    pub shape: Conv2dShape,
+    /// Input activation parameters.
+    pub input: QuantParams,
+    /// Per-output-channel weight scales (`c_out`), zero point 0.
+    pub weight_scales: &'a [f32],
+    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
+    /// i.e. the LUT's input params).
+    pub output: QuantParams,
+    /// Residual parameters, if the convolution fuses the shortcut add.
+    pub residual: Option<QuantParams>,
+    /// Activation.
+    pub act: ActI8<'a>,
+}
+
+/// Arena bytes for the per-channel [`Requant`] table [`Conv2dI8::prepare`]
+/// fills (`c_out` values, as `Arena::alloc::<Requant>(c_out)` lays them out).
+pub const fn conv2d_i8_params_bytes(c_out: usize) -> usize {
+    crate::arena::ArenaPlan::new()
+        .slice::<Requant>(c_out)
+        .bytes()
+}
+
+/// A prepared int8 convolution: integer-only hot path.
+#[derive(Clone, Copy, Debug)]
+pub struct Conv2dI8<'a> {
+    shape: Conv2dShape,
+    dims: Conv2dDims,
+    weights: &'a [i8],
+    bias: Option<&'a [i32]>,
+    /// Per channel: `s_in*s_w[c]/s_out` (times 2^12 with a residual).
+    rq: &'a [Requant],
+    in_zp: i32,
+    out_zp: i32,
+    residual: Option<AddTerm>,
+    act: ActI8<'a>,
+}
+
+impl<'a> Conv2dI8<'a> {
+    /// Validates everything and derives the multipliers into `requant`
+    /// (`c_out` entries, e.g. from an arena: [`conv2d_i8_params_bytes`]).
+    ///
+    /// Errors: shape errors of [`Conv2dShape::validate`]; `ShapeMismatch`
+    /// for `"conv2d.weights"`, `"conv2d.weight_scales"`, `"conv2d.bias"`,
+    /// `"conv2d.requant"`; `OutOfRange` for a weight of -128
+    /// (`"conv2d.weights"`); `InvalidParameter`/`OutOfRange`/`NonFinite` for
+    /// bad quantisation parameters or multipliers (`Requant::from_real`);
+    /// `CapacityExceeded` (`"conv2d.accumulator"`, capacity `i32::MAX`) when
+    /// `max|bias| + k*k*c_in*127*X` does not fit an i32 (module docs).
+    pub fn prepare(
+        cfg: &Conv2dI8Config<'a>,
+        weights: &'a [i8],
+        bias: Option<&'a [i32]>,
+        requant: &'a mut [Requant],
+    ) -> Result<Self> {
+        let shape = cfg.shape;
+        let dims = shape.validate()?;
+        check_len("conv2d.weights", dims.weights_len, weights.len())?;
+        check_len("conv2d.weight_scales", shape.c_out, cfg.weight_scales.len())?;
+        if let Some(b) = bias {
+            check_len("conv2d.bias", shape.c_out, b.len())?;
+        }
+        check_len("conv2d.requant", shape.c_out, requant.len())?;
+        let input = QuantParams::new(cfg.input.scale, cfg.input.zero_point)?;
+        let output = QuantParams::new(cfg.output.scale, cfg.output.zero_point)?;
+        let scales = ChannelScales::new(cfg.weight_scales)?;
+        if let Some(i) = weights.iter().position(|&w| w == i8::MIN) {
+            return Err(Error::OutOfRange {
+                what: "conv2d.weights",
+                index: i,
+                value: -128,
+                min: -127,
+                max: 127,
+            });
+        }
+        // Accumulator bound (u64, exact): max|bias| + k*k*c_in * 127 * X.
+        let x_max = (127 - input.zero_point).max(128 + input.zero_point) as u64;
+        let taps = (shape.k as u64)
+            .saturating_mul(shape.k as u64)
+            .saturating_mul(shape.c_in as u64);
+        let b_max = bias
+            .map(|b| b.iter().map(|v| v.unsigned_abs() as u64).max().unwrap_or(0))
+            .unwrap_or(0);
+        let bound = taps.saturating_mul(127 * x_max).saturating_add(b_max);
+        if bound > i32::MAX as u64 {
+            return Err(Error::CapacityExceeded {
+                what: "conv2d.accumulator",
+                capacity: i32::MAX as usize,
+                requested: usize::try_from(bound).unwrap_or(usize::MAX),
+            });
+        }
+        let residual = match cfg.residual {
+            Some(r) => Some(AddTerm::new(
+                QuantParams::new(r.scale, r.zero_point)?,
+                output.scale,
+            )?),
+            None => None,
+        };
+        let frac = if residual.is_some() {
+            (1u32 << ADD_FRAC_BITS) as f64
+        } else {
+            1.0
+        };
+        for (c, rq) in requant.iter_mut().enumerate() {
+            let r = input.scale as f64 * scales.scales[c] as f64 / output.scale as f64 * frac;
+            *rq = Requant::from_real(r)?;
+        }
+        Ok(Conv2dI8 {
+            shape,
+            dims,
+            weights,
+            bias,
+            rq: requant,
+            in_zp: input.zero_point,
+            out_zp: output.zero_point,
+            residual,
+            act: cfg.act,
+        })
+    }
+
+    /// The validated sizes.
+    pub fn dims(&self) -> Conv2dDims {
+        self.dims
+    }
+
+    /// `out = act(requant(bias + conv(input - zp_in)) [+ residual])`.
+    ///
+    /// `residual` must be given exactly when the config had residual
+    /// parameters. Errors: `ShapeMismatch` for `"conv2d.input"`,
+    /// `"conv2d.output"`, `"conv2d.residual"` (also when it is missing: got
+    /// 0); `InvalidParameter` (`"conv2d.residual"`) for a residual the
+    /// convolution was not prepared for.
+    pub fn run<E: Executor>(
+        &self,
+        exec: &E,
+        input: &[i8],
+        residual: Option<&[i8]>,
+        out: &mut [i8],
+    ) -> Result<()> {
+        let d = self.dims;
+        check_len("conv2d.input", d.input_len, input.len())?;
+        match (self.residual.is_some(), residual) {
+            (true, Some(r)) => check_len("conv2d.residual", d.output_len, r.len())?,
+            (true, None) => check_len("conv2d.residual", d.output_len, 0)?,
+            (false, Some(_)) => {
+                return Err(Error::InvalidParameter {
+                    what: "conv2d.residual",
+                    reason: "given, but the convolution was prepared without residual params",
+                })
+            }
+            (false, None) => {}
+        }
+        check_len("conv2d.output", d.output_len, out.len())?;
+        let row_len = d.out_w * self.shape.c_out;
+        let mut no_scratch: [u8; 0] = [];
+        for_each_row_part(
+            exec,
+            d.out_h,
+            row_len,
+            out,
+            &mut no_scratch,
+            0,
+            |p: &mut RowPart<'_, i8>| self.rows(input, residual, p),
+        );
+        Ok(())
+    }
+
+    fn rows(&self, input: &[i8], residual: Option<&[i8]>, p: &mut RowPart<'_, i8>) {
+        let s = &self.shape;
+        let (k, c_in, c_out) = (s.k, s.c_in, s.c_out);
+        let out_w = self.dims.out_w;
+        let zp = self.in_zp;
+        for (j, oy) in p.rows.clone().enumerate() {
+            let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, k, s.h);
+            for ox in 0..out_w {
+                let (kx_lo, kx_hi) = tap_range(ox, s.stride, s.pad, k, s.w);
+                let span = (kx_hi - kx_lo) * c_in;
+                let o_at = (j * out_w + ox) * c_out;
+                let r_at = (oy * out_w + ox) * c_out;
+                for co in 0..c_out {
+                    // int32 accumulator, integer units of s_in*s_w[co];
+                    // |acc| <= max|bias| + k*k*c_in*127*X < 2^31 (prepare).
+                    let mut acc: i32 = match self.bias {
+                        Some(b) => b[co],
+                        None => 0,
+                    };
+                    if span > 0 {
+                        // span > 0: kx_lo < k and ox*stride + kx_lo >= pad.
+                        let ix0 = ox * s.stride + kx_lo - s.pad;
+                        for ky in ky_lo..ky_hi {
+                            let iy = oy * s.stride + ky - s.pad;
+                            let xs = &input[(iy * s.w + ix0) * c_in..][..span];
+                            let ws = &self.weights[((co * k + ky) * k + kx_lo) * c_in..][..span];
+                            for (&x, &w) in xs.iter().zip(ws) {
+                                // |w * (x - zp)| <= 127 * X.
+                                acc += w as i32 * (x as i32 - zp);
+                            }
+                        }
+                    }
+                    let q = match (&self.residual, residual) {
+                        (Some(rt), Some(r)) => {
+                            // t1, t2: Q19.12 output LSBs (see AddTerm).
+                            let t1 = self.rq[co].apply(acc);
+                            let t2 = rt.apply(r[r_at + co]);
+                            finish_q12(t1, t2, self.out_zp)
+                        }
+                        _ => requantize_i8(acc, self.rq[co], self.out_zp),
+                    };
+                    p.out[o_at + co] = match &self.act {
+                        ActI8::Identity => q,
+                        ActI8::Relu => q.max(self.out_zp as i8),
+                        ActI8::Lut(l) => l.get(q),
+                    };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn out_dim_formula() {
+        assert_eq!(conv_out_dim(224, 7, 2, 3), Some(112));
+        assert_eq!(conv_out_dim(112, 3, 2, 1), Some(56));
+        assert_eq!(conv_out_dim(5, 3, 1, 1), Some(5));
+        assert_eq!(conv_out_dim(0, 3, 1, 1), Some(0));
+        assert_eq!(conv_out_dim(1, 7, 1, 0), None);
+        assert_eq!(conv_out_dim(3, 3, 0, 1), None);
+        assert_eq!(conv_out_dim(usize::MAX, 3, 1, 1), None);
+    }
+
+    #[test]
+    fn tap_range_clips_borders() {
+        // k=3, pad=1, len=4, stride 1.
+        assert_eq!(tap_range(0, 1, 1, 3, 4), (1, 3));
+        assert_eq!(tap_range(1, 1, 1, 3, 4), (0, 3));
+        assert_eq!(tap_range(3, 1, 1, 3, 4), (0, 2));
+        // k=1, pad=3: outputs entirely in the padding have no taps.
+        assert_eq!(tap_range(0, 1, 3, 1, 2), (1, 1));
+        assert_eq!(tap_range(3, 1, 3, 1, 2), (0, 1));
+    }
+}

@@ -1,1 +1,272 @@
-//! upsample (being written).
+//! FPN top-down step: nearest-neighbour upsample by 2 of a coarse map, added
+//! to the lateral map: `out[y][x][c] = lateral[y][x][c] + coarse[y/2][x/2][c]`.
+//!
+//! # Shapes
+//! The fine (lateral, output) map is `h x w x c`; the coarse map must be
+//! `ceil(h/2) x ceil(w/2) x c`, which is what a stride-2 layer with
+//! `k = 3, pad = 1` (or `k = 1, pad = 0`) produces from `h x w`. The output
+//! size is the fine map's, the source row is `y / 2` (floor) and the source
+//! column `x / 2`; for odd `h` the last coarse row feeds only one fine row.
+//! This equals PyTorch's `interpolate(coarse, size=(h, w), mode="nearest")`
+//! for this coarse size (`floor(y * ceil(h/2) / h) == y / 2`).
+//!
+//! # int8 (TFLite ADD style)
+//! Both inputs are rescaled into one fixed-point domain, *output* LSBs with
+//! [`ADD_FRAC_BITS`] = 12 fractional bits (Q19.12), by one [`Requant`] each
+//! ([`AddTerm`]): `t = Requant(s_i/s_out * 2^12)(q_i - zp_i)`. `|q_i - zp_i|
+//! <= 255` and `s_i/s_out * 2^12 * 255 <= 2^30` (checked at prepare, i.e.
+//! `s_i/s_out <= 1028`) give `|t| <= 2^30 + 1`, so the i64 sum is exact and
+//! far from overflow. The sum is rounded once to an integer (half up, as the
+//! requant rule) and the output zero point added, then saturated
+//! ([`finish_q12`]).
+//!
+//! Error bound, in output LSB, before saturation (saturation only reduces
+//! it): `1/2` (final rounding) `+ 2 * 2^-13` (rounding of each term to Q.12)
+//! `+ 2^-31 * (|y_lateral| + |y_coarse|) / s_out` (Q0.31 rounding of the two
+//! multipliers, relative 2^-31 each), where `y_i = s_i (q_i - zp_i)`.
+//!
+//! # f32
+//! One IEEE addition per element (0.5 ulp); NaN in either input gives NaN in
+//! that output (a NaN coarse value reaches its up to four fine pixels).
+//!
+//! # Parallelism
+//! Output rows `y` are split into parts; each output element depends only on
+//! its two inputs, so any part count gives identical results. No scratch.
+
+use crate::error::{check_len, checked_mul, Error, Result};
+use crate::exec::{for_each_row_part, Executor, RowPart};
+use crate::quant::{sat_i8, QuantParams, Requant};
+
+/// Fractional bits of the common add domain (output LSBs in Q19.12), shared
+/// by this kernel and the fused residual add of `conv2d`.
+pub const ADD_FRAC_BITS: u32 = 12;
+
+/// One input of an int8 add, rescaled into output LSBs with
+/// [`ADD_FRAC_BITS`] fractional bits. Shared helper (also used by
+/// `conv2d`'s residual).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AddTerm {
+    /// `s_in / s_out * 2^ADD_FRAC_BITS`.
+    pub rq: Requant,
+    /// The input zero point.
+    pub zp: i32,
+}
+
+impl AddTerm {
+    /// Derives the multiplier `s_in / s_out * 2^12` from float scales.
+    ///
+    /// Errors: `InvalidParameter` (`"add.scale_ratio"`) when
+    /// `255 * s_in/s_out * 2^12 > 2^30` (ratio above ~1028: the headroom
+    /// argument of the module docs would fail); scale errors of
+    /// `QuantParams::new`.
+    pub fn new(input: QuantParams, output_scale: f32) -> Result<Self> {
+        let input = QuantParams::new(input.scale, input.zero_point)?;
+        QuantParams::new(output_scale, 0)?;
+        let r = input.scale as f64 / output_scale as f64 * (1u32 << ADD_FRAC_BITS) as f64;
+        if r * 255.0 > (1u32 << 30) as f64 {
+            return Err(Error::InvalidParameter {
+                what: "add.scale_ratio",
+                reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
+            });
+        }
+        Ok(AddTerm {
+            rq: Requant::from_real(r)?,
+            zp: input.zero_point,
+        })
+    }
+
+    /// `q - zp` in Q19.12 output LSBs; `|result| <= 2^30 + 1`.
+    #[inline(always)]
+    pub fn apply(&self, q: i8) -> i32 {
+        self.rq.apply(q as i32 - self.zp)
+    }
+}
+
+/// Rounds the Q19.12 sum `t1 + t2` to an integer (half towards +infinity,
+/// as the requant rule), adds the output zero point and saturates to int8.
+/// The sum is formed in i64, so any two i32 terms are exact.
+#[inline(always)]
+pub fn finish_q12(t1: i32, t2: i32, out_zp: i32) -> i8 {
+    let sum = t1 as i64 + t2 as i64; // |sum| < 2^32
+    let q = (sum + (1i64 << (ADD_FRAC_BITS - 1))) >> ADD_FRAC_BITS; // |q| < 2^20
+    sat_i8(q as i32 + out_zp)
+}
+
+/// The fine map's size (`h x w x c`); the coarse map is
+/// `ceil(h/2) x ceil(w/2) x c`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Upsample2xShape {
+    /// Fine (lateral, output) height.
+    pub h: usize,
+    /// Fine width.
+    pub w: usize,
+    /// Channels.
+    pub c: usize,
+}
+
+impl Upsample2xShape {
+    /// `(h * w * c, ceil(h/2) * ceil(w/2) * c)`, or `CapacityExceeded` on
+    /// overflow.
+    pub fn lens(&self) -> Result<(usize, usize)> {
+        let fine = checked_mul(
+            "upsample2x_add.lateral",
+            checked_mul("upsample2x_add.lateral", self.h, self.w)?,
+            self.c,
+        )?;
+        let ch = self.h / 2 + self.h % 2;
+        let cw = self.w / 2 + self.w % 2;
+        let coarse = checked_mul(
+            "upsample2x_add.coarse",
+            checked_mul("upsample2x_add.coarse", ch, cw)?,
+            self.c,
+        )?;
+        Ok((fine, coarse))
+    }
+
+    fn check<A, B, C>(&self, coarse: &[A], lateral: &[B], out: &[C]) -> Result<()> {
+        let (fine, coarse_len) = self.lens()?;
+        check_len("upsample2x_add.coarse", coarse_len, coarse.len())?;
+        check_len("upsample2x_add.lateral", fine, lateral.len())?;
+        check_len("upsample2x_add.output", fine, out.len())
+    }
+}
+
+/// Runs `f(out_row_chunk, fine_row, coarse_row)` over the output rows.
+fn for_rows<E, T, A, B, F>(
+    exec: &E,
+    shape: &Upsample2xShape,
+    coarse: &[A],
+    lateral: &[B],
+    out: &mut [T],
+    f: F,
+) where
+    E: Executor,
+    T: Send,
+    A: Sync,
+    B: Sync,
+    F: Fn(&mut [T], &[B], &[A]) + Sync,
+{
+    let row = shape.w * shape.c;
+    let cw = shape.w / 2 + shape.w % 2;
+    let crow = cw * shape.c;
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(
+        exec,
+        shape.h,
+        row,
+        out,
+        &mut no_scratch,
+        0,
+        |p: &mut RowPart<'_, T>| {
+            for (j, y) in p.rows.clone().enumerate() {
+                let o = &mut p.out[j * row..][..row];
+                let l = &lateral[y * row..][..row];
+                let cr = &coarse[(y / 2) * crow..][..crow];
+                f(o, l, cr);
+            }
+        },
+    );
+}
+
+/// f32: `out = lateral + upsample2x(coarse)` (see module docs; NaN
+/// propagates). Errors: `ShapeMismatch` for `"upsample2x_add.coarse"`,
+/// `".lateral"`, `".output"`; `CapacityExceeded` on size overflow.
+pub fn upsample2x_add_f32<E: Executor>(
+    exec: &E,
+    shape: &Upsample2xShape,
+    coarse: &[f32],
+    lateral: &[f32],
+    out: &mut [f32],
+) -> Result<()> {
+    shape.check(coarse, lateral, out)?;
+    let c = shape.c;
+    for_rows(exec, shape, coarse, lateral, out, |o, l, cr| {
+        for x in 0..shape.w {
+            let src = &cr[(x / 2) * c..][..c];
+            let (oo, ll) = (&mut o[x * c..][..c], &l[x * c..][..c]);
+            for ((o, l), s) in oo.iter_mut().zip(ll).zip(src) {
+                *o = l + s;
+            }
+        }
+    });
+    Ok(())
+}
+
+/// A prepared int8 upsample-add (integer-only hot path).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Upsample2xAddI8 {
+    coarse: AddTerm,
+    lateral: AddTerm,
+    out_zp: i32,
+}
+
+impl Upsample2xAddI8 {
+    /// Derives the two multipliers (see [`AddTerm::new`] for the errors).
+    pub fn prepare(coarse: QuantParams, lateral: QuantParams, output: QuantParams) -> Result<Self> {
+        let output = QuantParams::new(output.scale, output.zero_point)?;
+        Ok(Upsample2xAddI8 {
+            coarse: AddTerm::new(coarse, output.scale)?,
+            lateral: AddTerm::new(lateral, output.scale)?,
+            out_zp: output.zero_point,
+        })
+    }
+
+    /// `out = lateral + upsample2x(coarse)` in int8. Errors as
+    /// [`upsample2x_add_f32`].
+    pub fn run<E: Executor>(
+        &self,
+        exec: &E,
+        shape: &Upsample2xShape,
+        coarse: &[i8],
+        lateral: &[i8],
+        out: &mut [i8],
+    ) -> Result<()> {
+        shape.check(coarse, lateral, out)?;
+        let c = shape.c;
+        for_rows(exec, shape, coarse, lateral, out, |o, l, cr| {
+            for x in 0..shape.w {
+                let src = &cr[(x / 2) * c..][..c];
+                let (oo, ll) = (&mut o[x * c..][..c], &l[x * c..][..c]);
+                for ((o, &l), &s) in oo.iter_mut().zip(ll).zip(src) {
+                    // Both terms Q19.12 output LSBs, |t| <= 2^30 + 1.
+                    *o = finish_q12(self.lateral.apply(l), self.coarse.apply(s), self.out_zp);
+                }
+            }
+        });
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finish_rounds_half_up() {
+        let one = 1 << ADD_FRAC_BITS;
+        assert_eq!(finish_q12(one / 2, 0, 0), 1);
+        assert_eq!(finish_q12(-one / 2, 0, 0), 0);
+        assert_eq!(finish_q12(i32::MAX, i32::MAX, 0), 127);
+        assert_eq!(finish_q12(i32::MIN, i32::MIN, 0), -128);
+        assert_eq!(finish_q12(3 * one, -one, 5), 7);
+    }
+
+    #[test]
+    fn same_scale_add_is_exact() {
+        let p = QuantParams {
+            scale: 0.05,
+            zero_point: 3,
+        };
+        let o = QuantParams {
+            scale: 0.05,
+            zero_point: -7,
+        };
+        let t = AddTerm::new(p, o.scale).unwrap();
+        for a in [-128i8, -1, 0, 3, 60, 127] {
+            for b in [-128i8, 0, 3, 50, 127] {
+                let want = (a as i32 - 3) + (b as i32 - 3) - 7;
+                assert_eq!(finish_q12(t.apply(a), t.apply(b), -7), sat_i8(want));
+            }
+        }
+    }
+}
