@@ -1,1 +1,683 @@
-//! conv (being written).
+//! Sparse 3D convolution over a [`KernelMap`] (submanifold k3, strided down
+//! k2 s2, transposed up k2 s2), f32 and int8, gather-GEMM-scatter.
+//!
+//! Math (both types): for output voxel `o` and output channel `co`,
+//! `y[o][co] = act(bias[co] + sum_k sum_ci W[k][co][ci] * x[in(o,k)][ci]
+//! (+ residual[o][co]))`, the sum over the offsets `k` where the map has an
+//! input `in(o,k)` (missing neighbours contribute exactly 0). Weight layout
+//! `[K][c_out][c_in]`, offsets in kernel-map order; activations row-major
+//! `voxels x channels`.
+//!
+//! Kernel ([`sparse_conv_f32`], [`sparse_conv_i8`]): output rows are split
+//! into parts through the executor; each part walks its rows in blocks of
+//! [`TILE_ROWS`] and, for each offset `k` in ascending order, gathers the
+//! input rows of the block's outputs that have a neighbour at `k` into a
+//! tile (per-part scratch), multiplies the tile by `W_k` and scatter-adds
+//! into the block's accumulators. Reference ([`sparse_conv_f32_ref`],
+//! [`sparse_conv_i8_ref`]): per output row, per offset (ascending), a dot
+//! product. Both compute, for every `(o, co)`, the same operations in the
+//! same order: `acc = init; for k ascending with an input: d = 0; for ci
+//! ascending: d += w * x; acc += d`, so they agree BIT-EXACTLY, f32
+//! included, for any number of parts (tests check it).
+//!
+//! f32: `init = bias[co]`; then `y = acc (+ residual)`, then the
+//! [`Activation`]. NaN or infinite inputs propagate (through IEEE
+//! arithmetic) to exactly the outputs whose map reaches them; a missing
+//! neighbour never touches the accumulator, so it cannot turn 0 * NaN into
+//! NaN. ReLU of NaN is NaN.
+//!
+//! int8: `acc` (int32, scale `s_in * s_w[co]`) `= sum W * (x - zp_in)`:
+//! the input zero point is subtracted during the gather, because a missing
+//! neighbour is real 0, not `zp_in`, so the usual folding of `zp_in * sum W`
+//! into the bias does not apply. Bound: `|W| <= 127`, `|x - zp_in| <= 255`,
+//! at most `K * c_in` terms, and `K * c_in * 255 * 127 <= i32::MAX` is
+//! checked at prepare time, so no partial sum overflows. Then
+//! `v = requant[co](acc +sat bias[co])` (output LSB, i32, single rounding
+//! half up), `v +sat= requant_res(r - zp_res)` with an optional residual,
+//! `q = sat_i8(v + zp_out)`, and the [`OutputAct`]: ReLU clamps at the
+//! output zero point (`max(q, zp_out)`, exact), a [`Lut256`] maps `q` to
+//! its table entry (whose output parameters are the LUT's).
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::{check_len, checked_mul, Error, Result};
+use crate::exec::{split_range, Executor, RowPart, MAX_PARTS};
+use crate::kernels::sparse::kernel_map::KernelMap;
+use crate::quant::{sat_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
+
+/// Output rows per gather block (the tile height).
+pub const TILE_ROWS: usize = 64;
+
+/// Largest `K * c_in` for which `K * c_in * 255 * 127 <= i32::MAX`.
+pub const MAX_I8_TERMS: usize = (i32::MAX as usize) / (255 * 127);
+
+/// Exact scratch bytes (ArenaPlan layout, from the frame start) of
+/// [`sparse_conv_f32`] run with `parts` parts (`exec.part_count(n_out)`,
+/// at most `MAX_PARTS`): one f32 tile of `TILE_ROWS x c_in` per part.
+/// Saturates at `usize::MAX` for absurd sizes.
+pub const fn sparse_conv_f32_scratch_bytes(c_in: usize, parts: usize) -> usize {
+    let per_part = TILE_ROWS.saturating_mul(c_in);
+    let n = per_part.saturating_mul(parts);
+    if n > usize::MAX / 8 {
+        return usize::MAX;
+    }
+    ArenaPlan::new().slice::<f32>(n).bytes()
+}
+
+/// Exact scratch bytes (ArenaPlan layout, from the frame start) of
+/// [`sparse_conv_i8`] run with `parts` parts: per part an i32 accumulator
+/// block `TILE_ROWS x c_out` followed by an i32 tile `TILE_ROWS x c_in`
+/// (holding `x - zp_in`). Saturates at `usize::MAX` for absurd sizes.
+pub const fn sparse_conv_i8_scratch_bytes(c_in: usize, c_out: usize, parts: usize) -> usize {
+    let per_part = TILE_ROWS.saturating_mul(c_in.saturating_add(c_out));
+    let n = per_part.saturating_mul(parts);
+    if n > usize::MAX / 8 {
+        return usize::MAX;
+    }
+    ArenaPlan::new().slice::<i32>(n).bytes()
+}
+
+fn check_weights_shape(volume: usize, c_in: usize, c_out: usize, got: usize) -> Result<()> {
+    let n = checked_mul("sparse_conv.weights", volume, c_out)?;
+    let n = checked_mul("sparse_conv.weights", n, c_in)?;
+    check_len("sparse_conv.weights", n, got)
+}
+
+fn check_io(
+    map: &KernelMap<'_>,
+    volume: usize,
+    c_in: usize,
+    c_out: usize,
+    input: usize,
+    residual: Option<usize>,
+    out: usize,
+) -> Result<()> {
+    check_len("sparse_conv.kernel_volume", volume, map.volume())?;
+    let n_in = checked_mul("sparse_conv.input", map.n_in(), c_in)?;
+    check_len("sparse_conv.input", n_in, input)?;
+    let n_out = checked_mul("sparse_conv.output", map.n_out(), c_out)?;
+    check_len("sparse_conv.output", n_out, out)?;
+    if let Some(r) = residual {
+        check_len("sparse_conv.residual", n_out, r)?;
+    }
+    Ok(())
+}
+
+/// Splits `out` (`rows x row_len`) and `scratch` (`per_part` per part) into
+/// exactly `n` parts (as `exec::for_each_row_part`, but with the part count
+/// fixed by the caller, who sized the scratch for it) and runs `task`.
+#[allow(clippy::too_many_arguments)] // a private splitter; the arguments are the split
+fn run_parts<E, T, S, F>(
+    exec: &E,
+    n: usize,
+    rows: usize,
+    row_len: usize,
+    out: &mut [T],
+    scratch: &mut [S],
+    per_part: usize,
+    task: F,
+) where
+    E: Executor,
+    T: Send,
+    S: Send,
+    F: Fn(&mut RowPart<'_, T, S>) + Sync,
+{
+    let n = n.clamp(1, MAX_PARTS);
+    let mut parts: heapless::Vec<RowPart<'_, T, S>, MAX_PARTS> = heapless::Vec::new();
+    let mut out_rest = out;
+    let mut scratch_rest = scratch;
+    for i in 0..n {
+        let r = split_range(rows, n, i);
+        let take = (r.len() * row_len).min(out_rest.len());
+        let (o, rest) = core::mem::take(&mut out_rest).split_at_mut(take);
+        out_rest = rest;
+        let stake = per_part.min(scratch_rest.len());
+        let (s, srest) = core::mem::take(&mut scratch_rest).split_at_mut(stake);
+        scratch_rest = srest;
+        // n <= MAX_PARTS: the push cannot fail.
+        let _ = parts.push(RowPart {
+            rows: r,
+            out: o,
+            scratch: s,
+        });
+    }
+    exec.run(&mut parts, task);
+}
+
+// ---------------------------------------------------------------- f32 ----
+
+/// A prepared f32 sparse convolution (borrowed weights).
+#[derive(Clone, Copy, Debug)]
+pub struct SparseConvF32<'a> {
+    volume: usize,
+    c_in: usize,
+    c_out: usize,
+    weights: &'a [f32],
+    bias: &'a [f32],
+    act: Activation,
+}
+
+impl<'a> SparseConvF32<'a> {
+    /// Checks shapes: `weights` `[volume][c_out][c_in]`, `bias` `[c_out]`.
+    /// `volume` is the kernel-map volume (27 for subm k3, 8 for k2 s2).
+    pub fn new(
+        volume: usize,
+        c_in: usize,
+        c_out: usize,
+        weights: &'a [f32],
+        bias: &'a [f32],
+        act: Activation,
+    ) -> Result<Self> {
+        check_weights_shape(volume, c_in, c_out, weights.len())?;
+        check_len("sparse_conv.bias", c_out, bias.len())?;
+        Ok(SparseConvF32 {
+            volume,
+            c_in,
+            c_out,
+            weights,
+            bias,
+            act,
+        })
+    }
+    /// Kernel volume K.
+    pub fn volume(&self) -> usize {
+        self.volume
+    }
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.c_in
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.c_out
+    }
+}
+
+/// `d = sum_ci w[ci] * x[ci]`, ascending `ci`, from 0.
+#[inline(always)]
+fn dot_f32(w: &[f32], x: &[f32]) -> f32 {
+    let mut d = 0.0f32;
+    for (a, b) in w.iter().zip(x) {
+        d += a * b;
+    }
+    d
+}
+
+#[inline(always)]
+fn finish_f32(act: Activation, acc: f32, res: Option<f32>) -> f32 {
+    let y = match res {
+        Some(r) => acc + r,
+        None => acc,
+    };
+    act.eval(y)
+}
+
+/// f32 sparse convolution, gather-GEMM-scatter (see the module doc).
+/// `input`: `map.n_in() x c_in`; `residual` (optional): `map.n_out() x
+/// c_out`, added before the activation; `out`: `map.n_out() x c_out`.
+/// Scratch: [`sparse_conv_f32_scratch_bytes`]`(c_in, exec.part_count(n_out))`
+/// bytes in a frame of `arena`.
+pub fn sparse_conv_f32(
+    conv: &SparseConvF32<'_>,
+    map: &KernelMap<'_>,
+    input: &[f32],
+    residual: Option<&[f32]>,
+    out: &mut [f32],
+    arena: &mut Arena<'_>,
+    exec: &impl Executor,
+) -> Result<()> {
+    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
+    check_io(
+        map,
+        vol,
+        c_in,
+        c_out,
+        input.len(),
+        residual.map(|r| r.len()),
+        out.len(),
+    )?;
+    let n_out = map.n_out();
+    if n_out == 0 || c_out == 0 {
+        return Ok(());
+    }
+    let parts = exec.part_count(n_out);
+    let per_part = checked_mul("sparse_conv.scratch", TILE_ROWS, c_in)?;
+    let mut frame = arena.frame();
+    let scratch = frame.alloc::<f32>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
+    let (weights, bias, act) = (conv.weights, conv.bias, conv.act);
+    let wk_len = c_out * c_in;
+    run_parts(exec, parts, n_out, c_out, out, scratch, per_part, |part| {
+        // Lengths (checked above / by construction): part.out is
+        // rows.len() * c_out, part.scratch is TILE_ROWS * c_in, input is
+        // n_in * c_in with every map index < n_in, weights vol * c_out * c_in.
+        let tile = &mut *part.scratch;
+        let mut local = [0u16; TILE_ROWS];
+        let r0 = part.rows.start;
+        let mut b0 = r0;
+        while b0 < part.rows.end {
+            let b1 = (b0 + TILE_ROWS).min(part.rows.end);
+            let acc = &mut part.out[(b0 - r0) * c_out..(b1 - r0) * c_out];
+            for row in acc.chunks_exact_mut(c_out) {
+                row.copy_from_slice(bias);
+            }
+            for k in 0..vol {
+                let wk = &weights[k * wk_len..(k + 1) * wk_len];
+                // Gather the inputs of the block's outputs active at k.
+                let mut cnt = 0usize;
+                for o in b0..b1 {
+                    if let Some(i) = map.input(o, k) {
+                        tile[cnt * c_in..(cnt + 1) * c_in]
+                            .copy_from_slice(&input[i * c_in..(i + 1) * c_in]);
+                        local[cnt] = (o - b0) as u16;
+                        cnt += 1;
+                    }
+                }
+                // GEMM (cnt x c_in) x W_k^T, scatter-add into the outputs.
+                for (t, &lo) in local[..cnt].iter().enumerate() {
+                    let x = &tile[t * c_in..(t + 1) * c_in];
+                    let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
+                    for (co, av) in a.iter_mut().enumerate() {
+                        *av += dot_f32(&wk[co * c_in..(co + 1) * c_in], x);
+                    }
+                }
+            }
+            for (j, row) in acc.chunks_exact_mut(c_out).enumerate() {
+                let o = b0 + j;
+                for (co, v) in row.iter_mut().enumerate() {
+                    let r = residual.map(|r| r[o * c_out + co]);
+                    *v = finish_f32(act, *v, r);
+                }
+            }
+            b0 = b1;
+        }
+    });
+    Ok(())
+}
+
+/// f32 direct reference: per output row, per offset (ascending), a dot
+/// product. Same arguments as [`sparse_conv_f32`] minus the scratch;
+/// bit-exact with it.
+pub fn sparse_conv_f32_ref(
+    conv: &SparseConvF32<'_>,
+    map: &KernelMap<'_>,
+    input: &[f32],
+    residual: Option<&[f32]>,
+    out: &mut [f32],
+    exec: &impl Executor,
+) -> Result<()> {
+    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
+    check_io(
+        map,
+        vol,
+        c_in,
+        c_out,
+        input.len(),
+        residual.map(|r| r.len()),
+        out.len(),
+    )?;
+    let n_out = map.n_out();
+    if n_out == 0 || c_out == 0 {
+        return Ok(());
+    }
+    let parts = exec.part_count(n_out);
+    let mut none: [u8; 0] = [];
+    run_parts(exec, parts, n_out, c_out, out, &mut none, 0, |part| {
+        for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
+            let o = part.rows.start + j;
+            for (co, y) in row.iter_mut().enumerate() {
+                let mut acc = conv.bias[co];
+                for k in 0..vol {
+                    if let Some(i) = map.input(o, k) {
+                        let w = &conv.weights[(k * c_out + co) * c_in..][..c_in];
+                        acc += dot_f32(w, &input[i * c_in..(i + 1) * c_in]);
+                    }
+                }
+                *y = finish_f32(conv.act, acc, residual.map(|r| r[o * c_out + co]));
+            }
+        }
+    });
+    Ok(())
+}
+
+// --------------------------------------------------------------- int8 ----
+
+/// The int8 output activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputAct<'a> {
+    /// None.
+    Identity,
+    /// ReLU as `max(q, zp_out)`: exact (real ReLU then quantisation).
+    Relu,
+    /// Any element-wise function as a table applied to the requantised
+    /// output (built for input parameters = the conv's output parameters).
+    Lut(&'a Lut256),
+}
+
+/// Float-side description of an int8 sparse convolution, turned into a
+/// [`SparseConvI8`] by [`SparseConvI8::prepare`].
+#[derive(Clone, Copy, Debug)]
+pub struct SparseConvI8Spec<'a> {
+    /// Kernel volume K (27 subm k3, 8 k2 s2).
+    pub volume: usize,
+    /// Input channels.
+    pub c_in: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// `[K][c_out][c_in]`, symmetric per output channel, in [-127, 127].
+    pub weights: &'a [i8],
+    /// Per-output-channel weight scales `s_w[co]` (`c_out`).
+    pub weight_scales: &'a [f32],
+    /// int32 bias at scale `s_in * s_w[co]` (`c_out`).
+    pub bias: &'a [i32],
+    /// Input activation parameters.
+    pub input: QuantParams,
+    /// Output activation parameters (before any LUT).
+    pub output: QuantParams,
+    /// Parameters of the residual tensor, if one is added.
+    pub residual: Option<QuantParams>,
+    /// Output activation.
+    pub act: OutputAct<'a>,
+}
+
+/// A prepared int8 sparse convolution: integer-only parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct SparseConvI8<'a> {
+    volume: usize,
+    c_in: usize,
+    c_out: usize,
+    weights: &'a [i8],
+    bias: &'a [i32],
+    /// `s_in * s_w[co] / s_out` per channel (Q0.31 + shift).
+    requant: &'a [Requant],
+    in_zp: i32,
+    out_zp: i32,
+    /// `(s_res / s_out, zp_res)`.
+    residual: Option<(Requant, i32)>,
+    act: OutputAct<'a>,
+}
+
+fn check_zp(what: &'static str, zp: i32) -> Result<()> {
+    if (-128..=127).contains(&zp) {
+        Ok(())
+    } else {
+        Err(Error::OutOfRange {
+            what,
+            index: 0,
+            value: zp as i64,
+            min: -128,
+            max: 127,
+        })
+    }
+}
+
+fn check_scale(what: &'static str, s: f32) -> Result<()> {
+    if s.is_finite() && s > 0.0 {
+        Ok(())
+    } else {
+        Err(Error::InvalidParameter {
+            what,
+            reason: "scale must be finite and > 0",
+        })
+    }
+}
+
+impl<'a> SparseConvI8<'a> {
+    /// One-time parameter math: checks shapes, weight range ([-127, 127]),
+    /// zero points, the accumulator bound `K * c_in * 255 * 127 <= i32::MAX`
+    /// (`CapacityExceeded` "sparse_conv.accumulator_terms" otherwise), and
+    /// derives the per-channel requantisation `s_in * s_w[co] / s_out` into
+    /// `requant` (`c_out` entries) and the residual's `s_res / s_out`.
+    pub fn prepare(spec: &SparseConvI8Spec<'a>, requant: &'a mut [Requant]) -> Result<Self> {
+        let (vol, c_in, c_out) = (spec.volume, spec.c_in, spec.c_out);
+        check_weights_shape(vol, c_in, c_out, spec.weights.len())?;
+        check_len("sparse_conv.bias", c_out, spec.bias.len())?;
+        check_len("sparse_conv.weight_scales", c_out, spec.weight_scales.len())?;
+        check_len("sparse_conv.requant", c_out, requant.len())?;
+        let terms = checked_mul("sparse_conv.accumulator_terms", vol, c_in)?;
+        crate::error::check_capacity("sparse_conv.accumulator_terms", MAX_I8_TERMS, terms)?;
+        if let Some(i) = spec.weights.iter().position(|&w| w == i8::MIN) {
+            return Err(Error::OutOfRange {
+                what: "sparse_conv.weights",
+                index: i,
+                value: -128,
+                min: -127,
+                max: 127,
+            });
+        }
+        check_zp("sparse_conv.input.zero_point", spec.input.zero_point)?;
+        check_zp("sparse_conv.output.zero_point", spec.output.zero_point)?;
+        check_scale("sparse_conv.input.scale", spec.input.scale)?;
+        check_scale("sparse_conv.output.scale", spec.output.scale)?;
+        let ws = ChannelScales::new(spec.weight_scales)?;
+        let (s_in, s_out) = (spec.input.scale as f64, spec.output.scale as f64);
+        for (rq, &sw) in requant.iter_mut().zip(ws.scales) {
+            *rq = Requant::from_real(s_in * sw as f64 / s_out)?;
+        }
+        let residual = match spec.residual {
+            Some(p) => {
+                check_zp("sparse_conv.residual.zero_point", p.zero_point)?;
+                check_scale("sparse_conv.residual.scale", p.scale)?;
+                Some((Requant::from_real(p.scale as f64 / s_out)?, p.zero_point))
+            }
+            None => None,
+        };
+        let requant: &'a [Requant] = requant;
+        Ok(SparseConvI8 {
+            volume: vol,
+            c_in,
+            c_out,
+            weights: spec.weights,
+            bias: spec.bias,
+            requant,
+            in_zp: spec.input.zero_point,
+            out_zp: spec.output.zero_point,
+            residual,
+            act: spec.act,
+        })
+    }
+    /// Kernel volume K.
+    pub fn volume(&self) -> usize {
+        self.volume
+    }
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.c_in
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.c_out
+    }
+    /// The per-channel requantisation multipliers.
+    pub fn requant(&self) -> &[Requant] {
+        self.requant
+    }
+
+    fn check_residual(&self, given: bool) -> Result<()> {
+        match (self.residual.is_some(), given) {
+            (true, false) => Err(Error::InvalidParameter {
+                what: "sparse_conv.residual",
+                reason: "prepared with a residual, none given",
+            }),
+            (false, true) => Err(Error::InvalidParameter {
+                what: "sparse_conv.residual",
+                reason: "given a residual, prepared without one",
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Output epilogue of channel `co`: `acc` is the int32 sum (scale
+    /// `s_in * s_w[co]`), `res` the residual int8 if any.
+    #[inline(always)]
+    fn finish(&self, co: usize, acc: i32, res: Option<i8>) -> i8 {
+        // Output LSB units (i32): acc * s_in * s_w / s_out, one rounding.
+        let mut v = self.requant[co].apply(acc.saturating_add(self.bias[co]));
+        if let (Some(r), Some((rq, zp))) = (res, self.residual) {
+            // |r - zp| <= 255; requantised to output LSB units.
+            v = v.saturating_add(rq.apply(r as i32 - zp));
+        }
+        let q = sat_i8(v.saturating_add(self.out_zp));
+        match self.act {
+            OutputAct::Identity => q,
+            OutputAct::Relu => q.max(self.out_zp as i8),
+            OutputAct::Lut(l) => l.get(q),
+        }
+    }
+}
+
+/// `d = sum_ci w[ci] * x[ci]`, `|d| <= c_in * 127 * 255` (no overflow by the
+/// prepare-time bound).
+#[inline(always)]
+fn dot_i8(w: &[i8], x: &[i32]) -> i32 {
+    let mut d = 0i32;
+    for (a, b) in w.iter().zip(x) {
+        d += *a as i32 * *b;
+    }
+    d
+}
+
+/// int8 sparse convolution, gather-GEMM-scatter (see the module doc).
+/// `input`: `map.n_in() x c_in` at the spec's input parameters; `residual`
+/// (iff prepared with one): `map.n_out() x c_out`; `out`: `map.n_out() x
+/// c_out`. Scratch: [`sparse_conv_i8_scratch_bytes`]`(c_in, c_out,
+/// exec.part_count(n_out))` bytes in a frame of `arena`.
+pub fn sparse_conv_i8(
+    conv: &SparseConvI8<'_>,
+    map: &KernelMap<'_>,
+    input: &[i8],
+    residual: Option<&[i8]>,
+    out: &mut [i8],
+    arena: &mut Arena<'_>,
+    exec: &impl Executor,
+) -> Result<()> {
+    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
+    check_io(
+        map,
+        vol,
+        c_in,
+        c_out,
+        input.len(),
+        residual.map(|r| r.len()),
+        out.len(),
+    )?;
+    conv.check_residual(residual.is_some())?;
+    let n_out = map.n_out();
+    if n_out == 0 || c_out == 0 {
+        return Ok(());
+    }
+    let parts = exec.part_count(n_out);
+    let acc_len = checked_mul("sparse_conv.scratch", TILE_ROWS, c_out)?;
+    let tile_len = checked_mul("sparse_conv.scratch", TILE_ROWS, c_in)?;
+    let per_part = acc_len
+        .checked_add(tile_len)
+        .ok_or(Error::CapacityExceeded {
+            what: "sparse_conv.scratch",
+            capacity: usize::MAX,
+            requested: usize::MAX,
+        })?;
+    let mut frame = arena.frame();
+    let scratch = frame.alloc::<i32>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
+    let (weights, in_zp) = (conv.weights, conv.in_zp);
+    let wk_len = c_out * c_in;
+    run_parts(exec, parts, n_out, c_out, out, scratch, per_part, |part| {
+        // Lengths as in the f32 kernel; part.scratch is acc_len + tile_len.
+        let (acc_all, tile) = part.scratch.split_at_mut(acc_len);
+        let mut local = [0u16; TILE_ROWS];
+        let r0 = part.rows.start;
+        let mut b0 = r0;
+        while b0 < part.rows.end {
+            let b1 = (b0 + TILE_ROWS).min(part.rows.end);
+            // int32 accumulators of the block, scale s_in * s_w[co].
+            let acc = &mut acc_all[..(b1 - b0) * c_out];
+            acc.fill(0);
+            for k in 0..vol {
+                let wk = &weights[k * wk_len..(k + 1) * wk_len];
+                // Gather x - zp_in (in [-255, 255]) of the active inputs.
+                let mut cnt = 0usize;
+                for o in b0..b1 {
+                    if let Some(i) = map.input(o, k) {
+                        let src = &input[i * c_in..(i + 1) * c_in];
+                        let dst = &mut tile[cnt * c_in..(cnt + 1) * c_in];
+                        for (d, &s) in dst.iter_mut().zip(src) {
+                            *d = s as i32 - in_zp;
+                        }
+                        local[cnt] = (o - b0) as u16;
+                        cnt += 1;
+                    }
+                }
+                // GEMM + scatter-add. Every partial sum is a sum of at most
+                // K * c_in terms of magnitude <= 255 * 127: <= i32::MAX.
+                for (t, &lo) in local[..cnt].iter().enumerate() {
+                    let x = &tile[t * c_in..(t + 1) * c_in];
+                    let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
+                    for (co, av) in a.iter_mut().enumerate() {
+                        *av += dot_i8(&wk[co * c_in..(co + 1) * c_in], x);
+                    }
+                }
+            }
+            let dst = &mut part.out[(b0 - r0) * c_out..(b1 - r0) * c_out];
+            for (j, (orow, arow)) in dst
+                .chunks_exact_mut(c_out)
+                .zip(acc.chunks_exact(c_out))
+                .enumerate()
+            {
+                let o = b0 + j;
+                for (co, (y, &a)) in orow.iter_mut().zip(arow).enumerate() {
+                    *y = conv.finish(co, a, residual.map(|r| r[o * c_out + co]));
+                }
+            }
+            b0 = b1;
+        }
+    });
+    Ok(())
+}
+
+/// int8 direct reference: per output row, per offset (ascending), a dot
+/// product of `W_k[co]` with `x - zp_in`. Same arguments as
+/// [`sparse_conv_i8`] minus the scratch; bit-exact with it.
+pub fn sparse_conv_i8_ref(
+    conv: &SparseConvI8<'_>,
+    map: &KernelMap<'_>,
+    input: &[i8],
+    residual: Option<&[i8]>,
+    out: &mut [i8],
+    exec: &impl Executor,
+) -> Result<()> {
+    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
+    check_io(
+        map,
+        vol,
+        c_in,
+        c_out,
+        input.len(),
+        residual.map(|r| r.len()),
+        out.len(),
+    )?;
+    conv.check_residual(residual.is_some())?;
+    let n_out = map.n_out();
+    if n_out == 0 || c_out == 0 {
+        return Ok(());
+    }
+    let parts = exec.part_count(n_out);
+    let mut none: [u8; 0] = [];
+    run_parts(exec, parts, n_out, c_out, out, &mut none, 0, |part| {
+        for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
+            let o = part.rows.start + j;
+            for (co, y) in row.iter_mut().enumerate() {
+                // int32, scale s_in * s_w[co]; bound as in the kernel.
+                let mut acc = 0i32;
+                for k in 0..vol {
+                    if let Some(i) = map.input(o, k) {
+                        let w = &conv.weights[(k * c_out + co) * c_in..][..c_in];
+                        let mut d = 0i32;
+                        for (a, &x) in w.iter().zip(&input[i * c_in..(i + 1) * c_in]) {
+                            d += *a as i32 * (x as i32 - conv.in_zp);
+                        }
+                        acc += d;
+                    }
+                }
+                *y = conv.finish(co, acc, residual.map(|r| r[o * c_out + co]));
+            }
+        }
+    });
+    Ok(())
+}
