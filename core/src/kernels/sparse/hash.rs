@@ -256,6 +256,15 @@ impl<'a> CoordHash<'a> {
     }
 }
 
+/// Voxel-to-point interpolation looks corners up in the same table the
+/// kernel maps are built from.
+impl crate::kernels::trilinear::VoxelLookup for CoordHash<'_> {
+    #[inline]
+    fn find(&self, c: [i32; 3]) -> Option<u32> {
+        CoordHash::find(self, c)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -292,14 +301,5 @@ mod tests {
             Err(Error::CapacityExceeded { .. })
         ));
         assert_eq!(h.insert_or_get([0, 0, 0]).unwrap(), (3, false));
-    }
-}
-
-/// Voxel-to-point interpolation looks corners up in the same table the
-/// kernel maps are built from.
-impl crate::kernels::trilinear::VoxelLookup for CoordHash<'_> {
-    #[inline]
-    fn find(&self, c: [i32; 3]) -> Option<u32> {
-        CoordHash::find(self, c)
     }
 }
