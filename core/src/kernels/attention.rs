@@ -1,1 +1,470 @@
-//! attention (being written).
+//! Multi-head scaled dot-product attention with 4D-Former's soft mask term,
+//! on already-projected inputs, f32 and int8:
+//!
+//! `out_h = softmax((Q_h (K+E)_h^T + alpha * M) / sqrt(d)) V_h` per head `h`,
+//!
+//! with `Q` `Tq x D`, `K+E` and `V` `Nk x D`, `M` (optional) `Tq x Nk` mask
+//! logits shared by all heads, `alpha` a learned scalar, `H` heads of
+//! `d = D / H` columns (head `h` uses columns `h*d .. (h+1)*d` of Q, K+E, V
+//! and writes them in `out`, `Tq x D`). The in/out projections are plain
+//! linear layers the network graph runs around this kernel.
+//! Cross-attention (Tq queries over Nk keys) and self-attention (Q, K+E, V
+//! from the same rows, Nk = Tq) are the same call.
+//!
+//! **K + E**: the caller passes `K+E` precomputed (one tensor `ke`). The add
+//! is one element-wise op per call (`Nk x D`, cheap next to the
+//! `Tq x Nk x D` products), done by the graph with the add kernel so that its
+//! int8 output has calibrated quant params of its own; self-attention and
+//! image cross-attention without a positional term simply pass `K`. This
+//! keeps the kernel free of an `Nk x D` scratch tensor.
+//!
+//! **Partitioning**: output (query) rows are split into parts through the
+//! executor; each part has its own scratch row of `Nk` logits (and `Nk` int8
+//! probabilities) and computes every head of its rows in a fixed order, so any
+//! part count gives bit-identical output. Scratch comes from an
+//! [`Arena`] frame sized by [`attention_scratch_bytes`] /
+//! [`attention_f32_scratch_bytes`] for `exec.part_count(Tq)` parts (at most
+//! [`MAX_PARTS`]).
+//!
+//! # int8
+//! Inputs int8 per tensor with zero points (`QuantParams`); `M` int8 too.
+//! - `acc = sum_c (q_c - zq)(ke_c - zke)`: i32, `|acc| <= d * 255 * 255 < 2^31`
+//!   for `d <= 33025` ([`ATTENTION_MAX_HEAD_DIM`]).
+//! - Logit domain: int32 at scale `s_L = B / 2^29`, `B` the largest possible
+//!   `|term|` of either term (`d * 255^2 * s_q s_ke / sqrt(d)` and
+//!   `255 |alpha| s_m / sqrt(d)`), fixed at prepare. Two [`Requant`]s bring
+//!   both terms there: `r_qk = s_q s_ke / (sqrt(d) s_L)` and
+//!   `r_m = |alpha| s_m / (sqrt(d) s_L)` (the sign of alpha is applied to
+//!   `m - zm` before the requant). Each term is `<= 2^29 + 1` in magnitude, so
+//!   their i32 sum cannot overflow; each is rounded once (0.5 `s_L`).
+//! - Integer softmax of the logit row ([`softmax::softmax_row_i32`], Q5.26 ->
+//!   Q0.31 exp, reciprocal), probabilities int8 at scale 1/256, zp -128.
+//! - `acc = sum_j P_j (v_j - zv)`, `P_j = p_j + 128` in [0, 255]: i32,
+//!   `|acc| <= Nk * 255 * 255 < 2^31` for `Nk <= 33025`
+//!   ([`ATTENTION_MAX_KEYS`]; larger Nk returns `CapacityExceeded`), then
+//!   `requantize_i8(acc, s_v / (256 s_out), zp_out)`.
+//!
+//! # f32
+//! Same structure: `logit_j = (sum_c q_c ke_c + alpha m_j) * (1/sqrt(d))`
+//! (dot in index order, f32), [`softmax::softmax_row_f32`] in place, then
+//! `out_c = sum_j p_j v_jc` in index order. **NaN** propagates: NaN in a
+//! query's head slice of Q, in any key's head slice of K+E, or in its M row
+//! makes that query's whole head slice of `out` NaN (the softmax row turns
+//! NaN); NaN in `V[j][c]` makes column `c` NaN for every query (`0 * NaN` is
+//! NaN). `alpha` must be finite (checked).
+//!
+//! **Nk = 0** (no keys): the empty sum, i.e. real 0 (`zp_out` in int8, 0.0 in
+//! f32). **Tq = 0** or **D = 0**: nothing to compute, Ok.
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::exec::{split_range, Executor, MAX_PARTS};
+use crate::fmath;
+use crate::kernels::softmax::{self, SoftmaxParams};
+use crate::quant::{requantize_i8, QuantParams, Requant};
+use core::ops::Range;
+
+/// Most keys of one int8 call: `Nk * 255 * 255 < 2^31` bounds the i32 P.V
+/// accumulator.
+pub const ATTENTION_MAX_KEYS: usize = 33_025;
+/// Largest head dimension of the int8 kernel: `d * 255 * 255 < 2^31` bounds
+/// the i32 Q.K accumulator.
+pub const ATTENTION_MAX_HEAD_DIM: usize = 33_025;
+
+/// Output channels accumulated together in the P.V loop (a stack block).
+const PV_BLOCK: usize = 16;
+
+/// Exact scratch bytes of [`attention_i8`] for `nk` keys and `parts` parts
+/// (from an aligned arena frame): `parts * nk` i32 logits, then
+/// `parts * nk` int8 probabilities. Size the arena frame with
+/// `parts = exec.part_count(tq)` (or [`MAX_PARTS`]).
+pub const fn attention_scratch_bytes(nk: usize, parts: usize) -> usize {
+    ArenaPlan::new()
+        .slice::<i32>(nk * parts)
+        .slice::<i8>(nk * parts)
+        .bytes()
+}
+
+/// Exact scratch bytes of [`attention_f32`]: `parts * nk` f32 logits (the
+/// probabilities overwrite them in place).
+pub const fn attention_f32_scratch_bytes(nk: usize, parts: usize) -> usize {
+    ArenaPlan::new().slice::<f32>(nk * parts).bytes()
+}
+
+/// Shape and mask weight of an attention layer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttentionConfig {
+    /// Model width `D` (columns of Q, K+E, V and out).
+    pub d_model: usize,
+    /// Number of heads `H`; must divide `d_model`.
+    pub heads: usize,
+    /// Learned weight of the mask logits (finite; unused without a mask).
+    pub alpha: f32,
+}
+
+impl AttentionConfig {
+    /// `d = D / H`, checking `H >= 1`, `D % H == 0` and a finite `alpha`.
+    pub fn head_dim(&self) -> Result<usize> {
+        if self.heads == 0 {
+            return Err(Error::InvalidParameter {
+                what: "attention.heads",
+                reason: "must be >= 1",
+            });
+        }
+        check_len("attention.d_model % heads", 0, self.d_model % self.heads)?;
+        if !self.alpha.is_finite() {
+            return Err(Error::NonFinite {
+                what: "attention.alpha",
+                index: 0,
+            });
+        }
+        Ok(self.d_model / self.heads)
+    }
+}
+
+/// The tensors of one call (row-major). `q`: `tq x D`; `ke` (K+E) and `v`:
+/// `nk x D`; `mask`: `tq x nk` or `None`. Self-attention passes slices of the
+/// same rows with `nk == tq`.
+#[derive(Clone, Copy, Debug)]
+pub struct AttentionInputs<'a, T> {
+    /// Number of queries `Tq`.
+    pub tq: usize,
+    /// Number of keys `Nk`.
+    pub nk: usize,
+    /// Queries, `tq x D`.
+    pub q: &'a [T],
+    /// Keys plus key positional encodings, `nk x D`.
+    pub ke: &'a [T],
+    /// Values, `nk x D`.
+    pub v: &'a [T],
+    /// Mask logits `M`, `tq x nk`, shared by all heads.
+    pub mask: Option<&'a [T]>,
+}
+
+/// Quantisation parameters of the int8 tensors of an attention layer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttentionQuant {
+    /// Q.
+    pub q: QuantParams,
+    /// K+E.
+    pub ke: QuantParams,
+    /// V.
+    pub v: QuantParams,
+    /// M, or `None` for a layer without mask term.
+    pub mask: Option<QuantParams>,
+    /// The output.
+    pub out: QuantParams,
+}
+
+/// Prepared int8 attention: zero points and every multiplier, derived once.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AttentionI8 {
+    d_model: usize,
+    heads: usize,
+    head_dim: usize,
+    zq: i32,
+    zke: i32,
+    zv: i32,
+    zm: i32,
+    zo: i32,
+    /// Q.K accumulator -> logit domain.
+    qk_rq: Requant,
+    /// `sign(alpha) (m - zm)` -> logit domain; `None` without mask.
+    mask_rq: Option<Requant>,
+    /// -1 when alpha < 0, else 1.
+    mask_sign: i32,
+    softmax: SoftmaxParams,
+    /// P.V accumulator (scale `s_v / 256`) -> output.
+    out_rq: Requant,
+    logit_scale: f64,
+}
+
+fn checked_params(p: QuantParams) -> Result<QuantParams> {
+    QuantParams::new(p.scale, p.zero_point)
+}
+
+impl AttentionI8 {
+    /// Derives every multiplier (floats here only). Fails on bad shapes
+    /// (`heads`, `d_model % heads`), `d > 33025`, invalid quant params,
+    /// non-finite alpha or a multiplier out of Requant's range.
+    pub fn new(cfg: &AttentionConfig, quant: &AttentionQuant) -> Result<Self> {
+        let d = cfg.head_dim()?;
+        check_capacity("attention.head_dim", ATTENTION_MAX_HEAD_DIM, d)?;
+        let q = checked_params(quant.q)?;
+        let ke = checked_params(quant.ke)?;
+        let v = checked_params(quant.v)?;
+        let out = checked_params(quant.out)?;
+        let mask = match quant.mask {
+            Some(m) => Some(checked_params(m)?),
+            None => None,
+        };
+        let sqrt_d = fmath::sqrt64(d.max(1) as f64);
+        // Largest |real| of each logit term: |q - zq|, |ke - zke|, |m - zm| <= 255.
+        let qk_unit = q.scale as f64 * ke.scale as f64 / sqrt_d;
+        let b_qk = d.max(1) as f64 * 255.0 * 255.0 * qk_unit;
+        let alpha = cfg.alpha as f64;
+        let m_unit = mask.map_or(0.0, |m| alpha.abs() * m.scale as f64 / sqrt_d);
+        let b_m = 255.0 * m_unit;
+        let b = if b_qk > b_m { b_qk } else { b_m };
+        // Logit scale: each term at most 2^29 (+1 rounding) in magnitude.
+        let logit_scale = b / (1u64 << 29) as f64;
+        let qk_rq = Requant::from_real(qk_unit / logit_scale)?;
+        let mask_rq = match mask {
+            Some(_) => Some(Requant::from_real(m_unit / logit_scale)?),
+            None => None,
+        };
+        let softmax = SoftmaxParams::for_i32(logit_scale)?;
+        let out_rq = Requant::from_real(v.scale as f64 / (256.0 * out.scale as f64))?;
+        Ok(AttentionI8 {
+            d_model: cfg.d_model,
+            heads: cfg.heads,
+            head_dim: d,
+            zq: q.zero_point,
+            zke: ke.zero_point,
+            zv: v.zero_point,
+            zm: mask.map_or(0, |m| m.zero_point),
+            zo: out.zero_point,
+            qk_rq,
+            mask_rq,
+            mask_sign: if cfg.alpha < 0.0 { -1 } else { 1 },
+            softmax,
+            out_rq,
+            logit_scale,
+        })
+    }
+
+    /// Real value of one unit of the int32 logits (`s_L`).
+    pub fn logit_scale(&self) -> f64 {
+        self.logit_scale
+    }
+
+    /// Head dimension `d`.
+    pub fn head_dim(&self) -> usize {
+        self.head_dim
+    }
+}
+
+/// Checks every input length against the shapes; returns `tq * D`.
+fn check_inputs<T>(
+    d_model: usize,
+    x: &AttentionInputs<'_, T>,
+    out_len: usize,
+    mask_prepared: Option<bool>,
+) -> Result<usize> {
+    let q_len = checked_mul("attention.q", x.tq, d_model)?;
+    let kv_len = checked_mul("attention.ke", x.nk, d_model)?;
+    check_len("attention.q", q_len, x.q.len())?;
+    check_len("attention.ke", kv_len, x.ke.len())?;
+    check_len("attention.v", kv_len, x.v.len())?;
+    check_len("attention.out", q_len, out_len)?;
+    match (x.mask, mask_prepared) {
+        (Some(_), Some(false)) => {
+            return Err(Error::InvalidParameter {
+                what: "attention.mask",
+                reason: "given, but the layer was prepared without mask params",
+            })
+        }
+        (None, Some(true)) => {
+            return Err(Error::InvalidParameter {
+                what: "attention.mask",
+                reason: "missing, but the layer was prepared with mask params",
+            })
+        }
+        _ => {}
+    }
+    if let Some(m) = x.mask {
+        let m_len = checked_mul("attention.mask", x.tq, x.nk)?;
+        check_len("attention.mask", m_len, m.len())?;
+    }
+    Ok(q_len)
+}
+
+/// One part: its query rows, their output rows and its scratch rows.
+struct Part<'a, T, L> {
+    rows: Range<usize>,
+    out: &'a mut [T],
+    logits: &'a mut [L],
+    probs: &'a mut [i8],
+}
+
+/// Splits `out` (`tq` rows of `row_len`), `logits` (`nk` per part) and
+/// `probs` (`nk` per part, or empty) into `n <= MAX_PARTS` parts.
+fn make_parts<'a, T, L>(
+    n: usize,
+    tq: usize,
+    row_len: usize,
+    nk: usize,
+    out: &'a mut [T],
+    logits: &'a mut [L],
+    probs: &'a mut [i8],
+) -> heapless::Vec<Part<'a, T, L>, MAX_PARTS> {
+    let mut parts = heapless::Vec::new();
+    let (mut out, mut logits, mut probs) = (out, logits, probs);
+    for i in 0..n {
+        let rows = split_range(tq, n, i);
+        let take = (rows.len() * row_len).min(out.len());
+        let (o, rest) = core::mem::take(&mut out).split_at_mut(take);
+        out = rest;
+        let l_take = nk.min(logits.len());
+        let (l, rest) = core::mem::take(&mut logits).split_at_mut(l_take);
+        logits = rest;
+        let p_take = nk.min(probs.len());
+        let (p, rest) = core::mem::take(&mut probs).split_at_mut(p_take);
+        probs = rest;
+        // n <= MAX_PARTS (part_count clamps), so the push cannot fail.
+        let _ = parts.push(Part {
+            rows,
+            out: o,
+            logits: l,
+            probs: p,
+        });
+    }
+    parts
+}
+
+/// int8 attention (see the module docs). `out` is `tq x D` int8 at
+/// `quant.out`; scratch ([`attention_scratch_bytes`]) comes from a frame of
+/// `arena`, released on return.
+///
+/// Errors: `ShapeMismatch` for any wrong length, `InvalidParameter` when the
+/// mask's presence differs from the prepared layer, `CapacityExceeded` for
+/// `nk > 33025`, `ArenaTooSmall` when the scratch does not fit.
+pub fn attention_i8<E: Executor>(
+    exec: &E,
+    params: &AttentionI8,
+    x: &AttentionInputs<'_, i8>,
+    out: &mut [i8],
+    arena: &mut Arena<'_>,
+) -> Result<()> {
+    let dm = params.d_model;
+    check_inputs(dm, x, out.len(), Some(params.mask_rq.is_some()))?;
+    check_capacity("attention.keys", ATTENTION_MAX_KEYS, x.nk)?;
+    if x.tq == 0 || dm == 0 {
+        return Ok(());
+    }
+    if x.nk == 0 {
+        // Empty sum: real 0.
+        out.fill(params.zo.clamp(-128, 127) as i8);
+        return Ok(());
+    }
+    let n = exec.part_count(x.tq);
+    let per = checked_mul("attention.scratch", n, x.nk)?;
+    let mut frame = arena.frame();
+    let logits = frame.alloc::<i32>(per)?;
+    let probs = frame.alloc::<i8>(per)?;
+    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits, probs);
+    let (d, nk) = (params.head_dim, x.nk);
+    exec.run(&mut parts, |p: &mut Part<'_, i8, i32>| {
+        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
+            let q_row = &x.q[i * dm..(i + 1) * dm];
+            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+            for h in 0..params.heads {
+                let c0 = h * d;
+                let qh = &q_row[c0..c0 + d];
+                // Logits in the int32 domain of scale s_L.
+                for (j, l) in p.logits.iter_mut().enumerate() {
+                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                    // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
+                    let mut acc = 0i32;
+                    for (&a, &b) in qh.iter().zip(kh) {
+                        acc += (a as i32 - params.zq) * (b as i32 - params.zke);
+                    }
+                    let mut logit = params.qk_rq.apply(acc);
+                    if let (Some(mr), Some(rq)) = (m_row, params.mask_rq) {
+                        // Both terms <= 2^29 + 1: the sum fits i32.
+                        logit += rq.apply(params.mask_sign * (mr[j] as i32 - params.zm));
+                    }
+                    *l = logit;
+                }
+                // Q5.26 -> Q0.31 exp, reciprocal, int8 probabilities (1/256, -128).
+                softmax::row_i32(&params.softmax, p.logits, p.probs);
+                // P.V: P_j = p_j + 128 in [0, 255], |acc| <= Nk * 255 * 255 < 2^31.
+                let out_h = &mut out_row[c0..c0 + d];
+                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                    let cs = c0 + blk * PV_BLOCK;
+                    let mut acc = [0i32; PV_BLOCK];
+                    for (j, &pq) in p.probs.iter().enumerate() {
+                        let pj = pq as i32 + 128;
+                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                        for (a, &vv) in acc.iter_mut().zip(vr) {
+                            *a += pj * (vv as i32 - params.zv);
+                        }
+                    }
+                    for (o, &a) in ob.iter_mut().zip(acc.iter()) {
+                        *o = requantize_i8(a, params.out_rq, params.zo);
+                    }
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+/// f32 attention (see the module docs; NaN propagates as documented there).
+/// Scratch ([`attention_f32_scratch_bytes`]) comes from a frame of `arena`.
+///
+/// Errors: `InvalidParameter` / `ShapeMismatch` for bad heads or
+/// `d_model % heads != 0`, `NonFinite` for a non-finite alpha,
+/// `ShapeMismatch` for any wrong length, `ArenaTooSmall`.
+pub fn attention_f32<E: Executor>(
+    exec: &E,
+    cfg: &AttentionConfig,
+    x: &AttentionInputs<'_, f32>,
+    out: &mut [f32],
+    arena: &mut Arena<'_>,
+) -> Result<()> {
+    let d = cfg.head_dim()?;
+    let dm = cfg.d_model;
+    check_inputs(dm, x, out.len(), None)?;
+    if x.tq == 0 || dm == 0 {
+        return Ok(());
+    }
+    if x.nk == 0 {
+        out.fill(0.0);
+        return Ok(());
+    }
+    let n = exec.part_count(x.tq);
+    let per = checked_mul("attention.scratch", n, x.nk)?;
+    let mut frame = arena.frame();
+    let logits = frame.alloc::<f32>(per)?;
+    let mut no_probs: [i8; 0] = [];
+    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits, &mut no_probs);
+    let nk = x.nk;
+    let alpha = cfg.alpha;
+    let inv_sqrt_d = (1.0 / fmath::sqrt64(d as f64)) as f32;
+    exec.run(&mut parts, |p: &mut Part<'_, f32, f32>| {
+        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
+            let q_row = &x.q[i * dm..(i + 1) * dm];
+            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+            for h in 0..cfg.heads {
+                let c0 = h * d;
+                let qh = &q_row[c0..c0 + d];
+                for (j, l) in p.logits.iter_mut().enumerate() {
+                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                    let mut dot = 0.0f32;
+                    for (&a, &b) in qh.iter().zip(kh) {
+                        dot += a * b;
+                    }
+                    if let Some(mr) = m_row {
+                        dot += alpha * mr[j];
+                    }
+                    *l = dot * inv_sqrt_d;
+                }
+                softmax::softmax_row_f32(p.logits);
+                let out_h = &mut out_row[c0..c0 + d];
+                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                    let cs = c0 + blk * PV_BLOCK;
+                    let mut acc = [0.0f32; PV_BLOCK];
+                    for (j, &pj) in p.logits.iter().enumerate() {
+                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                        for (a, &vv) in acc.iter_mut().zip(vr) {
+                            *a += pj * vv;
+                        }
+                    }
+                    ob.copy_from_slice(&acc[..ob.len()]);
+                }
+            }
+        }
+    });
+    Ok(())
+}
