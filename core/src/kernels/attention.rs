@@ -37,12 +37,17 @@
 //!   `r_m = |alpha| s_m / (sqrt(d) s_L)` (the sign of alpha is applied to
 //!   `m - zm` before the requant). Each term is `<= 2^29 + 1` in magnitude, so
 //!   their i32 sum cannot overflow; each is rounded once (0.5 `s_L`).
-//! - Integer softmax of the logit row ([`softmax::softmax_row_i32`], Q5.26 ->
-//!   Q0.31 exp, reciprocal), probabilities int8 at scale 1/256, zp -128.
-//! - `acc = sum_j P_j (v_j - zv)`, `P_j = p_j + 128` in [0, 255]: i32,
-//!   `|acc| <= Nk * 255 * 255 < 2^31` for `Nk <= 33025`
-//!   ([`ATTENTION_MAX_KEYS`]; larger Nk returns `CapacityExceeded`), then
-//!   `requantize_i8(acc, s_v / (256 s_out), zp_out)`.
+//! - Integer exponentials of the logit row (the softmax numerator,
+//!   [`softmax::exp_q31`] of the Q5.26 difference to the row max): `e_j` in
+//!   Q0.31, row sum `S` in u64.
+//! - **Deferred normalisation**: `acc = sum_j e_j (v_j - zv)` in i64
+//!   (`|acc| < Nk * 2^31 * 255 < 2^61` for `Nk <= 2^22`,
+//!   [`ATTENTION_MAX_KEYS`]), then `n = round(acc * 2^16 / S)` (exact i128
+//!   division, once per output element) is the attention-weighted mean of
+//!   `v - zv` in Q8.16, and `requantize_i8(n, s_v / (2^16 s_out), zp_out)`.
+//!   Rounding each probability to int8 (TFLite's 1/256 softmax output)
+//!   first would be useless here: over 10^4+ voxel keys typical
+//!   probabilities are below 1/512 and would all round to 0.
 //!
 //! # f32
 //! Same structure: `logit_j = (sum_c q_c ke_c + alpha m_j) * (1/sqrt(d))`
@@ -61,12 +66,12 @@ use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::{split_range, Executor, MAX_PARTS};
 use crate::fmath;
 use crate::kernels::softmax::{self, SoftmaxParams};
-use crate::quant::{requantize_i8, QuantParams, Requant};
+use crate::quant::{requantize_i8, sat_i32, QuantParams, Requant};
 use core::ops::Range;
 
-/// Most keys of one int8 call: `Nk * 255 * 255 < 2^31` bounds the i32 P.V
-/// accumulator.
-pub const ATTENTION_MAX_KEYS: usize = 33_025;
+/// Most keys of one int8 call: `Nk * 2^31 * 255 < 2^63` bounds the i64 P.V
+/// accumulator (and the u64 exponential sum).
+pub const ATTENTION_MAX_KEYS: usize = 1 << 22;
 /// Largest head dimension of the int8 kernel: `d * 255 * 255 < 2^31` bounds
 /// the i32 Q.K accumulator.
 pub const ATTENTION_MAX_HEAD_DIM: usize = 33_025;
@@ -75,14 +80,11 @@ pub const ATTENTION_MAX_HEAD_DIM: usize = 33_025;
 const PV_BLOCK: usize = 16;
 
 /// Exact scratch bytes of [`attention_i8`] for `nk` keys and `parts` parts
-/// (from an aligned arena frame): `parts * nk` i32 logits, then
-/// `parts * nk` int8 probabilities. Size the arena frame with
+/// (from an aligned arena frame): `parts * nk` i32 logits, which the
+/// Q0.31 exponentials overwrite in place. Size the arena frame with
 /// `parts = exec.part_count(tq)` (or [`MAX_PARTS`]).
 pub const fn attention_scratch_bytes(nk: usize, parts: usize) -> usize {
-    ArenaPlan::new()
-        .slice::<i32>(nk * parts)
-        .slice::<i8>(nk * parts)
-        .bytes()
+    ArenaPlan::new().slice::<i32>(nk * parts).bytes()
 }
 
 /// Exact scratch bytes of [`attention_f32`]: `parts * nk` f32 logits (the
@@ -174,7 +176,7 @@ pub struct AttentionI8 {
     /// -1 when alpha < 0, else 1.
     mask_sign: i32,
     softmax: SoftmaxParams,
-    /// P.V accumulator (scale `s_v / 256`) -> output.
+    /// Normalised P.V in Q8.16 (scale `s_v / 2^16`) -> output.
     out_rq: Requant,
     logit_scale: f64,
 }
@@ -214,7 +216,7 @@ impl AttentionI8 {
             None => None,
         };
         let softmax = SoftmaxParams::for_i32(logit_scale)?;
-        let out_rq = Requant::from_real(v.scale as f64 / (256.0 * out.scale as f64))?;
+        let out_rq = Requant::from_real(v.scale as f64 / (65536.0 * out.scale as f64))?;
         Ok(AttentionI8 {
             d_model: cfg.d_model,
             heads: cfg.heads,
@@ -284,11 +286,10 @@ struct Part<'a, T, L> {
     rows: Range<usize>,
     out: &'a mut [T],
     logits: &'a mut [L],
-    probs: &'a mut [i8],
 }
 
-/// Splits `out` (`tq` rows of `row_len`), `logits` (`nk` per part) and
-/// `probs` (`nk` per part, or empty) into `n <= MAX_PARTS` parts.
+/// Splits `out` (`tq` rows of `row_len`) and `logits` (`nk` per part) into
+/// `n <= MAX_PARTS` parts.
 fn make_parts<'a, T, L>(
     n: usize,
     tq: usize,
@@ -296,10 +297,9 @@ fn make_parts<'a, T, L>(
     nk: usize,
     out: &'a mut [T],
     logits: &'a mut [L],
-    probs: &'a mut [i8],
 ) -> heapless::Vec<Part<'a, T, L>, MAX_PARTS> {
     let mut parts = heapless::Vec::new();
-    let (mut out, mut logits, mut probs) = (out, logits, probs);
+    let (mut out, mut logits) = (out, logits);
     for i in 0..n {
         let rows = split_range(tq, n, i);
         let take = (rows.len() * row_len).min(out.len());
@@ -308,15 +308,11 @@ fn make_parts<'a, T, L>(
         let l_take = nk.min(logits.len());
         let (l, rest) = core::mem::take(&mut logits).split_at_mut(l_take);
         logits = rest;
-        let p_take = nk.min(probs.len());
-        let (p, rest) = core::mem::take(&mut probs).split_at_mut(p_take);
-        probs = rest;
         // n <= MAX_PARTS (part_count clamps), so the push cannot fail.
         let _ = parts.push(Part {
             rows,
             out: o,
             logits: l,
-            probs: p,
         });
     }
     parts
@@ -328,7 +324,7 @@ fn make_parts<'a, T, L>(
 ///
 /// Errors: `ShapeMismatch` for any wrong length, `InvalidParameter` when the
 /// mask's presence differs from the prepared layer, `CapacityExceeded` for
-/// `nk > 33025`, `ArenaTooSmall` when the scratch does not fit.
+/// `nk > ATTENTION_MAX_KEYS`, `ArenaTooSmall` when the scratch does not fit.
 pub fn attention_i8<E: Executor>(
     exec: &E,
     params: &AttentionI8,
@@ -351,8 +347,7 @@ pub fn attention_i8<E: Executor>(
     let per = checked_mul("attention.scratch", n, x.nk)?;
     let mut frame = arena.frame();
     let logits = frame.alloc::<i32>(per)?;
-    let probs = frame.alloc::<i8>(per)?;
-    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits, probs);
+    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits);
     let (d, nk) = (params.head_dim, x.nk);
     exec.run(&mut parts, |p: &mut Part<'_, i8, i32>| {
         for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
@@ -376,28 +371,44 @@ pub fn attention_i8<E: Executor>(
                     }
                     *l = logit;
                 }
-                // Q5.26 -> Q0.31 exp, reciprocal, int8 probabilities (1/256, -128).
-                softmax::row_i32(&params.softmax, p.logits, p.probs);
-                // P.V: P_j = p_j + 128 in [0, 255], |acc| <= Nk * 255 * 255 < 2^31.
+                // Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each
+                // < 2^31). The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
+                let sum = softmax::exp_row_i32(&params.softmax, p.logits);
+                // Deferred normalisation (no per-key probability rounding):
+                // acc_c = sum_j e_j (v_jc - zv) in i64, |acc| < Nk * 2^31 * 255
+                // < 2^61, then n_c = round(acc_c * 2^16 / sum): the
+                // attention-weighted mean of (v - zv) in Q8.16, |n| <= 255 * 2^16.
                 let out_h = &mut out_row[c0..c0 + d];
                 for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
                     let cs = c0 + blk * PV_BLOCK;
-                    let mut acc = [0i32; PV_BLOCK];
-                    for (j, &pq) in p.probs.iter().enumerate() {
-                        let pj = pq as i32 + 128;
+                    let mut acc = [0i64; PV_BLOCK];
+                    for (j, &e) in p.logits.iter().enumerate() {
                         let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
                         for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += pj * (vv as i32 - params.zv);
+                            *a += e as i64 * (vv as i64 - params.zv as i64);
                         }
                     }
                     for (o, &a) in ob.iter_mut().zip(acc.iter()) {
-                        *o = requantize_i8(a, params.out_rq, params.zo);
+                        *o = requantize_i8(normalise_q16(a, sum), params.out_rq, params.zo);
                     }
                 }
             }
         }
     });
     Ok(())
+}
+
+/// `round(acc * 2^16 / sum)` (ties up, exact i128 arithmetic): the
+/// weighted mean in Q8.16. `|acc| <= 255 * sum`, so the result is within
+/// `255 * 2^16 < 2^24`. `sum == 0` cannot happen (see the caller) and gives 0.
+#[inline]
+fn normalise_q16(acc: i64, sum: u64) -> i32 {
+    if sum == 0 {
+        return 0;
+    }
+    let s = sum as i128;
+    let num = ((acc as i128) << 16) + s / 2;
+    sat_i32(num.div_euclid(s).clamp(i64::MIN as i128, i64::MAX as i128) as i64)
 }
 
 /// f32 attention (see the module docs; NaN propagates as documented there).
@@ -427,8 +438,7 @@ pub fn attention_f32<E: Executor>(
     let per = checked_mul("attention.scratch", n, x.nk)?;
     let mut frame = arena.frame();
     let logits = frame.alloc::<f32>(per)?;
-    let mut no_probs: [i8; 0] = [];
-    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits, &mut no_probs);
+    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits);
     let nk = x.nk;
     let alpha = cfg.alpha;
     let inv_sqrt_d = (1.0 / fmath::sqrt64(d as f64)) as f32;

@@ -277,11 +277,13 @@ fn row_i8(params: &SoftmaxParams, x: &[i8], out: &mut [i8]) {
     }
 }
 
-/// The int32-logit row softmax without length checks (zips `logits` with
-/// `out`): used by attention, whose scratch rows match by construction.
-pub(crate) fn row_i32(params: &SoftmaxParams, logits: &mut [i32], out: &mut [i8]) {
+/// Replaces a row of int32 logits by their Q0.31 exponentials
+/// `exp_q31(Q5.26(x - max))` (the softmax numerators, bit-identical to those
+/// of [`softmax_row_i32`]) and returns their u64 sum (`len < 2^32`, each
+/// `< 2^31`). Used by attention's deferred normalisation. Empty row: 0.
+pub(crate) fn exp_row_i32(params: &SoftmaxParams, logits: &mut [i32]) -> u64 {
     let Some(&max) = logits.iter().max() else {
-        return;
+        return 0;
     };
     let rq = params.diff_to_q5_26;
     let mut sum = 0u64;
@@ -291,6 +293,16 @@ pub(crate) fn row_i32(params: &SoftmaxParams, logits: &mut [i32], out: &mut [i8]
         *l = e;
         sum += e as u64;
     }
+    sum
+}
+
+/// The int32-logit row softmax without length checks (zips `logits` with
+/// `out`): used by attention, whose scratch rows match by construction.
+pub(crate) fn row_i32(params: &SoftmaxParams, logits: &mut [i32], out: &mut [i8]) {
+    if logits.is_empty() {
+        return;
+    }
+    let sum = exp_row_i32(params, logits);
     let rc = reciprocal(sum);
     for (o, &e) in out.iter_mut().zip(logits.iter()) {
         *o = prob_i8(e, rc);
