@@ -1,1 +1,605 @@
-//! linear (being written).
+//! Fully connected layer `y = act(x W^T + b [+ residual])`, f32 and int8.
+//!
+//! Layouts: `x` is `rows x c_in`, `W` is `[c_out][c_in]`, `y` and the optional
+//! residual are `rows x c_out`, all row-major. The residual is added *before*
+//! the activation, so one kernel serves ResNet-style `relu(conv + shortcut)`
+//! and the transformer's `x + FFN(x)` (activation `Identity`).
+//!
+//! Output rows are split into parts through the [`Executor`]; every output
+//! row depends only on its own input row, in a fixed order, so any part
+//! count gives bit-identical results (f32 included).
+//!
+//! # int8 pipeline ([`LinearI8`])
+//! Per output channel `o` (`s_w[o]` its weight scale):
+//! 1. `acc = bias'[o] + sum_c x[c] * w[o][c]` in i32, where
+//!    `bias'[o] = bias[o] - zp_in * sum_c w[o][c]` is folded once at prepare
+//!    (TFLite style), so the hot loop is a pure i8 x i8 -> i32 dot product.
+//!    `acc` is an integer at scale `s_in * s_w[o]` (zero point 0).
+//!    **Overflow bound**: `|x| <= 128`, `|w| <= 127`, so every partial sum is
+//!    at most `c_in * 128 * 127 + |bias'[o]|`; construction rejects any layer
+//!    where that exceeds `2^31 - 1` (so `c_in <= 132104` with zero bias).
+//! 2. `t = requant[o](acc)` with `requant[o] = s_in * s_w[o] / s_pre`: the
+//!    pre-activation in its int8 domain (integer at `s_pre`, before the zero
+//!    point and saturation). One rounding (half up).
+//! 3. Residual (optional, int8 at `(s_r, zp_r)`):
+//!    `t += residual.requant(r - zp_r)`, `residual.requant = s_r / s_pre`,
+//!    a second rounding. Then `q_pre = sat_i8(t + zp_pre)`.
+//!    **Error** vs the exact pre-activation `pre/s_pre + zp_pre` (before
+//!    saturation, both sides saturated): `<= 1/2 LSB` without residual,
+//!    `<= 1 LSB` with it (two roundings of 1/2), plus the Q0.31 multiplier
+//!    representation error `(|acc * r_o| + |(r - zp_r) * s_r/s_pre|) * 2^-31`.
+//!    When `s_r == s_pre` the residual term is exact and the bound stays 1/2.
+//! 4. Activation ([`ActI8`]): `Identity` and `ReLU` are computed in the output
+//!    domain (`s_pre = s_out`, `zp_pre = zp_out`) as a clamp to
+//!    `[-128, 127]` resp. `[zp_out, 127]` - exact, no extra error, and
+//!    identical to the ReLU LUT. Every other activation is a [`Lut256`] from
+//!    the pre-activation parameters to the output parameters (adds the LUT's
+//!    own 1/2 LSB output rounding and the activation's Lipschitz constant
+//!    times the pre-activation error).
+//!
+//! The hot-path struct [`LinearI8`] is a plain view of slices (weights,
+//! folded bias, multipliers, an optional LUT): [`LinearI8::prepare`] fills
+//! caller-provided storage from float scales (or [`LinearI8::prepare_in`]
+//! from an [`Arena`]); a model blob holding precomputed values uses
+//! [`LinearI8::new`], which validates them.
+//!
+//! # f32 ([`LinearF32`])
+//! `y[o] = act(((sum_c x[c] * w[o][c]) + b[o]) + r[o])`, the dot product
+//! accumulated in f32 in channel order `c = 0, 1, ...`, then bias, then
+//! residual, then [`Activation::eval`]. NaN in any input propagates to the
+//! outputs it reaches (ReLU of NaN is NaN); `inf * 0` gives NaN.
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::{check_len, checked_mul, Error, Result};
+use crate::exec::{for_each_row_part, Executor};
+use crate::quant::{sat_i8, Activation, Lut256, QuantParams, Requant};
+
+/// Largest magnitude of an int8 activation (`-128`).
+const X_ABS_MAX: i64 = 128;
+/// Largest magnitude of an int8 weight (symmetric range `[-127, 127]`).
+const W_ABS_MAX: i64 = 127;
+
+/// Row `r` of a row-major `rows x len` slice, or an empty slice when out of
+/// range (callers check shapes first, so this never truncates in practice;
+/// it only keeps indexing panic-free).
+#[inline(always)]
+pub(crate) fn row<T>(s: &[T], r: usize, len: usize) -> &[T] {
+    s.get(r * len..(r + 1) * len).unwrap_or(&[])
+}
+
+/// Mutable row `r` of a row-major `rows x len` slice (empty when out of range).
+#[inline(always)]
+pub(crate) fn row_mut<T>(s: &mut [T], r: usize, len: usize) -> &mut [T] {
+    s.get_mut(r * len..(r + 1) * len).unwrap_or(&mut [])
+}
+
+/// Checks that a per-tensor quantisation parameter set is valid: scale finite
+/// and `> 0`, zero point in `[-128, 127]`. `what` names the tensor (shared
+/// helper for the dense kernels).
+pub fn check_quant_params(what: &'static str, p: QuantParams) -> Result<()> {
+    if !(p.scale.is_finite() && p.scale > 0.0) {
+        return Err(Error::InvalidParameter {
+            what,
+            reason: "scale must be finite and > 0",
+        });
+    }
+    check_zero_point(what, p.zero_point)
+}
+
+/// `OutOfRange` unless `zp` is in `[-128, 127]`.
+pub(crate) fn check_zero_point(what: &'static str, zp: i32) -> Result<()> {
+    if (-128..=127).contains(&zp) {
+        Ok(())
+    } else {
+        Err(Error::OutOfRange {
+            what,
+            index: 0,
+            value: zp as i64,
+            min: -128,
+            max: 127,
+        })
+    }
+}
+
+// ---------------------------------------------------------------------------
+// f32
+// ---------------------------------------------------------------------------
+
+/// A validated f32 fully connected layer (a view of its weights).
+#[derive(Clone, Copy, Debug)]
+pub struct LinearF32<'a> {
+    c_in: usize,
+    c_out: usize,
+    weights: &'a [f32],
+    bias: Option<&'a [f32]>,
+    act: Activation,
+}
+
+impl<'a> LinearF32<'a> {
+    /// Checks `weights.len() == c_out * c_in` and `bias.len() == c_out`.
+    /// Any activation is allowed. Float values are not checked (NaN
+    /// propagates, see the module docs).
+    pub fn new(
+        c_in: usize,
+        c_out: usize,
+        weights: &'a [f32],
+        bias: Option<&'a [f32]>,
+        act: Activation,
+    ) -> Result<Self> {
+        check_len(
+            "linear.weights",
+            checked_mul("linear.weights", c_out, c_in)?,
+            weights.len(),
+        )?;
+        if let Some(b) = bias {
+            check_len("linear.bias", c_out, b.len())?;
+        }
+        Ok(LinearF32 {
+            c_in,
+            c_out,
+            weights,
+            bias,
+            act,
+        })
+    }
+
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.c_in
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.c_out
+    }
+    /// The activation.
+    pub fn act(&self) -> Activation {
+        self.act
+    }
+}
+
+/// Checks `x`, `residual` and `out` against `rows` and the layer's widths.
+fn check_io<T, U>(
+    c_in: usize,
+    c_out: usize,
+    rows: usize,
+    x: &[T],
+    residual: Option<&[U]>,
+    out_len: usize,
+) -> Result<()> {
+    check_len("linear.x", checked_mul("linear.x", rows, c_in)?, x.len())?;
+    let n_out = checked_mul("linear.out", rows, c_out)?;
+    check_len("linear.out", n_out, out_len)?;
+    if let Some(r) = residual {
+        check_len("linear.residual", n_out, r.len())?;
+    }
+    Ok(())
+}
+
+/// `y = act(x W^T + b [+ residual])` in f32 for `rows` rows, split by output
+/// rows through `exec`. `x` is `rows x c_in`, `residual` and `out` are
+/// `rows x c_out`.
+pub fn linear_f32<E: Executor>(
+    exec: &E,
+    layer: &LinearF32<'_>,
+    rows: usize,
+    x: &[f32],
+    residual: Option<&[f32]>,
+    out: &mut [f32],
+) -> Result<()> {
+    check_io(layer.c_in, layer.c_out, rows, x, residual, out.len())?;
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(exec, rows, layer.c_out, out, &mut no_scratch, 0, |p| {
+        let (r0, n) = (p.rows.start, p.rows.len());
+        let xs = x.get(r0 * layer.c_in..(r0 + n) * layer.c_in).unwrap_or(&[]);
+        let rs = residual.map(|r| {
+            r.get(r0 * layer.c_out..(r0 + n) * layer.c_out)
+                .unwrap_or(&[])
+        });
+        linear_f32_rows(layer, n, xs, rs, p.out);
+    });
+    Ok(())
+}
+
+/// The scalar reference for `n` consecutive rows (no partitioning): `xs` is
+/// `n x c_in`, `rs` and `out` are `n x c_out`, lengths checked by the caller
+/// (a short slice only computes fewer rows, never panics).
+pub(crate) fn linear_f32_rows(
+    l: &LinearF32<'_>,
+    n: usize,
+    xs: &[f32],
+    rs: Option<&[f32]>,
+    out: &mut [f32],
+) {
+    for r in 0..n {
+        let xr = row(xs, r, l.c_in);
+        let rr = rs.map(|s| row(s, r, l.c_out));
+        let yr = row_mut(out, r, l.c_out);
+        for (o, y) in yr.iter_mut().enumerate() {
+            let w = row(l.weights, o, l.c_in);
+            // Fixed order: c = 0, 1, ... then bias, then residual.
+            let mut acc = 0.0f32;
+            for (a, b) in xr.iter().zip(w) {
+                acc += a * b;
+            }
+            if let Some(b) = l.bias {
+                acc += b.get(o).copied().unwrap_or(0.0);
+            }
+            if let Some(rr) = rr {
+                acc += rr.get(o).copied().unwrap_or(0.0);
+            }
+            *y = l.act.eval(acc);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// int8
+// ---------------------------------------------------------------------------
+
+/// The int8 activation stage applied to the saturated pre-activation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActI8<'a> {
+    /// Clamp to `[min, max]`: `Identity` is `[-128, 127]`, ReLU is
+    /// `[zp_out, 127]` (pre-activation domain == output domain).
+    Clamp {
+        /// Lower bound (ReLU: the output zero point).
+        min: i8,
+        /// Upper bound.
+        max: i8,
+    },
+    /// A 256-entry table from the pre-activation to the output parameters.
+    Lut(&'a Lut256),
+}
+
+impl ActI8<'_> {
+    #[inline(always)]
+    fn apply(&self, q: i8) -> i8 {
+        match self {
+            ActI8::Clamp { min, max } => q.clamp(*min, *max),
+            ActI8::Lut(l) => l.get(q),
+        }
+    }
+}
+
+/// Rescaling of the int8 residual into the pre-activation domain.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ResidualI8 {
+    /// `s_r / s_pre`.
+    pub requant: Requant,
+    /// The residual tensor's zero point `zp_r`.
+    pub zero_point: i32,
+}
+
+/// Precomputed int8 parameters, as a model blob stores them, for
+/// [`LinearI8::new`].
+#[derive(Clone, Copy, Debug)]
+pub struct LinearI8Parts<'a> {
+    /// Input channels.
+    pub c_in: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// `[c_out][c_in]`, symmetric int8 in `[-127, 127]`.
+    pub weights: &'a [i8],
+    /// Folded bias `bias - zp_in * sum_c w[o][c]`, i32 at `s_in * s_w[o]`.
+    pub bias: &'a [i32],
+    /// Per output channel `s_in * s_w[o] / s_pre`.
+    pub requant: &'a [Requant],
+    /// Pre-activation zero point `zp_pre` (the output zero point for clamps).
+    pub pre_zero_point: i32,
+    /// The residual's rescaling, when the layer adds one.
+    pub residual: Option<ResidualI8>,
+    /// Activation stage.
+    pub act: ActI8<'a>,
+}
+
+/// A validated int8 fully connected layer: a plain view of slices, the hot
+/// path uses integers only. See the module docs for the pipeline and bounds.
+#[derive(Clone, Copy, Debug)]
+pub struct LinearI8<'a> {
+    p: LinearI8Parts<'a>,
+}
+
+/// Float description of an int8 layer, for [`LinearI8::prepare`].
+#[derive(Clone, Copy, Debug)]
+pub struct LinearI8Config<'a> {
+    /// Input channels.
+    pub c_in: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// `[c_out][c_in]`, symmetric int8 in `[-127, 127]`.
+    pub weights: &'a [i8],
+    /// Per output channel weight scales `s_w[o]` (finite, `> 0`).
+    pub weight_scales: &'a [f32],
+    /// Optional bias, i32 at `s_in * s_w[o]` (unfolded).
+    pub bias: Option<&'a [i32]>,
+    /// Input parameters `(s_in, zp_in)`.
+    pub input: QuantParams,
+    /// Output parameters `(s_out, zp_out)`.
+    pub output: QuantParams,
+    /// Pre-activation parameters for LUT activations (from calibration);
+    /// `None` means the output parameters. Ignored for `Identity` and `Relu`,
+    /// which always work in the output domain (exact clamp).
+    pub pre_activation: Option<QuantParams>,
+    /// Parameters of the residual tensor, when the layer adds one.
+    pub residual: Option<QuantParams>,
+    /// The activation.
+    pub act: Activation,
+}
+
+/// Appends the storage [`LinearI8::prepare_in`] carves (folded bias, one
+/// [`Requant`] per output channel, one [`Lut256`]) to `plan`, exactly.
+pub const fn linear_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> ArenaPlan {
+    plan.slice::<i32>(c_out)
+        .slice::<Requant>(c_out)
+        .slice::<Lut256>(1)
+}
+
+impl<'a> LinearI8<'a> {
+    /// Validates precomputed parameters: lengths (`weights` is
+    /// `c_out * c_in`, `bias` and `requant` are `c_out`), weights in
+    /// `[-127, 127]`, zero points in int8 range, `Clamp` bounds ordered, and
+    /// the accumulator bound `c_in * 128 * 127 + |bias[o]| <= 2^31 - 1` for
+    /// every channel (`OutOfRange` naming `linear.c_in` otherwise).
+    pub fn new(p: LinearI8Parts<'a>) -> Result<Self> {
+        let n_w = checked_mul("linear.weights", p.c_out, p.c_in)?;
+        check_len("linear.weights", n_w, p.weights.len())?;
+        check_len("linear.bias", p.c_out, p.bias.len())?;
+        check_len("linear.requant", p.c_out, p.requant.len())?;
+        if let Some(i) = p.weights.iter().position(|&w| w == i8::MIN) {
+            return Err(Error::OutOfRange {
+                what: "linear.weights",
+                index: i,
+                value: -128,
+                min: -W_ABS_MAX,
+                max: W_ABS_MAX,
+            });
+        }
+        check_zero_point("linear.pre_zero_point", p.pre_zero_point)?;
+        if let Some(r) = p.residual {
+            check_zero_point("linear.residual.zero_point", r.zero_point)?;
+        }
+        if let ActI8::Clamp { min, max } = p.act {
+            if min > max {
+                return Err(Error::InvalidParameter {
+                    what: "linear.act",
+                    reason: "clamp min must not exceed max",
+                });
+            }
+        }
+        // Accumulator bound: c_in * 128 * 127 + |bias'| < 2^31 (i64/i128-free:
+        // c_in as i64 is exact for any realistic usize on 32/64-bit targets).
+        let max_bias = p.bias.iter().map(|b| (*b as i64).abs()).max().unwrap_or(0);
+        let headroom = (i32::MAX as i64 - max_bias) / (X_ABS_MAX * W_ABS_MAX);
+        if (p.c_in as u64) > headroom as u64 {
+            return Err(Error::OutOfRange {
+                what: "linear.c_in",
+                index: 0,
+                value: p.c_in.min(i64::MAX as usize) as i64,
+                min: 0,
+                max: headroom,
+            });
+        }
+        Ok(LinearI8 { p })
+    }
+
+    /// Derives the int8 parameters from float scales into caller storage:
+    /// `bias_out` and `requant_out` of length `c_out`, `lut_out` (filled only
+    /// for LUT activations). Folds `zp_in` into the bias (exact, i64), derives
+    /// every multiplier with [`Requant::from_real`] and checks the result with
+    /// [`LinearI8::new`].
+    pub fn prepare(
+        cfg: &LinearI8Config<'a>,
+        bias_out: &'a mut [i32],
+        requant_out: &'a mut [Requant],
+        lut_out: &'a mut Lut256,
+    ) -> Result<Self> {
+        let (c_in, c_out) = (cfg.c_in, cfg.c_out);
+        check_len(
+            "linear.weights",
+            checked_mul("linear.weights", c_out, c_in)?,
+            cfg.weights.len(),
+        )?;
+        check_len("linear.weight_scales", c_out, cfg.weight_scales.len())?;
+        if let Some(b) = cfg.bias {
+            check_len("linear.bias", c_out, b.len())?;
+        }
+        check_len("linear.bias_out", c_out, bias_out.len())?;
+        check_len("linear.requant_out", c_out, requant_out.len())?;
+        check_quant_params("linear.input", cfg.input)?;
+        check_quant_params("linear.output", cfg.output)?;
+        for (i, s) in cfg.weight_scales.iter().enumerate() {
+            if !s.is_finite() {
+                return Err(Error::NonFinite {
+                    what: "linear.weight_scales",
+                    index: i,
+                });
+            }
+            if *s <= 0.0 {
+                return Err(Error::InvalidParameter {
+                    what: "linear.weight_scales",
+                    reason: "must be > 0",
+                });
+            }
+        }
+        let uses_lut = !matches!(cfg.act, Activation::Identity | Activation::Relu);
+        let pre = if uses_lut {
+            cfg.pre_activation.unwrap_or(cfg.output)
+        } else {
+            cfg.output
+        };
+        check_quant_params("linear.pre_activation", pre)?;
+        let residual = match cfg.residual {
+            Some(rp) => {
+                check_quant_params("linear.residual", rp)?;
+                Some(ResidualI8 {
+                    requant: Requant::from_real(rp.scale as f64 / pre.scale as f64)?,
+                    zero_point: rp.zero_point,
+                })
+            }
+            None => None,
+        };
+        let zp_in = cfg.input.zero_point as i64;
+        for o in 0..c_out {
+            let w = row(cfg.weights, o, c_in);
+            let wsum: i64 = w.iter().map(|&v| v as i64).sum();
+            let b = cfg.bias.and_then(|b| b.get(o)).copied().unwrap_or(0) as i64;
+            // |b| < 2^31, |zp_in * wsum| <= 128 * 127 * c_in: exact in i64.
+            let folded = b - zp_in * wsum;
+            let folded = i32::try_from(folded).map_err(|_| Error::OutOfRange {
+                what: "linear.bias",
+                index: o,
+                value: folded,
+                min: i32::MIN as i64,
+                max: i32::MAX as i64,
+            })?;
+            if let Some(slot) = bias_out.get_mut(o) {
+                *slot = folded;
+            }
+            let s_w = cfg.weight_scales.get(o).copied().unwrap_or(1.0) as f64;
+            let rq = Requant::from_real(cfg.input.scale as f64 * s_w / pre.scale as f64)?;
+            if let Some(slot) = requant_out.get_mut(o) {
+                *slot = rq;
+            }
+        }
+        let lut_out: &'a Lut256 = if uses_lut {
+            *lut_out = Lut256::for_activation(cfg.act, pre, cfg.output);
+            lut_out
+        } else {
+            lut_out
+        };
+        let act = match cfg.act {
+            Activation::Identity => ActI8::Clamp {
+                min: i8::MIN,
+                max: i8::MAX,
+            },
+            Activation::Relu => ActI8::Clamp {
+                min: cfg.output.zero_point as i8,
+                max: i8::MAX,
+            },
+            _ => ActI8::Lut(lut_out),
+        };
+        LinearI8::new(LinearI8Parts {
+            c_in,
+            c_out,
+            weights: cfg.weights,
+            bias: bias_out,
+            requant: requant_out,
+            pre_zero_point: pre.zero_point,
+            residual,
+            act,
+        })
+    }
+
+    /// [`LinearI8::prepare`] with the storage carved from `arena` (layout:
+    /// [`linear_i8_prepare_plan`]).
+    pub fn prepare_in(cfg: &LinearI8Config<'a>, arena: &mut Arena<'a>) -> Result<Self> {
+        let bias = arena.alloc::<i32>(cfg.c_out)?;
+        let rq = arena.alloc::<Requant>(cfg.c_out)?;
+        let lut = arena.alloc::<Lut256>(1)?;
+        let lut = lut.first_mut().ok_or(Error::ArenaTooSmall {
+            needed: 0,
+            available: 0,
+        })?;
+        Self::prepare(cfg, bias, rq, lut)
+    }
+
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.p.c_in
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.p.c_out
+    }
+    /// Whether the layer adds a residual (then every call must pass one).
+    pub fn has_residual(&self) -> bool {
+        self.p.residual.is_some()
+    }
+    /// The validated parameters.
+    pub fn parts(&self) -> &LinearI8Parts<'a> {
+        &self.p
+    }
+}
+
+/// `y = act(x W^T + b [+ residual])` in int8 for `rows` rows, split by
+/// output rows through `exec`. `x` is `rows x c_in`, `residual` (required
+/// exactly when the layer was prepared with residual parameters) and `out`
+/// are `rows x c_out`.
+pub fn linear_i8<E: Executor>(
+    exec: &E,
+    layer: &LinearI8<'_>,
+    rows: usize,
+    x: &[i8],
+    residual: Option<&[i8]>,
+    out: &mut [i8],
+) -> Result<()> {
+    check_residual_presence(layer, residual.is_some())?;
+    check_io(layer.p.c_in, layer.p.c_out, rows, x, residual, out.len())?;
+    let (c_in, c_out) = (layer.p.c_in, layer.p.c_out);
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(exec, rows, c_out, out, &mut no_scratch, 0, |p| {
+        let (r0, n) = (p.rows.start, p.rows.len());
+        let xs = x.get(r0 * c_in..(r0 + n) * c_in).unwrap_or(&[]);
+        let rs = residual.map(|r| r.get(r0 * c_out..(r0 + n) * c_out).unwrap_or(&[]));
+        linear_i8_rows(layer, n, xs, rs, p.out);
+    });
+    Ok(())
+}
+
+/// `InvalidParameter` unless a residual is given exactly when the layer has
+/// residual parameters.
+pub(crate) fn check_residual_presence(layer: &LinearI8<'_>, given: bool) -> Result<()> {
+    match (layer.has_residual(), given) {
+        (true, false) => Err(Error::InvalidParameter {
+            what: "linear.residual",
+            reason: "layer was prepared with a residual; none given",
+        }),
+        (false, true) => Err(Error::InvalidParameter {
+            what: "linear.residual",
+            reason: "layer was prepared without residual parameters",
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// i8 x i8 -> i32 dot product. Callers guarantee the bound of the module
+/// docs (`len * 128 * 127 + |bias| < 2^31`), so no partial sum overflows.
+#[inline(always)]
+fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+    a.iter()
+        .zip(b)
+        .map(|(&x, &w)| x as i32 * w as i32)
+        .sum::<i32>()
+}
+
+/// The int8 scalar reference for `n` consecutive rows (no partitioning):
+/// `xs` is `n x c_in`, `rs` and `out` are `n x c_out`, checked by the caller
+/// (a short slice only computes fewer rows, never panics). Later SIMD
+/// kernels must be bit-exact with this.
+pub(crate) fn linear_i8_rows(
+    l: &LinearI8<'_>,
+    n: usize,
+    xs: &[i8],
+    rs: Option<&[i8]>,
+    out: &mut [i8],
+) {
+    let p = &l.p;
+    for r in 0..n {
+        let xr = row(xs, r, p.c_in);
+        let rr = rs.map(|s| row(s, r, p.c_out));
+        let yr = row_mut(out, r, p.c_out);
+        for (o, ((y, &bias), &rq)) in yr.iter_mut().zip(p.bias).zip(p.requant).enumerate() {
+            // acc: i32 at s_in * s_w[o]; |acc| <= c_in*128*127 + |bias'| < 2^31.
+            let acc = bias + dot_i8(xr, row(p.weights, o, p.c_in));
+            // t: integer at s_pre (pre-activation LSBs, zero point not yet added).
+            let mut t = rq.apply(acc);
+            if let (Some(res), Some(rr)) = (p.residual, rr) {
+                let rv = rr.get(o).copied().unwrap_or(0) as i32;
+                // (r - zp_r) in [-255, 255], rescaled s_r -> s_pre, one rounding.
+                t = t.saturating_add(res.requant.apply(rv - res.zero_point));
+            }
+            let q_pre = sat_i8(t.saturating_add(p.pre_zero_point));
+            *y = p.act.apply(q_pre);
+        }
+    }
+}
