@@ -102,19 +102,14 @@ fn reference(
     r
 }
 
-/// Bound on `|P/256 - p|` for one int8 probability of a row of `n` keys whose
-/// logits are each off by at most `eta` (real units), as derived in
-/// tests/softmax.rs: logit perturbation `p (e^(2 eta) - 1)`; exp error
-/// E = 3 LSB of Q0.31 -> `E (1 + n) / (1 - n E)`; reciprocal 2^-27; the -32
-/// clamp `n e^-32`; rounding 0.5/256; saturation at 255/256 above 255.5/256.
-fn prob_tol(p: f64, n: usize, eta: f64) -> f64 {
+/// Bound on `|e_j / S - p|` for one deferred-normalisation weight of the
+/// int8 attention (no per-key rounding): the logit perturbation
+/// `p (e^(2 eta) - 1)`, the exp error E = 3 LSB of Q0.31 in numerator and
+/// sum `E (1 + n) / (1 - n E)`, and the -32 clamp `n e^-32`.
+fn weight_tol(p: f64, n: usize, eta: f64) -> f64 {
     let e = 3.0 / Q31;
     let n = n as f64;
-    let gamma = p * ((2.0 * eta).exp() - 1.0)
-        + e * (1.0 + n) / (1.0 - n * e)
-        + 1.0 / (1u64 << 27) as f64
-        + n * (-32.0f64).exp();
-    0.5 / 256.0 + gamma + (p + gamma - 255.5 / 256.0).max(0.0)
+    p * ((2.0 * eta).exp() - 1.0) + e * (1.0 + n) / (1.0 - n * e) + n * (-32.0f64).exp()
 }
 
 fn log_uniform(rng: &mut Rng, lo: f64, hi: f64) -> f64 {
@@ -143,9 +138,12 @@ fn deq(p: QuantParams, x: &[i8]) -> Vec<f64> {
 ///   multiplier (relative 2^-31 of a term <= 2^29 s_L: 0.25 s_L), so each
 ///   logit is off by <= 1.5 s_L; the softmax's Q5.26 conversion adds
 ///   2^-27 + 2^-26. `eta = 1.5 s_L + 2^-27 + 2^-26`;
-/// - each probability is then within `beta_j = prob_tol(p_j, nk, eta)`;
-/// - P.V is exact in i32, so the output before requantisation is off by
-///   `sum_j beta_j |v_jc|` (real), i.e. that over s_out in LSB;
+/// - each normalised weight `e_j / S` is then within
+///   `beta_j = weight_tol(p_j, nk, eta)` of `p_j`;
+/// - P.V is exact in i64 and the normalisation `round(acc 2^16 / S)` is
+///   within 2^-16 of `sum_j (e_j / S) (v_jc - zv)` (in v LSBs), so the output
+///   before requantisation is off by `sum_j beta_j |v_jc| + 2^-16 s_v`
+///   (real), i.e. that over s_out in LSB;
 /// - requantisation: 0.5 LSB rounding plus the multiplier's mantissa
 ///   error, relative 2^-31 of the value (< 2^-31 * 400 LSB);
 /// - saturation to [-128, 127] is applied to the reference too (clamping
@@ -238,9 +236,10 @@ fn check_i8_case(seed: u64, self_attn: bool) -> Result<(), TestCaseError> {
             let base = (i * heads + h) * nk;
             for c in h * d..(h + 1) * d {
                 let spread: f64 = (0..nk)
-                    .map(|j| prob_tol(r.p[base + j], nk, eta) * vr[j * dm + c].abs())
+                    .map(|j| weight_tol(r.p[base + j], nk, eta) * vr[j * dm + c].abs())
                     .sum::<f64>()
-                    / so;
+                    / so
+                    + 2f64.powi(-16) * qv.scale as f64 / so;
                 let want = r.out[i * dm + c] / so + qo.zero_point as f64;
                 let tol = 0.5 + spread + 2f64.powi(-31) * (want.abs() + 400.0);
                 let got = out[i * dm + c] as f64;
@@ -662,7 +661,7 @@ fn bad_shapes_and_params() {
     // Scratch: exactly attention_scratch_bytes fits, one byte less does not.
     let parts = ex.part_count(l.tq);
     let need = attention_scratch_bytes(l.nk, parts);
-    assert_eq!(need, 2 * 5 * 4 + 2 * 5);
+    assert_eq!(need, 2 * 5 * 4); // i32 logit row per part, exps in place
     assert!(with_arena(need, |a| attention_i8(&ex, &p, &l.inputs_i8(), &mut out, a)).is_ok());
     let r = with_arena(need - 1, |a| {
         attention_i8(&ex, &p, &l.inputs_i8(), &mut out, a)
@@ -696,8 +695,12 @@ fn bad_shapes_and_params() {
 }
 
 #[test]
-fn key_count_limit() {
-    // Nk = 33025 is the largest with Nk * 255 * 255 < 2^31; one more is refused.
+fn many_keys_and_key_count_limit() {
+    // Attention over as many keys as a real stride-1 voxel set (~60k for a
+    // SemanticKITTI scan at 0.1 m). With deferred normalisation, uniform
+    // attention over values all 255 LSB above zp returns exactly that value
+    // (1/256 int8 probabilities would have rounded every weight to 0), and
+    // one key with a large logit among 60k dominates as in f64.
     let cfg = AttentionConfig {
         d_model: 1,
         heads: 1,
@@ -712,34 +715,44 @@ fn key_count_limit() {
         out: p(1.0, -128),
     };
     let params = AttentionI8::new(&cfg, &quant).unwrap();
-    for nk in [ATTENTION_MAX_KEYS, ATTENTION_MAX_KEYS + 1] {
-        // Equal logits (q = 0): uniform attention over values all 255 above zp.
-        let (q, ke, v) = (vec![0i8; 1], vec![5i8; nk], vec![127i8; nk]);
+    let nk = 60_000;
+    let run = |q: i8, ke: &[i8], v: &[i8]| {
+        let qv = [q];
         let x = AttentionInputs {
             tq: 1,
-            nk,
-            q: &q,
-            ke: &ke,
-            v: &v,
+            nk: ke.len(),
+            q: &qv,
+            ke,
+            v,
             mask: None,
         };
         let mut out = [0i8; 1];
-        let r = run_i8(&Sequential(1), &params, &x, &mut out);
-        if nk == ATTENTION_MAX_KEYS {
-            r.unwrap();
-            // p = 1/33025 < 1/512 rounds to P = 0 for every key: output 0 real.
-            assert_eq!(out[0], -128);
-        } else {
-            assert_eq!(
-                r,
-                Err(Error::CapacityExceeded {
-                    what: "attention.keys",
-                    capacity: 33_025,
-                    requested: nk
-                })
-            );
-        }
-    }
+        run_i8(&Sequential(1), &params, &x, &mut out).map(|_| out[0])
+    };
+    // Uniform (q = 0): every logit equal.
+    assert_eq!(run(0, &vec![5i8; nk], &vec![127i8; nk]).unwrap(), 127);
+    // Uniform over values alternating 0 and 200 above zp: mean 100 -> -28.
+    let v: Vec<i8> = (0..nk)
+        .map(|j| if j % 2 == 0 { -128 } else { 72 })
+        .collect();
+    assert_eq!(run(0, &vec![5i8; nk], &v).unwrap(), -28);
+    // Needle: q.ke = 127 * 127 * 0.01 = 161 real (/sqrt(1)) for key 7, 0 for the
+    // rest: weight of key 7 = 1 / (1 + 59999 e^-161) = 1 in f64.
+    let mut ke = vec![0i8; nk];
+    ke[7] = 127;
+    let mut v = vec![-128i8; nk];
+    v[7] = 77;
+    assert_eq!(run(127, &ke, &v).unwrap(), 77);
+    // One more than ATTENTION_MAX_KEYS is refused before any work.
+    let big = ATTENTION_MAX_KEYS + 1;
+    assert_eq!(
+        run(0, &vec![0i8; big], &vec![0i8; big]),
+        Err(Error::CapacityExceeded {
+            what: "attention.keys",
+            capacity: ATTENTION_MAX_KEYS,
+            requested: big
+        })
+    );
 }
 
 #[test]
