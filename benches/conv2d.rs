@@ -10,7 +10,8 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::SingleThread;
-use fourd_core::kernels::conv2d::{ActI8, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape};
+use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape};
+use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::quant::{Activation, QuantParams, Requant};
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
@@ -32,7 +33,7 @@ fn int8_case(c: &mut Criterion, group: &str, s: Conv2dShape) {
         weight_scales: &ws,
         output: QuantParams::new(0.5, -128).unwrap(),
         residual: None,
-        act: ActI8::Relu,
+        act: ActI8::relu(-128),
     };
     let mut rq = vec![Requant::ZERO; s.c_out];
     let conv = Conv2dI8::prepare(&cfg, &w, Some(&b), &mut rq).unwrap();

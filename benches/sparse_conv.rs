@@ -11,6 +11,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::arena::Arena;
 use fourd_core::exec::{Executor, SingleThread};
+use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::{hash_slots, CoordHash};
 use fourd_core::kernels::sparse::kernel_map::*;
@@ -129,7 +130,7 @@ fn benches(c: &mut Criterion) {
             input: QuantParams::new(0.05, -3).unwrap(),
             output: QuantParams::new(0.1, -20).unwrap(),
             residual: None,
-            act: OutputAct::Relu,
+            act: ActI8::relu(-20),
         };
         let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
         let mut buf = vec![0u8; sparse_conv_i8_scratch_bytes(ch, ch, parts) + 64];

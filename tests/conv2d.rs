@@ -21,8 +21,9 @@
 
 use fourd_core::exec::Sequential;
 use fourd_core::kernels::conv2d::{
-    conv2d_i8_params_bytes, conv_out_dim, ActI8, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
+    conv2d_i8_params_bytes, conv_out_dim, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
 };
+use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
 use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8, Upsample2xShape};
 use fourd_core::quant::{Activation, Lut256, QuantParams, Requant};
@@ -265,7 +266,7 @@ proptest! {
     ) {
         let s = shape(KS[ki], stride, PADS[pi], eh, ew, ci, co);
         let c = i8_case(s, seed, with_res);
-        let act = if relu { ActI8::Relu } else { ActI8::Identity };
+        let act = if relu { ActI8::relu(c.output.zero_point as i8) } else { ActI8::identity() };
         let out = run_i8(&c, act, 1);
         check_i8_conv(&c, relu, &out)?;
     }
@@ -376,7 +377,7 @@ fn conv2d_i8_error_is_tight() {
     for seed in 0..20u64 {
         let s = shape(3, 1, 1, 6, 6, 8, 4);
         let c = i8_case(s, seed, seed % 2 == 0);
-        let out = run_i8(&c, ActI8::Identity, 1);
+        let out = run_i8(&c, ActI8::identity(), 1);
         worst = worst.max(check_i8_conv(&c, false, &out).unwrap());
     }
     assert!(worst > 0.45, "worst error {worst}");
@@ -389,7 +390,10 @@ fn relu_clamp_equals_relu_lut() {
         let s = shape(3, 2, 1, 7, 5, 3, 5);
         let c = i8_case(s, seed, seed % 2 == 1);
         let lut = Lut256::for_activation(Activation::Relu, c.output, c.output);
-        assert_eq!(run_i8(&c, ActI8::Relu, 1), run_i8(&c, ActI8::Lut(&lut), 1));
+        assert_eq!(
+            run_i8(&c, ActI8::relu(c.output.zero_point as i8), 1),
+            run_i8(&c, ActI8::Lut(&lut), 1)
+        );
     }
 }
 
@@ -418,9 +422,13 @@ fn conv2d_partition_invariant() {
         };
         for with_res in [false, true] {
             let c = i8_case(s, 77 + k as u64, with_res);
-            let base = run_i8(&c, ActI8::Relu, 1);
+            let base = run_i8(&c, ActI8::relu(c.output.zero_point as i8), 1);
             for n in PARTS {
-                assert_eq!(run_i8(&c, ActI8::Relu, n), base, "int8 {s:?} parts {n}");
+                assert_eq!(
+                    run_i8(&c, ActI8::relu(c.output.zero_point as i8), n),
+                    base,
+                    "int8 {s:?} parts {n}"
+                );
             }
             let d = s.validate().unwrap();
             let mut rng = Rng::new(5);
@@ -534,7 +542,7 @@ fn cfg<'s>(
         weight_scales: ws,
         output: p(0.1, 0),
         residual,
-        act: ActI8::Identity,
+        act: ActI8::identity(),
     }
 }
 
@@ -890,14 +898,13 @@ fn conv2d_i8_run_errors() {
     let mut rq2 = [Requant::ZERO; 3];
     let conv = Conv2dI8::prepare(&cfg(S33, &ws, 0, Some(p(0.1, 0))), &w, None, &mut rq2).unwrap();
     let e = conv.run(&Sequential(1), &x, None, &mut out).unwrap_err();
-    assert_eq!(
+    assert!(matches!(
         e,
-        Error::ShapeMismatch {
+        Error::InvalidParameter {
             what: "conv2d.residual",
-            expected: d.output_len,
-            got: 0
+            ..
         }
-    );
+    ));
     let e = conv
         .run(&Sequential(1), &x, Some(&x[..5]), &mut out)
         .unwrap_err();

@@ -5,11 +5,10 @@
 
 use fourd_core::arena::{Arena, ArenaPlan};
 use fourd_core::exec::{Sequential, SingleThread};
-use fourd_core::kernels::add::{
-    add_f32, add_f32_inplace, add_i8, add_i8_inplace, AddI8, ADD_LEFT_SHIFT,
-};
+use fourd_core::kernels::add::{add_f32, add_f32_inplace, add_i8, add_i8_inplace, AddI8};
+use fourd_core::kernels::epilogue::{ActI8, AddTerm, EpilogueI8};
 use fourd_core::kernels::linear::{
-    linear_f32, linear_i8, linear_i8_prepare_plan, ActI8, LinearF32, LinearI8, LinearI8Config,
+    linear_f32, linear_i8, linear_i8_prepare_plan, LinearF32, LinearI8, LinearI8Config,
     LinearI8Parts,
 };
 use fourd_core::kernels::mlp::{
@@ -25,6 +24,8 @@ const PARTS: [usize; 4] = [1, 2, 3, 7];
 /// Relative precision of a few f64 operations in the reference (generous:
 /// each reference value takes fewer than 16 roundings of 2^-53).
 const F64_REL: f64 = 1.0 / (1u64 << 49) as f64;
+/// 2^-12: the two Q19.12 term roundings (2^-13 each) of an int8 add.
+const Q12: f64 = 1.0 / 4096.0;
 
 fn log_uniform(rng: &mut Rng, lo: f64, hi: f64) -> f32 {
     (lo.ln() + (hi.ln() - lo.ln()) * rng.unit()).exp() as f32
@@ -151,10 +152,12 @@ const ACTS: [Activation; 4] = [
 
 /// Checks an int8 linear output against the f64 dequantised math.
 ///
-/// Bound (derived in `core/src/kernels/linear.rs`): the pre-activation
-/// `q_pre` is within `e_pre = 1/2 (+1/2 with residual) + 2^-31 (|acc r_o| +
-/// |res term|)` LSB of the exact saturated `p = pre / s_pre + zp_pre`, plus
-/// `F64_REL` for the reference's own rounding.
+/// Bound (derived in `core/src/kernels/epilogue.rs`): the pre-activation
+/// `q_pre` is within `e_pre = 1/2 (+ 2^-12 with residual: both terms
+/// rounded to Q19.12, 2^-13 each, then one rounding of the sum; it was
+/// `+1/2` with the former second requant) + 2^-31 (|acc r_o| + |res term|)`
+/// LSB of the exact saturated `p = pre / s_pre + zp_pre`, plus `F64_REL`
+/// for the reference's own rounding.
 /// - Identity / ReLU (clamps, 1-Lipschitz): `|q - ref| <= e_pre`.
 /// - LUT activation `f` with Lipschitz `L`: the LUT rounds once more
 ///   (1/2 LSB) and its f32 evaluation adds `(L |x| 2^-24 + |f| 2^-22) /
@@ -180,7 +183,7 @@ fn check_i8_output(l: &I8Layer, rows: usize, x: &[i8], r: Option<&[i8]>, y: &[i8
                 _ => 0.0,
             };
             let p = (acc_term + res_term + zp_pre).clamp(-128.0, 127.0);
-            let rounds = if l.res.is_some() { 1.0 } else { 0.5 };
+            let rounds = if l.res.is_some() { 0.5 + Q12 } else { 0.5 };
             let e_pre = rounds
                 + (acc_term.abs() + res_term.abs()) * 2f64.powi(-31)
                 + F64_REL * (1.0 + acc_term.abs() + res_term.abs());
@@ -279,9 +282,10 @@ proptest! {
         }
     }
 
-    /// Bound (derived in `core/src/kernels/add.rs`): `1/2 + rq_out + 2^-30
-    /// (|a term| + |b term| + 1)` output LSB, `rq_out = 2 max(s_a, s_b) /
-    /// (2^20 s_out)`, plus `F64_REL` for the reference.
+    /// Bound (derived in `core/src/kernels/add.rs` / `epilogue.rs`): `1/2 +
+    /// 2^-12 + 2^-31 (|a term| + |b term|)` output LSB (final rounding, two
+    /// Q19.12 term roundings, two Q0.31 multipliers), plus `F64_REL` for the
+    /// reference.
     #[test]
     fn add_i8_matches_f64(seed in any::<u64>(), n in 0usize..200, relu in any::<bool>()) {
         let mut rng = Rng::new(seed);
@@ -297,15 +301,13 @@ proptest! {
         let b = rng.vec_i8(n);
         let mut y = vec![0i8; n];
         add_i8(&SingleThread, &p, &a, &b, &mut y).unwrap();
-        let rq_out = 2.0 * pa.scale.max(pb.scale) as f64
-            / ((1u64 << ADD_LEFT_SHIFT) as f64 * po.scale as f64);
         for i in 0..n {
             let ta = pa.scale as f64 * (a[i] as i32 - pa.zero_point) as f64 / po.scale as f64;
             let tb = pb.scale as f64 * (b[i] as i32 - pb.zero_point) as f64 / po.scale as f64;
             let mut want = (ta + tb + po.zero_point as f64).clamp(-128.0, 127.0);
             if relu { want = want.max(po.zero_point as f64); }
-            let mag = ta.abs() + tb.abs() + 1.0;
-            let bound = 0.5 + rq_out + 2f64.powi(-30) * mag + F64_REL * mag;
+            let mag = ta.abs() + tb.abs();
+            let bound = 0.5 + Q12 + 2f64.powi(-31) * mag + F64_REL * (mag + 1.0);
             prop_assert!((y[i] as f64 - want).abs() <= bound, "i {i}: {} vs {want} +- {bound}", y[i]);
         }
         // In place gives the same bits.
@@ -352,14 +354,14 @@ fn linear_relu_clamp_equals_relu_lut() {
         let lut = Lut256::for_activation(Activation::Relu, out, out);
         let layer = l.prepared();
         assert_eq!(
-            layer.parts().act,
+            layer.parts().epilogue.act(),
             ActI8::Clamp {
                 min: out.zero_point as i8,
                 max: 127
             }
         );
         let mut parts = *layer.parts();
-        parts.act = ActI8::Lut(&lut);
+        parts.epilogue = parts.epilogue.with_act(ActI8::Lut(&lut)).unwrap();
         let via_lut = LinearI8::new(parts).unwrap();
         let mut y1 = vec![0i8; rows * 13];
         let mut y2 = vec![0i8; rows * 13];
@@ -955,23 +957,18 @@ fn linear_bad_input() {
 
     // Raw parts.
     let rq = [Requant::from_real(0.5).unwrap(); 2];
+    let epi = EpilogueI8::new(&rq, 0, None, ActI8::identity()).unwrap();
     let parts = LinearI8Parts {
         c_in: 3,
         c_out: 2,
         weights: &wi,
         bias: &[0, 0],
-        requant: &rq,
-        pre_zero_point: 0,
-        residual: None,
-        act: ActI8::Clamp {
-            min: -128,
-            max: 127,
-        },
+        epilogue: epi,
     };
     assert!(LinearI8::new(parts).is_ok());
     assert_eq!(
         LinearI8::new(LinearI8Parts {
-            requant: &rq[..1],
+            epilogue: EpilogueI8::new(&rq[..1], 0, None, ActI8::identity()).unwrap(),
             ..parts
         })
         .err(),
@@ -982,22 +979,16 @@ fn linear_bad_input() {
         })
     );
     assert!(matches!(
-        LinearI8::new(LinearI8Parts {
-            act: ActI8::Clamp { min: 5, max: 4 },
-            ..parts
-        }),
+        epi.with_act(ActI8::Clamp { min: 5, max: 4 }),
         Err(Error::InvalidParameter {
-            what: "linear.act",
+            what: "epilogue.act",
             ..
         })
     ));
     assert!(matches!(
-        LinearI8::new(LinearI8Parts {
-            pre_zero_point: -129,
-            ..parts
-        }),
+        EpilogueI8::new(&rq, -129, None, ActI8::identity()),
         Err(Error::OutOfRange {
-            what: "linear.pre_zero_point",
+            what: "epilogue.zero_point",
             ..
         })
     ));
@@ -1019,11 +1010,9 @@ fn linear_bad_input() {
             ..
         })
     ));
+    let res_term = AddTerm::from_parts(rq[0], 0).unwrap();
     let with_res = LinearI8::new(LinearI8Parts {
-        residual: Some(fourd_core::kernels::linear::ResidualI8 {
-            requant: rq[0],
-            zero_point: 0,
-        }),
+        epilogue: EpilogueI8::new(&rq, 0, Some(res_term), ActI8::identity()).unwrap(),
         ..parts
     })
     .unwrap();

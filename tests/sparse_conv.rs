@@ -12,6 +12,7 @@
 
 use fourd_core::arena::{Arena, ArenaPlan};
 use fourd_core::exec::{Executor, Sequential};
+use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::*;
 use fourd_core::kernels::sparse::kernel_map::*;
@@ -417,12 +418,16 @@ fn check_f32_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, w
 /// `t = res_real / s_out`. The kernel computes `acc` exactly (integers,
 /// no overflow by the K c_in 255 127 bound), then `requant(acc)`, a single
 /// half-up rounding of `acc * r_q` where the Q0.31 multiplier has
-/// `|r_q - r| <= 2^-31 r`: error `<= 0.5 + |a| 2^-31`; the residual term
-/// adds `0.5 + |t| 2^-31`; the f64 multiplier `r` and the f64 reference
-/// itself add `<= (K c_in + 4) 2^-53 (sum|terms| / s_out + |t|)`.
-/// Saturation to [-128, 127] and ReLU (`max(q, zp)`) are 1-Lipschitz
-/// clamps applied to both sides. So
-/// `|q - clamp(a + t + zp)| <= 0.5 (+ 0.5) + (|a| + |t|) 2^-31 + e64`.
+/// `|r_q - r| <= 2^-31 r`: error `<= 0.5 + |a| 2^-31`. With a residual
+/// (the shared epilogue, `kernels/epilogue.rs`) both terms are rounded to
+/// Q19.12 output LSBs (`2^-13` each, plus `|a| 2^-31` and `|t| 2^-31` for
+/// the two multipliers) and their sum is rounded once (0.5): error
+/// `<= 0.5 + 2^-12 + (|a| + |t|) 2^-31` (it was `1 + ...` with the former
+/// two roundings). The f64 multiplier `r` and the f64 reference itself add
+/// `<= (K c_in + 4) 2^-53 (sum|terms| / s_out + |t|)`. Saturation to
+/// [-128, 127] and ReLU (`max(q, zp)`) are 1-Lipschitz clamps applied to
+/// both sides. So
+/// `|q - clamp(a + t + zp)| <= 0.5 (+ 2^-12) + (|a| + |t|) 2^-31 + e64`.
 fn check_i8_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, with_res: bool) {
     let mut rng = Rng::new(seed);
     let fine = random_set(&mut rng, n, FINE.lo, FINE.size);
@@ -483,9 +488,9 @@ fn check_i8_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, wi
         output: outp,
         residual: with_res.then_some(resp),
         act: if relu {
-            OutputAct::Relu
+            ActI8::relu(outp.zero_point as i8)
         } else {
-            OutputAct::Identity
+            ActI8::identity()
         },
     };
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
@@ -519,8 +524,8 @@ fn check_i8_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, wi
             let abs_terms =
                 (ya[s * c_out + co] + (inp.scale as f64 * sw[co] as f64 * b[co] as f64).abs()) / so;
             let e64 = (vol * c_in + 4) as f64 * U64 * (abs_terms + t.abs());
-            let bound =
-                if with_res { 1.0 } else { 0.5 } + (a.abs() + t.abs()) / 2_147_483_648.0 + e64;
+            let rounding = if with_res { 0.5 + 1.0 / 4096.0 } else { 0.5 };
+            let bound = rounding + (a.abs() + t.abs()) / 2_147_483_648.0 + e64;
             let q = got[o * c_out + co] as f64;
             assert!(
                 (q - want).abs() <= bound,
@@ -605,9 +610,9 @@ fn run_i8(
     reference: bool,
 ) -> Vec<i8> {
     let act = match p.act {
-        0 => OutputAct::Identity,
-        1 => OutputAct::Relu,
-        _ => OutputAct::Lut(&p.lut),
+        0 => ActI8::identity(),
+        1 => ActI8::relu(p.outp.zero_point as i8),
+        _ => ActI8::Lut(&p.lut),
     };
     let spec = SparseConvI8Spec {
         volume: case.volume(),
@@ -1218,7 +1223,7 @@ fn conv_shape_and_parameter_errors() {
         input: q,
         output: q,
         residual: None,
-        act: OutputAct::Relu,
+        act: ActI8::relu(q.zero_point as i8),
     };
     let mut rq = vec![Requant::ZERO; c_out];
     assert!(matches!(
@@ -1388,7 +1393,7 @@ fn worst_case_accumulator_does_not_overflow() {
         input: inp,
         output: outp,
         residual: None,
-        act: OutputAct::Identity,
+        act: ActI8::identity(),
     };
     let mut rq = [Requant::ZERO];
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();

@@ -7,22 +7,23 @@
 //! every part count gives identical results. In-place variants
 //! (`a += b`) avoid a second buffer for residual streams.
 //!
-//! # int8 ([`AddI8`], TFLite's ADD)
-//! With `m = 2 * max(s_a, s_b)` and [`ADD_LEFT_SHIFT`] `= 20`:
-//! 1. `A = (a - zp_a) << 20`: `a - zp_a` as Q8.20 (an integer at
-//!    `s_a / 2^20`), |A| <= 255 * 2^20 < 2^28.
-//! 2. `A' = rq_a(A)`, `rq_a = s_a / m <= 1/2`, so |A'| <= 2^27; likewise `B'`.
-//!    Both now share the common fixed-point domain: integers at `m / 2^20`.
-//! 3. `S = A' + B'`: |S| <= 2^28, no overflow in i32.
-//! 4. `out = clamp(rq_out(S) + zp_out)`, `rq_out = m / (2^20 * s_out)`, then
-//!    the activation clamp (`[-128, 127]`, ReLU `[zp_out, 127]`).
+//! # int8 ([`AddI8`], TFLite's ADD in fourd's common add domain)
+//! Both inputs are rescaled into output LSBs with
+//! [`ADD_FRAC_BITS`](crate::kernels::epilogue::ADD_FRAC_BITS) = 12
+//! fractional bits by one [`AddTerm`] each (`t = Requant(s_i/s_out *
+//! 2^12)(q_i - zp_i)`, `|t| <= 2^30 + 1`, so `s_i/s_out <= ~1028`, checked at
+//! prepare), the sum is rounded once, the output zero point added and the
+//! result saturated ([`add2_i8`]); then the activation clamp (`[-128, 127]`,
+//! ReLU `[zp_out, 127]`, exact). The same arithmetic as the fused residual
+//! of linear / conv2d / sparse conv and the FPN upsample-add (see
+//! `kernels/epilogue.rs` for the choice of 12 bits and the saturation
+//! argument).
 //!
 //! **Error** vs the exact `(s_a (a - zp_a) + s_b (b - zp_b)) / s_out + zp_out`
-//! (both saturated), in output LSB: `1/2` (final rounding) `+ rq_out`
-//! (two roundings of 1/2 in the `m / 2^20` domain, carried to the output)
-//! `+ 2^-30 * (|a term| + |b term| + 1)` (Q0.31 multiplier representation,
-//! `2^-31` relative per multiplier, two in series). With input and output
-//! scales of similar size `rq_out ~ 2^-19`, so the bound is `0.5 + ~2e-6`.
+//! (both saturated), in output LSB: `1/2` (final rounding) `+ 2 * 2^-13`
+//! (each term rounded to Q.12) `+ 2^-31 * (|a term| + |b term|)` (Q0.31
+//! multiplier representation, `2^-31` relative per multiplier). Inputs with
+//! the output's scale are added exactly.
 //!
 //! # f32
 //! `out = act(a + b)` (one correctly rounded f32 add). NaN propagates
@@ -30,24 +31,18 @@
 
 use crate::error::{check_len, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::kernels::epilogue::{add2_i8, ActI8, AddTerm};
 use crate::kernels::linear::check_quant_params;
-use crate::quant::{sat_i8, Activation, QuantParams, Requant};
+use crate::quant::{sat_i8, Activation, QuantParams};
 
-/// Left shift that moves `a - zp` into the common domain (TFLite int8 ADD).
-pub const ADD_LEFT_SHIFT: u32 = 20;
-
-/// Precomputed int8 add: both input rescalings, the output multiplier and
+/// Precomputed int8 add: both input rescalings into Q19.12 output LSBs and
 /// the activation clamp. Built once by [`AddI8::prepare`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct AddI8 {
-    a: Requant,
-    a_zp: i32,
-    b: Requant,
-    b_zp: i32,
-    out: Requant,
+    a: AddTerm,
+    b: AddTerm,
     out_zp: i32,
-    min: i8,
-    max: i8,
+    act: ActI8<'static>,
 }
 
 /// Only Identity and ReLU are fused into add (as an output clamp).
@@ -64,6 +59,9 @@ fn check_act(act: Activation) -> Result<()> {
 impl AddI8 {
     /// Derives the multipliers from the float scales of `a`, `b` and the
     /// output. `act` must be `Identity` or `Relu` (a clamp at `zp_out`).
+    /// Errors: the parameter errors of `check_quant_params` (`"add.a"`,
+    /// `"add.b"`, `"add.out"`), `"add.act"`, and [`AddTerm::new`]'s
+    /// `"add.scale_ratio"` when an input scale exceeds ~1028 output scales.
     pub fn prepare(
         a: QuantParams,
         b: QuantParams,
@@ -74,35 +72,25 @@ impl AddI8 {
         check_quant_params("add.b", b)?;
         check_quant_params("add.out", out)?;
         check_act(act)?;
-        let m = 2.0 * (a.scale.max(b.scale) as f64);
-        let shifted = (1u64 << ADD_LEFT_SHIFT) as f64;
-        let min = if act == Activation::Relu {
-            out.zero_point as i8
+        let act = if act == Activation::Relu {
+            ActI8::relu(sat_i8(out.zero_point))
         } else {
-            i8::MIN
+            ActI8::identity()
         };
         Ok(AddI8 {
-            a: Requant::from_real(a.scale as f64 / m)?,
-            a_zp: a.zero_point,
-            b: Requant::from_real(b.scale as f64 / m)?,
-            b_zp: b.zero_point,
-            out: Requant::from_real(m / (shifted * out.scale as f64))?,
+            a: AddTerm::new(a, out.scale)?,
+            b: AddTerm::new(b, out.scale)?,
             out_zp: out.zero_point,
-            min,
-            max: i8::MAX,
+            act,
         })
     }
 
     /// One element (the scalar reference).
     #[inline(always)]
     pub fn eval(&self, a: i8, b: i8) -> i8 {
-        // (q - zp) in [-255, 255]; << 20 keeps |.| < 2^28.
-        let sa = self.a.apply((a as i32 - self.a_zp) << ADD_LEFT_SHIFT);
-        let sb = self.b.apply((b as i32 - self.b_zp) << ADD_LEFT_SHIFT);
-        // sa, sb: integers at m / 2^20, |.| <= 2^27; the sum fits i32.
-        let s = sa + sb;
-        let q = sat_i8(self.out.apply(s).saturating_add(self.out_zp));
-        q.clamp(self.min, self.max)
+        // Both terms Q19.12 output LSBs, |t| <= 2^30 + 1; one rounding.
+        let q = add2_i8(self.a.apply(a), self.b.apply(b), self.out_zp);
+        self.act.apply(q)
     }
 }
 

@@ -24,7 +24,7 @@
 //! part count gives bit-identical output. Scratch comes from an
 //! [`Arena`] frame sized by [`attention_scratch_bytes`] /
 //! [`attention_f32_scratch_bytes`] for `exec.part_count(Tq)` parts (at most
-//! [`MAX_PARTS`]).
+//! [`MAX_PARTS`](crate::exec::MAX_PARTS)).
 //!
 //! # int8
 //! Inputs int8 per tensor with zero points (`QuantParams`); `M` int8 too.
@@ -63,11 +63,10 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
-use crate::exec::{split_range, Executor, MAX_PARTS};
+use crate::exec::{for_each_row_part, Executor, RowPart};
 use crate::fmath;
 use crate::kernels::softmax::{self, SoftmaxParams};
 use crate::quant::{requantize_i8, sat_i32, QuantParams, Requant};
-use core::ops::Range;
 
 /// Most keys of one int8 call: `Nk * 2^31 * 255 < 2^63` bounds the i64 P.V
 /// accumulator (and the u64 exponential sum).
@@ -82,7 +81,7 @@ const PV_BLOCK: usize = 16;
 /// Exact scratch bytes of [`attention_i8`] for `nk` keys and `parts` parts
 /// (from an aligned arena frame): `parts * nk` i32 logits, which the
 /// Q0.31 exponentials overwrite in place. Size the arena frame with
-/// `parts = exec.part_count(tq)` (or [`MAX_PARTS`]).
+/// `parts = exec.part_count(tq)` (or [`MAX_PARTS`](crate::exec::MAX_PARTS)).
 pub const fn attention_scratch_bytes(nk: usize, parts: usize) -> usize {
     ArenaPlan::new().slice::<i32>(nk * parts).bytes()
 }
@@ -281,43 +280,6 @@ fn check_inputs<T>(
     Ok(q_len)
 }
 
-/// One part: its query rows, their output rows and its scratch rows.
-struct Part<'a, T, L> {
-    rows: Range<usize>,
-    out: &'a mut [T],
-    logits: &'a mut [L],
-}
-
-/// Splits `out` (`tq` rows of `row_len`) and `logits` (`nk` per part) into
-/// `n <= MAX_PARTS` parts.
-fn make_parts<'a, T, L>(
-    n: usize,
-    tq: usize,
-    row_len: usize,
-    nk: usize,
-    out: &'a mut [T],
-    logits: &'a mut [L],
-) -> heapless::Vec<Part<'a, T, L>, MAX_PARTS> {
-    let mut parts = heapless::Vec::new();
-    let (mut out, mut logits) = (out, logits);
-    for i in 0..n {
-        let rows = split_range(tq, n, i);
-        let take = (rows.len() * row_len).min(out.len());
-        let (o, rest) = core::mem::take(&mut out).split_at_mut(take);
-        out = rest;
-        let l_take = nk.min(logits.len());
-        let (l, rest) = core::mem::take(&mut logits).split_at_mut(l_take);
-        logits = rest;
-        // n <= MAX_PARTS (part_count clamps), so the push cannot fail.
-        let _ = parts.push(Part {
-            rows,
-            out: o,
-            logits: l,
-        });
-    }
-    parts
-}
-
 /// int8 attention (see the module docs). `out` is `tq x D` int8 at
 /// `quant.out`; scratch ([`attention_scratch_bytes`]) comes from a frame of
 /// `arena`, released on return.
@@ -347,54 +309,62 @@ pub fn attention_i8<E: Executor>(
     let per = checked_mul("attention.scratch", n, x.nk)?;
     let mut frame = arena.frame();
     let logits = frame.alloc::<i32>(per)?;
-    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits);
     let (d, nk) = (params.head_dim, x.nk);
-    exec.run(&mut parts, |p: &mut Part<'_, i8, i32>| {
-        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-            let q_row = &x.q[i * dm..(i + 1) * dm];
-            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-            for h in 0..params.heads {
-                let c0 = h * d;
-                let qh = &q_row[c0..c0 + d];
-                // Logits in the int32 domain of scale s_L.
-                for (j, l) in p.logits.iter_mut().enumerate() {
-                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                    // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
-                    let mut acc = 0i32;
-                    for (&a, &b) in qh.iter().zip(kh) {
-                        acc += (a as i32 - params.zq) * (b as i32 - params.zke);
-                    }
-                    let mut logit = params.qk_rq.apply(acc);
-                    if let (Some(mr), Some(rq)) = (m_row, params.mask_rq) {
-                        // Both terms <= 2^29 + 1: the sum fits i32.
-                        logit += rq.apply(params.mask_sign * (mr[j] as i32 - params.zm));
-                    }
-                    *l = logit;
-                }
-                // Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each
-                // < 2^31). The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
-                let sum = softmax::exp_row_i32(&params.softmax, p.logits);
-                // Deferred normalisation (no per-key probability rounding):
-                // acc_c = sum_j e_j (v_jc - zv) in i64, |acc| < Nk * 2^31 * 255
-                // < 2^61, then n_c = round(acc_c * 2^16 / sum): the
-                // attention-weighted mean of (v - zv) in Q8.16, |n| <= 255 * 2^16.
-                let out_h = &mut out_row[c0..c0 + d];
-                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                    let cs = c0 + blk * PV_BLOCK;
-                    let mut acc = [0i64; PV_BLOCK];
-                    for (j, &e) in p.logits.iter().enumerate() {
-                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                        for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += e as i64 * (vv as i64 - params.zv as i64);
+    // Per part: its output rows and `nk` i32 logits of scratch.
+    for_each_row_part(
+        exec,
+        x.tq,
+        dm,
+        out,
+        logits,
+        nk,
+        |p: &mut RowPart<'_, i8, i32>| {
+            for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
+                let q_row = &x.q[i * dm..(i + 1) * dm];
+                let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+                for h in 0..params.heads {
+                    let c0 = h * d;
+                    let qh = &q_row[c0..c0 + d];
+                    // Logits in the int32 domain of scale s_L.
+                    for (j, l) in p.scratch.iter_mut().enumerate() {
+                        let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                        // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
+                        let mut acc = 0i32;
+                        for (&a, &b) in qh.iter().zip(kh) {
+                            acc += (a as i32 - params.zq) * (b as i32 - params.zke);
                         }
+                        let mut logit = params.qk_rq.apply(acc);
+                        if let (Some(mr), Some(rq)) = (m_row, params.mask_rq) {
+                            // Both terms <= 2^29 + 1: the sum fits i32.
+                            logit += rq.apply(params.mask_sign * (mr[j] as i32 - params.zm));
+                        }
+                        *l = logit;
                     }
-                    for (o, &a) in ob.iter_mut().zip(acc.iter()) {
-                        *o = requantize_i8(normalise_q16(a, sum), params.out_rq, params.zo);
+                    // Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each
+                    // < 2^31). The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
+                    let sum = softmax::exp_row_i32(&params.softmax, p.scratch);
+                    // Deferred normalisation (no per-key probability rounding):
+                    // acc_c = sum_j e_j (v_jc - zv) in i64, |acc| < Nk * 2^31 * 255
+                    // < 2^61, then n_c = round(acc_c * 2^16 / sum): the
+                    // attention-weighted mean of (v - zv) in Q8.16, |n| <= 255 * 2^16.
+                    let out_h = &mut out_row[c0..c0 + d];
+                    for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                        let cs = c0 + blk * PV_BLOCK;
+                        let mut acc = [0i64; PV_BLOCK];
+                        for (j, &e) in p.scratch.iter().enumerate() {
+                            let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                            for (a, &vv) in acc.iter_mut().zip(vr) {
+                                *a += e as i64 * (vv as i64 - params.zv as i64);
+                            }
+                        }
+                        for (o, &a) in ob.iter_mut().zip(acc.iter()) {
+                            *o = requantize_i8(normalise_q16(a, sum), params.out_rq, params.zo);
+                        }
                     }
                 }
             }
-        }
-    });
+        },
+    );
     Ok(())
 }
 
@@ -438,43 +408,50 @@ pub fn attention_f32<E: Executor>(
     let per = checked_mul("attention.scratch", n, x.nk)?;
     let mut frame = arena.frame();
     let logits = frame.alloc::<f32>(per)?;
-    let mut parts = make_parts(n, x.tq, dm, x.nk, out, logits);
     let nk = x.nk;
     let alpha = cfg.alpha;
     let inv_sqrt_d = (1.0 / fmath::sqrt64(d as f64)) as f32;
-    exec.run(&mut parts, |p: &mut Part<'_, f32, f32>| {
-        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-            let q_row = &x.q[i * dm..(i + 1) * dm];
-            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-            for h in 0..cfg.heads {
-                let c0 = h * d;
-                let qh = &q_row[c0..c0 + d];
-                for (j, l) in p.logits.iter_mut().enumerate() {
-                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                    let mut dot = 0.0f32;
-                    for (&a, &b) in qh.iter().zip(kh) {
-                        dot += a * b;
-                    }
-                    if let Some(mr) = m_row {
-                        dot += alpha * mr[j];
-                    }
-                    *l = dot * inv_sqrt_d;
-                }
-                softmax::softmax_row_f32(p.logits);
-                let out_h = &mut out_row[c0..c0 + d];
-                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                    let cs = c0 + blk * PV_BLOCK;
-                    let mut acc = [0.0f32; PV_BLOCK];
-                    for (j, &pj) in p.logits.iter().enumerate() {
-                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                        for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += pj * vv;
+    for_each_row_part(
+        exec,
+        x.tq,
+        dm,
+        out,
+        logits,
+        nk,
+        |p: &mut RowPart<'_, f32, f32>| {
+            for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
+                let q_row = &x.q[i * dm..(i + 1) * dm];
+                let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+                for h in 0..cfg.heads {
+                    let c0 = h * d;
+                    let qh = &q_row[c0..c0 + d];
+                    for (j, l) in p.scratch.iter_mut().enumerate() {
+                        let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                        let mut dot = 0.0f32;
+                        for (&a, &b) in qh.iter().zip(kh) {
+                            dot += a * b;
                         }
+                        if let Some(mr) = m_row {
+                            dot += alpha * mr[j];
+                        }
+                        *l = dot * inv_sqrt_d;
                     }
-                    ob.copy_from_slice(&acc[..ob.len()]);
+                    softmax::softmax_row_f32(p.scratch);
+                    let out_h = &mut out_row[c0..c0 + d];
+                    for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                        let cs = c0 + blk * PV_BLOCK;
+                        let mut acc = [0.0f32; PV_BLOCK];
+                        for (j, &pj) in p.scratch.iter().enumerate() {
+                            let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                            for (a, &vv) in acc.iter_mut().zip(vr) {
+                                *a += pj * vv;
+                            }
+                        }
+                        ob.copy_from_slice(&acc[..ob.len()]);
+                    }
                 }
             }
-        }
-    });
+        },
+    );
     Ok(())
 }

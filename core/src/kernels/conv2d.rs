@@ -40,20 +40,23 @@
 //! `k*k*c_in*128*127 < 2^31`, i.e. `k*k*c_in <= 132104`).
 //!
 //! # int8 output stage
+//! The shared [`EpilogueI8`] (bounds derived in `kernels/epilogue.rs`):
 //! - No residual: `q = sat_i8(Requant(s_in*s_w[c]/s_out)(acc) + zp_out)`: one
 //!   rounding, `|q - y/s_out - zp_out| <= 1/2 + 2^-31 |y|/s_out` LSB before
 //!   saturation (y the exact real output).
-//! - Residual `r` (params `s_r, zp_r`): both terms are brought into one
-//!   fixed-point domain, output LSBs with [`ADD_FRAC_BITS`] = 12 fractional
-//!   bits (Q19.12), like TFLite's ADD: `t1 = Requant(s_in*s_w[c]/s_out*2^12)(acc)`,
+//! - Residual `r` (params `s_r, zp_r`): both terms are brought into the
+//!   common fixed-point domain, output LSBs with
+//!   [`ADD_FRAC_BITS`](crate::kernels::epilogue::ADD_FRAC_BITS) = 12
+//!   fractional bits (Q19.12): `t1 = Requant(s_in*s_w[c]/s_out*2^12)(acc)`,
 //!   `t2 = Requant(s_r/s_out*2^12)(r - zp_r)`, then
-//!   `q = sat_i8(floor((t1 + t2) / 2^12 + 1/2) + zp_out)` (see [`AddTerm`]).
+//!   `q = sat_i8(floor((t1 + t2) / 2^12 + 1/2) + zp_out)`.
 //!   Error: `1/2 + 2 * 2^-13 + 2^-31 (|y_conv| + |y_res|)/s_out` LSB.
-//! - Activation ([`ActI8`]): `Relu` clamps at `zp_out` (exact: quantisation
-//!   is monotone and maps real 0 to `zp_out`, so no extra rounding); `Lut`
-//!   maps the requantised value through a [`Lut256`] whose input parameters
-//!   must be the `output` parameters given to prepare (adds the LUT's own
-//!   rounding).
+//! - Activation ([`ActI8`]): [`ActI8::relu`]`(zp_out)` clamps at `zp_out`
+//!   (exact: quantisation is monotone and maps real 0 to `zp_out`, so no
+//!   extra rounding); `Lut` maps the requantised value through a
+//!   [`Lut256`](crate::quant::Lut256)
+//!   whose input parameters must be the `output` parameters given to
+//!   prepare (adds the LUT's own rounding).
 //!
 //! # Parallelism
 //! Output image rows `y` are split into parts through the executor; each
@@ -63,10 +66,8 @@
 
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
-use crate::kernels::upsample::{finish_q12, AddTerm};
-use crate::quant::{requantize_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
-
-pub use crate::kernels::upsample::ADD_FRAC_BITS;
+use crate::kernels::epilogue::{ActI8, EpilogueI8};
+use crate::quant::{Activation, ChannelScales, QuantParams, Requant};
 
 /// Output size of a convolution or pooling window along one dimension:
 /// `(input + 2 * pad - k) / stride + 1` (floor), `Some(0)` for `input == 0`,
@@ -331,18 +332,6 @@ impl<'a> Conv2dF32<'a> {
 // int8
 // ---------------------------------------------------------------------------
 
-/// Activation of the int8 convolution (applied after requantisation).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ActI8<'a> {
-    /// None.
-    Identity,
-    /// ReLU as a clamp at the output zero point (exact).
-    Relu,
-    /// Any element-wise function as a table from the `output` parameters
-    /// given to prepare to the table's own output parameters.
-    Lut(&'a Lut256),
-}
-
 /// One-time parameters of an int8 convolution (float scales, read once).
 #[derive(Clone, Copy, Debug)]
 pub struct Conv2dI8Config<'a> {
@@ -353,7 +342,8 @@ pub struct Conv2dI8Config<'a> {
     /// Per-output-channel weight scales (`c_out`), zero point 0.
     pub weight_scales: &'a [f32],
     /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
-    /// i.e. the LUT's input params).
+    /// i.e. the LUT's input params; with a clamp such as
+    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
     pub output: QuantParams,
     /// Residual parameters, if the convolution fuses the shortcut add.
     pub residual: Option<QuantParams>,
@@ -376,12 +366,10 @@ pub struct Conv2dI8<'a> {
     dims: Conv2dDims,
     weights: &'a [i8],
     bias: Option<&'a [i32]>,
-    /// Per channel: `s_in*s_w[c]/s_out` (times 2^12 with a residual).
-    rq: &'a [Requant],
     in_zp: i32,
-    out_zp: i32,
-    residual: Option<AddTerm>,
-    act: ActI8<'a>,
+    /// Per channel `s_in*s_w[c]/s_out` (times 2^12 with a residual),
+    /// residual, activation.
+    epi: EpilogueI8<'a>,
 }
 
 impl<'a> Conv2dI8<'a> {
@@ -411,7 +399,7 @@ impl<'a> Conv2dI8<'a> {
         check_len("conv2d.requant", shape.c_out, requant.len())?;
         let input = QuantParams::new(cfg.input.scale, cfg.input.zero_point)?;
         let output = QuantParams::new(cfg.output.scale, cfg.output.zero_point)?;
-        let scales = ChannelScales::new(cfg.weight_scales)?;
+        ChannelScales::new(cfg.weight_scales)?;
         if let Some(i) = weights.iter().position(|&w| w == i8::MIN) {
             return Err(Error::OutOfRange {
                 what: "conv2d.weights",
@@ -437,32 +425,21 @@ impl<'a> Conv2dI8<'a> {
                 requested: usize::try_from(bound).unwrap_or(usize::MAX),
             });
         }
-        let residual = match cfg.residual {
-            Some(r) => Some(AddTerm::new(
-                QuantParams::new(r.scale, r.zero_point)?,
-                output.scale,
-            )?),
-            None => None,
-        };
-        let frac = if residual.is_some() {
-            (1u32 << ADD_FRAC_BITS) as f64
-        } else {
-            1.0
-        };
-        for (c, rq) in requant.iter_mut().enumerate() {
-            let r = input.scale as f64 * scales.scales[c] as f64 / output.scale as f64 * frac;
-            *rq = Requant::from_real(r)?;
-        }
+        let epi = EpilogueI8::prepare(
+            input.scale,
+            cfg.weight_scales,
+            output,
+            cfg.residual,
+            cfg.act,
+            requant,
+        )?;
         Ok(Conv2dI8 {
             shape,
             dims,
             weights,
             bias,
-            rq: requant,
             in_zp: input.zero_point,
-            out_zp: output.zero_point,
-            residual,
-            act: cfg.act,
+            epi,
         })
     }
 
@@ -475,9 +452,9 @@ impl<'a> Conv2dI8<'a> {
     ///
     /// `residual` must be given exactly when the config had residual
     /// parameters. Errors: `ShapeMismatch` for `"conv2d.input"`,
-    /// `"conv2d.output"`, `"conv2d.residual"` (also when it is missing: got
-    /// 0); `InvalidParameter` (`"conv2d.residual"`) for a residual the
-    /// convolution was not prepared for.
+    /// `"conv2d.output"`, `"conv2d.residual"`; `InvalidParameter`
+    /// (`"conv2d.residual"`) for a residual missing although prepared, or
+    /// given although not prepared ([`EpilogueI8::check_residual`]).
     pub fn run<E: Executor>(
         &self,
         exec: &E,
@@ -487,16 +464,10 @@ impl<'a> Conv2dI8<'a> {
     ) -> Result<()> {
         let d = self.dims;
         check_len("conv2d.input", d.input_len, input.len())?;
-        match (self.residual.is_some(), residual) {
-            (true, Some(r)) => check_len("conv2d.residual", d.output_len, r.len())?,
-            (true, None) => check_len("conv2d.residual", d.output_len, 0)?,
-            (false, Some(_)) => {
-                return Err(Error::InvalidParameter {
-                    what: "conv2d.residual",
-                    reason: "given, but the convolution was prepared without residual params",
-                })
-            }
-            (false, None) => {}
+        self.epi
+            .check_residual("conv2d.residual", residual.is_some())?;
+        if let Some(r) = residual {
+            check_len("conv2d.residual", d.output_len, r.len())?;
         }
         check_len("conv2d.output", d.output_len, out.len())?;
         let row_len = d.out_w * self.shape.c_out;
@@ -545,20 +516,8 @@ impl<'a> Conv2dI8<'a> {
                             }
                         }
                     }
-                    let q = match (&self.residual, residual) {
-                        (Some(rt), Some(r)) => {
-                            // t1, t2: Q19.12 output LSBs (see AddTerm).
-                            let t1 = self.rq[co].apply(acc);
-                            let t2 = rt.apply(r[r_at + co]);
-                            finish_q12(t1, t2, self.out_zp)
-                        }
-                        _ => requantize_i8(acc, self.rq[co], self.out_zp),
-                    };
-                    p.out[o_at + co] = match &self.act {
-                        ActI8::Identity => q,
-                        ActI8::Relu => q.max(self.out_zp as i8),
-                        ActI8::Lut(l) => l.get(q),
-                    };
+                    let res = residual.map(|r| r[r_at + co]);
+                    p.out[o_at + co] = self.epi.apply(co, acc, res);
                 }
             }
         }

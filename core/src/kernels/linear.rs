@@ -18,18 +18,21 @@
 //!    **Overflow bound**: `|x| <= 128`, `|w| <= 127`, so every partial sum is
 //!    at most `c_in * 128 * 127 + |bias'[o]|`; construction rejects any layer
 //!    where that exceeds `2^31 - 1` (so `c_in <= 132104` with zero bias).
-//! 2. `t = requant[o](acc)` with `requant[o] = s_in * s_w[o] / s_pre`: the
-//!    pre-activation in its int8 domain (integer at `s_pre`, before the zero
-//!    point and saturation). One rounding (half up).
-//! 3. Residual (optional, int8 at `(s_r, zp_r)`):
-//!    `t += residual.requant(r - zp_r)`, `residual.requant = s_r / s_pre`,
-//!    a second rounding. Then `q_pre = sat_i8(t + zp_pre)`.
+//! 2. Output stage ([`EpilogueI8`], shared with `conv2d` and `sparse::conv`;
+//!    bounds derived in `kernels/epilogue.rs`), into the pre-activation
+//!    domain `(s_pre, zp_pre)`:
+//!    - no residual: `q_pre = requantize_i8(acc, requant[o], zp_pre)` with
+//!      `requant[o] = s_in * s_w[o] / s_pre`, one rounding (half up);
+//!    - residual (int8 at `(s_r, zp_r)`): `acc` and `r - zp_r` are both
+//!      rescaled into Q19.12 pre-activation LSBs and their sum is rounded
+//!      **once** (`requant[o]` then carries the factor `2^12`).
+//!
 //!    **Error** vs the exact pre-activation `pre/s_pre + zp_pre` (before
 //!    saturation, both sides saturated): `<= 1/2 LSB` without residual,
-//!    `<= 1 LSB` with it (two roundings of 1/2), plus the Q0.31 multiplier
-//!    representation error `(|acc * r_o| + |(r - zp_r) * s_r/s_pre|) * 2^-31`.
-//!    When `s_r == s_pre` the residual term is exact and the bound stays 1/2.
-//! 4. Activation ([`ActI8`]): `Identity` and `ReLU` are computed in the output
+//!    `<= 1/2 + 2^-12 LSB` with it (two Q.12 term roundings of `2^-13`),
+//!    plus the Q0.31 multiplier representation error
+//!    `(|acc * r_o| + |(r - zp_r) * s_r/s_pre|) * 2^-31`.
+//! 3. Activation ([`ActI8`]): `Identity` and `ReLU` are computed in the output
 //!    domain (`s_pre = s_out`, `zp_pre = zp_out`) as a clamp to
 //!    `[-128, 127]` resp. `[zp_out, 127]` - exact, no extra error, and
 //!    identical to the ReLU LUT. Every other activation is a [`Lut256`] from
@@ -52,7 +55,8 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::quant::{sat_i8, Activation, Lut256, QuantParams, Requant};
+use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
+use crate::quant::{Activation, Lut256, QuantParams, Requant};
 
 /// Largest magnitude of an int8 activation (`-128`).
 const X_ABS_MAX: i64 = 128;
@@ -84,21 +88,6 @@ pub fn check_quant_params(what: &'static str, p: QuantParams) -> Result<()> {
         });
     }
     check_zero_point(what, p.zero_point)
-}
-
-/// `OutOfRange` unless `zp` is in `[-128, 127]`.
-pub(crate) fn check_zero_point(what: &'static str, zp: i32) -> Result<()> {
-    if (-128..=127).contains(&zp) {
-        Ok(())
-    } else {
-        Err(Error::OutOfRange {
-            what,
-            index: 0,
-            value: zp as i64,
-            min: -128,
-            max: 127,
-        })
-    }
 }
 
 // ---------------------------------------------------------------------------
@@ -236,40 +225,6 @@ pub(crate) fn linear_f32_rows(
 // int8
 // ---------------------------------------------------------------------------
 
-/// The int8 activation stage applied to the saturated pre-activation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ActI8<'a> {
-    /// Clamp to `[min, max]`: `Identity` is `[-128, 127]`, ReLU is
-    /// `[zp_out, 127]` (pre-activation domain == output domain).
-    Clamp {
-        /// Lower bound (ReLU: the output zero point).
-        min: i8,
-        /// Upper bound.
-        max: i8,
-    },
-    /// A 256-entry table from the pre-activation to the output parameters.
-    Lut(&'a Lut256),
-}
-
-impl ActI8<'_> {
-    #[inline(always)]
-    fn apply(&self, q: i8) -> i8 {
-        match self {
-            ActI8::Clamp { min, max } => q.clamp(*min, *max),
-            ActI8::Lut(l) => l.get(q),
-        }
-    }
-}
-
-/// Rescaling of the int8 residual into the pre-activation domain.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ResidualI8 {
-    /// `s_r / s_pre`.
-    pub requant: Requant,
-    /// The residual tensor's zero point `zp_r`.
-    pub zero_point: i32,
-}
-
 /// Precomputed int8 parameters, as a model blob stores them, for
 /// [`LinearI8::new`].
 #[derive(Clone, Copy, Debug)]
@@ -282,14 +237,10 @@ pub struct LinearI8Parts<'a> {
     pub weights: &'a [i8],
     /// Folded bias `bias - zp_in * sum_c w[o][c]`, i32 at `s_in * s_w[o]`.
     pub bias: &'a [i32],
-    /// Per output channel `s_in * s_w[o] / s_pre`.
-    pub requant: &'a [Requant],
-    /// Pre-activation zero point `zp_pre` (the output zero point for clamps).
-    pub pre_zero_point: i32,
-    /// The residual's rescaling, when the layer adds one.
-    pub residual: Option<ResidualI8>,
-    /// Activation stage.
-    pub act: ActI8<'a>,
+    /// Output stage: per output channel requantisation into the
+    /// pre-activation domain (`c_out` multipliers), optional residual,
+    /// activation.
+    pub epilogue: EpilogueI8<'a>,
 }
 
 /// A validated int8 fully connected layer: a plain view of slices, the hot
@@ -336,15 +287,15 @@ pub const fn linear_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> ArenaPlan 
 
 impl<'a> LinearI8<'a> {
     /// Validates precomputed parameters: lengths (`weights` is
-    /// `c_out * c_in`, `bias` and `requant` are `c_out`), weights in
-    /// `[-127, 127]`, zero points in int8 range, `Clamp` bounds ordered, and
-    /// the accumulator bound `c_in * 128 * 127 + |bias[o]| <= 2^31 - 1` for
+    /// `c_out * c_in`, `bias` and the epilogue's `requant` are `c_out`),
+    /// weights in `[-127, 127]` (the epilogue validated itself), and the
+    /// accumulator bound `c_in * 128 * 127 + |bias[o]| <= 2^31 - 1` for
     /// every channel (`OutOfRange` naming `linear.c_in` otherwise).
     pub fn new(p: LinearI8Parts<'a>) -> Result<Self> {
         let n_w = checked_mul("linear.weights", p.c_out, p.c_in)?;
         check_len("linear.weights", n_w, p.weights.len())?;
         check_len("linear.bias", p.c_out, p.bias.len())?;
-        check_len("linear.requant", p.c_out, p.requant.len())?;
+        check_len("linear.requant", p.c_out, p.epilogue.channels())?;
         if let Some(i) = p.weights.iter().position(|&w| w == i8::MIN) {
             return Err(Error::OutOfRange {
                 what: "linear.weights",
@@ -353,18 +304,6 @@ impl<'a> LinearI8<'a> {
                 min: -W_ABS_MAX,
                 max: W_ABS_MAX,
             });
-        }
-        check_zero_point("linear.pre_zero_point", p.pre_zero_point)?;
-        if let Some(r) = p.residual {
-            check_zero_point("linear.residual.zero_point", r.zero_point)?;
-        }
-        if let ActI8::Clamp { min, max } = p.act {
-            if min > max {
-                return Err(Error::InvalidParameter {
-                    what: "linear.act",
-                    reason: "clamp min must not exceed max",
-                });
-            }
         }
         // Accumulator bound: c_in * 128 * 127 + |bias'| < 2^31 (i64/i128-free:
         // c_in as i64 is exact for any realistic usize on 32/64-bit targets).
@@ -385,8 +324,8 @@ impl<'a> LinearI8<'a> {
     /// Derives the int8 parameters from float scales into caller storage:
     /// `bias_out` and `requant_out` of length `c_out`, `lut_out` (filled only
     /// for LUT activations). Folds `zp_in` into the bias (exact, i64), derives
-    /// every multiplier with [`Requant::from_real`] and checks the result with
-    /// [`LinearI8::new`].
+    /// the output stage with [`EpilogueI8::prepare`] and checks the result
+    /// with [`LinearI8::new`].
     pub fn prepare(
         cfg: &LinearI8Config<'a>,
         bias_out: &'a mut [i32],
@@ -428,16 +367,9 @@ impl<'a> LinearI8<'a> {
             cfg.output
         };
         check_quant_params("linear.pre_activation", pre)?;
-        let residual = match cfg.residual {
-            Some(rp) => {
-                check_quant_params("linear.residual", rp)?;
-                Some(ResidualI8 {
-                    requant: Requant::from_real(rp.scale as f64 / pre.scale as f64)?,
-                    zero_point: rp.zero_point,
-                })
-            }
-            None => None,
-        };
+        if let Some(rp) = cfg.residual {
+            check_quant_params("linear.residual", rp)?;
+        }
         let zp_in = cfg.input.zero_point as i64;
         for o in 0..c_out {
             let w = row(cfg.weights, o, c_in);
@@ -455,38 +387,22 @@ impl<'a> LinearI8<'a> {
             if let Some(slot) = bias_out.get_mut(o) {
                 *slot = folded;
             }
-            let s_w = cfg.weight_scales.get(o).copied().unwrap_or(1.0) as f64;
-            let rq = Requant::from_real(cfg.input.scale as f64 * s_w / pre.scale as f64)?;
-            if let Some(slot) = requant_out.get_mut(o) {
-                *slot = rq;
-            }
         }
-        let lut_out: &'a Lut256 = if uses_lut {
-            *lut_out = Lut256::for_activation(cfg.act, pre, cfg.output);
-            lut_out
-        } else {
-            lut_out
-        };
-        let act = match cfg.act {
-            Activation::Identity => ActI8::Clamp {
-                min: i8::MIN,
-                max: i8::MAX,
-            },
-            Activation::Relu => ActI8::Clamp {
-                min: cfg.output.zero_point as i8,
-                max: i8::MAX,
-            },
-            _ => ActI8::Lut(lut_out),
-        };
+        let act = ActI8::for_activation(cfg.act, pre, cfg.output, lut_out);
+        let epilogue = EpilogueI8::prepare(
+            cfg.input.scale,
+            cfg.weight_scales,
+            pre,
+            cfg.residual,
+            act,
+            requant_out,
+        )?;
         LinearI8::new(LinearI8Parts {
             c_in,
             c_out,
             weights: cfg.weights,
             bias: bias_out,
-            requant: requant_out,
-            pre_zero_point: pre.zero_point,
-            residual,
-            act,
+            epilogue,
         })
     }
 
@@ -513,7 +429,7 @@ impl<'a> LinearI8<'a> {
     }
     /// Whether the layer adds a residual (then every call must pass one).
     pub fn has_residual(&self) -> bool {
-        self.p.residual.is_some()
+        self.p.epilogue.has_residual()
     }
     /// The validated parameters.
     pub fn parts(&self) -> &LinearI8Parts<'a> {
@@ -549,17 +465,7 @@ pub fn linear_i8<E: Executor>(
 /// `InvalidParameter` unless a residual is given exactly when the layer has
 /// residual parameters.
 pub(crate) fn check_residual_presence(layer: &LinearI8<'_>, given: bool) -> Result<()> {
-    match (layer.has_residual(), given) {
-        (true, false) => Err(Error::InvalidParameter {
-            what: "linear.residual",
-            reason: "layer was prepared with a residual; none given",
-        }),
-        (false, true) => Err(Error::InvalidParameter {
-            what: "linear.residual",
-            reason: "layer was prepared without residual parameters",
-        }),
-        _ => Ok(()),
-    }
+    layer.p.epilogue.check_residual("linear.residual", given)
 }
 
 /// i8 x i8 -> i32 dot product. Callers guarantee the bound of the module
@@ -588,18 +494,11 @@ pub(crate) fn linear_i8_rows(
         let xr = row(xs, r, p.c_in);
         let rr = rs.map(|s| row(s, r, p.c_out));
         let yr = row_mut(out, r, p.c_out);
-        for (o, ((y, &bias), &rq)) in yr.iter_mut().zip(p.bias).zip(p.requant).enumerate() {
+        for (o, (y, &bias)) in yr.iter_mut().zip(p.bias).enumerate() {
             // acc: i32 at s_in * s_w[o]; |acc| <= c_in*128*127 + |bias'| < 2^31.
             let acc = bias + dot_i8(xr, row(p.weights, o, p.c_in));
-            // t: integer at s_pre (pre-activation LSBs, zero point not yet added).
-            let mut t = rq.apply(acc);
-            if let (Some(res), Some(rr)) = (p.residual, rr) {
-                let rv = rr.get(o).copied().unwrap_or(0) as i32;
-                // (r - zp_r) in [-255, 255], rescaled s_r -> s_pre, one rounding.
-                t = t.saturating_add(res.requant.apply(rv - res.zero_point));
-            }
-            let q_pre = sat_i8(t.saturating_add(p.pre_zero_point));
-            *y = p.act.apply(q_pre);
+            let res = rr.and_then(|s| s.get(o).copied());
+            *y = p.epilogue.apply(o, acc, res);
         }
     }
 }

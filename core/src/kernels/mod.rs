@@ -13,6 +13,7 @@ pub mod argmax;
 pub mod attention;
 pub mod bilinear;
 pub mod conv2d;
+pub mod epilogue;
 pub mod layer_norm;
 pub mod linear;
 pub mod mlp;

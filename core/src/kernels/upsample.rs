@@ -10,15 +10,15 @@
 //! This equals PyTorch's `interpolate(coarse, size=(h, w), mode="nearest")`
 //! for this coarse size (`floor(y * ceil(h/2) / h) == y / 2`).
 //!
-//! # int8 (TFLite ADD style)
-//! Both inputs are rescaled into one fixed-point domain, *output* LSBs with
-//! [`ADD_FRAC_BITS`] = 12 fractional bits (Q19.12), by one [`Requant`] each
-//! ([`AddTerm`]): `t = Requant(s_i/s_out * 2^12)(q_i - zp_i)`. `|q_i - zp_i|
-//! <= 255` and `s_i/s_out * 2^12 * 255 <= 2^30` (checked at prepare, i.e.
-//! `s_i/s_out <= 1028`) give `|t| <= 2^30 + 1`, so the i64 sum is exact and
-//! far from overflow. The sum is rounded once to an integer (half up, as the
-//! requant rule) and the output zero point added, then saturated
-//! ([`finish_q12`]).
+//! # int8 (TFLite ADD style, fourd's common add domain)
+//! Both inputs are rescaled into output LSBs with
+//! [`ADD_FRAC_BITS`](crate::kernels::epilogue::ADD_FRAC_BITS) = 12
+//! fractional bits (Q19.12) by one [`AddTerm`] each:
+//! `t = Requant(s_i/s_out * 2^12)(q_i - zp_i)`, `|t| <= 2^30 + 1`
+//! (`s_i/s_out <= ~1028`, checked at prepare). The sum is rounded once to an
+//! integer (half up, as the requant rule), the output zero point added, then
+//! saturated ([`add2_i8`]; the same arithmetic as `add` and the fused
+//! residuals, see `kernels/epilogue.rs`).
 //!
 //! Error bound, in output LSB, before saturation (saturation only reduces
 //! it): `1/2` (final rounding) `+ 2 * 2^-13` (rounding of each term to Q.12)
@@ -33,64 +33,10 @@
 //! Output rows `y` are split into parts; each output element depends only on
 //! its two inputs, so any part count gives identical results. No scratch.
 
-use crate::error::{check_len, checked_mul, Error, Result};
+use crate::error::{check_len, checked_mul, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
-use crate::quant::{sat_i8, QuantParams, Requant};
-
-/// Fractional bits of the common add domain (output LSBs in Q19.12), shared
-/// by this kernel and the fused residual add of `conv2d`.
-pub const ADD_FRAC_BITS: u32 = 12;
-
-/// One input of an int8 add, rescaled into output LSBs with
-/// [`ADD_FRAC_BITS`] fractional bits. Shared helper (also used by
-/// `conv2d`'s residual).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct AddTerm {
-    /// `s_in / s_out * 2^ADD_FRAC_BITS`.
-    pub rq: Requant,
-    /// The input zero point.
-    pub zp: i32,
-}
-
-impl AddTerm {
-    /// Derives the multiplier `s_in / s_out * 2^12` from float scales.
-    ///
-    /// Errors: `InvalidParameter` (`"add.scale_ratio"`) when
-    /// `255 * s_in/s_out * 2^12 > 2^30` (ratio above ~1028: the headroom
-    /// argument of the module docs would fail); scale errors of
-    /// `QuantParams::new`.
-    pub fn new(input: QuantParams, output_scale: f32) -> Result<Self> {
-        let input = QuantParams::new(input.scale, input.zero_point)?;
-        QuantParams::new(output_scale, 0)?;
-        let r = input.scale as f64 / output_scale as f64 * (1u32 << ADD_FRAC_BITS) as f64;
-        if r * 255.0 > (1u32 << 30) as f64 {
-            return Err(Error::InvalidParameter {
-                what: "add.scale_ratio",
-                reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
-            });
-        }
-        Ok(AddTerm {
-            rq: Requant::from_real(r)?,
-            zp: input.zero_point,
-        })
-    }
-
-    /// `q - zp` in Q19.12 output LSBs; `|result| <= 2^30 + 1`.
-    #[inline(always)]
-    pub fn apply(&self, q: i8) -> i32 {
-        self.rq.apply(q as i32 - self.zp)
-    }
-}
-
-/// Rounds the Q19.12 sum `t1 + t2` to an integer (half towards +infinity,
-/// as the requant rule), adds the output zero point and saturates to int8.
-/// The sum is formed in i64, so any two i32 terms are exact.
-#[inline(always)]
-pub fn finish_q12(t1: i32, t2: i32, out_zp: i32) -> i8 {
-    let sum = t1 as i64 + t2 as i64; // |sum| < 2^32
-    let q = (sum + (1i64 << (ADD_FRAC_BITS - 1))) >> ADD_FRAC_BITS; // |q| < 2^20
-    sat_i8(q as i32 + out_zp)
-}
+use crate::kernels::epilogue::{add2_i8, AddTerm};
+use crate::quant::QuantParams;
 
 /// The fine map's size (`h x w x c`); the coarse map is
 /// `ceil(h/2) x ceil(w/2) x c`.
@@ -229,44 +175,10 @@ impl Upsample2xAddI8 {
                 let (oo, ll) = (&mut o[x * c..][..c], &l[x * c..][..c]);
                 for ((o, &l), &s) in oo.iter_mut().zip(ll).zip(src) {
                     // Both terms Q19.12 output LSBs, |t| <= 2^30 + 1.
-                    *o = finish_q12(self.lateral.apply(l), self.coarse.apply(s), self.out_zp);
+                    *o = add2_i8(self.lateral.apply(l), self.coarse.apply(s), self.out_zp);
                 }
             }
         });
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn finish_rounds_half_up() {
-        let one = 1 << ADD_FRAC_BITS;
-        assert_eq!(finish_q12(one / 2, 0, 0), 1);
-        assert_eq!(finish_q12(-one / 2, 0, 0), 0);
-        assert_eq!(finish_q12(i32::MAX, i32::MAX, 0), 127);
-        assert_eq!(finish_q12(i32::MIN, i32::MIN, 0), -128);
-        assert_eq!(finish_q12(3 * one, -one, 5), 7);
-    }
-
-    #[test]
-    fn same_scale_add_is_exact() {
-        let p = QuantParams {
-            scale: 0.05,
-            zero_point: 3,
-        };
-        let o = QuantParams {
-            scale: 0.05,
-            zero_point: -7,
-        };
-        let t = AddTerm::new(p, o.scale).unwrap();
-        for a in [-128i8, -1, 0, 3, 60, 127] {
-            for b in [-128i8, 0, 3, 50, 127] {
-                let want = (a as i32 - 3) + (b as i32 - 3) - 7;
-                assert_eq!(finish_q12(t.apply(a), t.apply(b), -7), sat_i8(want));
-            }
-        }
     }
 }

@@ -31,18 +31,22 @@
 //! neighbour is real 0, not `zp_in`, so the usual folding of `zp_in * sum W`
 //! into the bias does not apply. Bound: `|W| <= 127`, `|x - zp_in| <= 255`,
 //! at most `K * c_in` terms, and `K * c_in * 255 * 127 <= i32::MAX` is
-//! checked at prepare time, so no partial sum overflows. Then
-//! `v = requant[co](acc +sat bias[co])` (output LSB, i32, single rounding
-//! half up), `v +sat= requant_res(r - zp_res)` with an optional residual,
-//! `q = sat_i8(v + zp_out)`, and the [`OutputAct`]: ReLU clamps at the
-//! output zero point (`max(q, zp_out)`, exact), a [`Lut256`] maps `q` to
-//! its table entry (whose output parameters are the LUT's).
+//! checked at prepare time, so no partial sum overflows. Then the shared
+//! output stage [`EpilogueI8`] on `acc +sat bias[co]`: without a residual
+//! `q = requantize_i8(acc, requant[co], zp_out)` (single rounding half up),
+//! with one both terms in Q19.12 output LSBs and their sum rounded once
+//! (error `<= 1/2 + 2^-12` LSB plus the multipliers' `2^-31` relative, see
+//! `kernels/epilogue.rs`), then the [`ActI8`]: ReLU clamps at the output
+//! zero point ([`ActI8::relu`], exact), a
+//! [`Lut256`](crate::quant::Lut256) maps `q` to its table entry (whose
+//! output parameters are the LUT's).
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
-use crate::exec::{split_range, Executor, RowPart, MAX_PARTS};
+use crate::exec::{for_each_row_part, Executor};
+use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
 use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::quant::{sat_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
+use crate::quant::{Activation, ChannelScales, QuantParams, Requant};
 
 /// Output rows per gather block (the tile height).
 pub const TILE_ROWS: usize = 64;
@@ -100,47 +104,6 @@ fn check_io(
         check_len("sparse_conv.residual", n_out, r)?;
     }
     Ok(())
-}
-
-/// Splits `out` (`rows x row_len`) and `scratch` (`per_part` per part) into
-/// exactly `n` parts (as `exec::for_each_row_part`, but with the part count
-/// fixed by the caller, who sized the scratch for it) and runs `task`.
-#[allow(clippy::too_many_arguments)] // a private splitter; the arguments are the split
-fn run_parts<E, T, S, F>(
-    exec: &E,
-    n: usize,
-    rows: usize,
-    row_len: usize,
-    out: &mut [T],
-    scratch: &mut [S],
-    per_part: usize,
-    task: F,
-) where
-    E: Executor,
-    T: Send,
-    S: Send,
-    F: Fn(&mut RowPart<'_, T, S>) + Sync,
-{
-    let n = n.clamp(1, MAX_PARTS);
-    let mut parts: heapless::Vec<RowPart<'_, T, S>, MAX_PARTS> = heapless::Vec::new();
-    let mut out_rest = out;
-    let mut scratch_rest = scratch;
-    for i in 0..n {
-        let r = split_range(rows, n, i);
-        let take = (r.len() * row_len).min(out_rest.len());
-        let (o, rest) = core::mem::take(&mut out_rest).split_at_mut(take);
-        out_rest = rest;
-        let stake = per_part.min(scratch_rest.len());
-        let (s, srest) = core::mem::take(&mut scratch_rest).split_at_mut(stake);
-        scratch_rest = srest;
-        // n <= MAX_PARTS: the push cannot fail.
-        let _ = parts.push(RowPart {
-            rows: r,
-            out: o,
-            scratch: s,
-        });
-    }
-    exec.run(&mut parts, task);
 }
 
 // ---------------------------------------------------------------- f32 ----
@@ -245,7 +208,7 @@ pub fn sparse_conv_f32(
     let scratch = frame.alloc::<f32>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
     let (weights, bias, act) = (conv.weights, conv.bias, conv.act);
     let wk_len = c_out * c_in;
-    run_parts(exec, parts, n_out, c_out, out, scratch, per_part, |part| {
+    for_each_row_part(exec, n_out, c_out, out, scratch, per_part, |part| {
         // Lengths (checked above / by construction): part.out is
         // rows.len() * c_out, part.scratch is TILE_ROWS * c_in, input is
         // n_in * c_in with every map index < n_in, weights vol * c_out * c_in.
@@ -318,9 +281,8 @@ pub fn sparse_conv_f32_ref(
     if n_out == 0 || c_out == 0 {
         return Ok(());
     }
-    let parts = exec.part_count(n_out);
     let mut none: [u8; 0] = [];
-    run_parts(exec, parts, n_out, c_out, out, &mut none, 0, |part| {
+    for_each_row_part(exec, n_out, c_out, out, &mut none, 0, |part| {
         for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
             let o = part.rows.start + j;
             for (co, y) in row.iter_mut().enumerate() {
@@ -340,18 +302,6 @@ pub fn sparse_conv_f32_ref(
 
 // --------------------------------------------------------------- int8 ----
 
-/// The int8 output activation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OutputAct<'a> {
-    /// None.
-    Identity,
-    /// ReLU as `max(q, zp_out)`: exact (real ReLU then quantisation).
-    Relu,
-    /// Any element-wise function as a table applied to the requantised
-    /// output (built for input parameters = the conv's output parameters).
-    Lut(&'a Lut256),
-}
-
 /// Float-side description of an int8 sparse convolution, turned into a
 /// [`SparseConvI8`] by [`SparseConvI8::prepare`].
 #[derive(Clone, Copy, Debug)]
@@ -370,12 +320,13 @@ pub struct SparseConvI8Spec<'a> {
     pub bias: &'a [i32],
     /// Input activation parameters.
     pub input: QuantParams,
-    /// Output activation parameters (before any LUT).
+    /// Output activation parameters (before any LUT; a clamp such as
+    /// [`ActI8::relu`]`(zp_out)` is in this domain).
     pub output: QuantParams,
     /// Parameters of the residual tensor, if one is added.
     pub residual: Option<QuantParams>,
     /// Output activation.
-    pub act: OutputAct<'a>,
+    pub act: ActI8<'a>,
 }
 
 /// A prepared int8 sparse convolution: integer-only parameters.
@@ -386,27 +337,10 @@ pub struct SparseConvI8<'a> {
     c_out: usize,
     weights: &'a [i8],
     bias: &'a [i32],
-    /// `s_in * s_w[co] / s_out` per channel (Q0.31 + shift).
-    requant: &'a [Requant],
     in_zp: i32,
-    out_zp: i32,
-    /// `(s_res / s_out, zp_res)`.
-    residual: Option<(Requant, i32)>,
-    act: OutputAct<'a>,
-}
-
-fn check_zp(what: &'static str, zp: i32) -> Result<()> {
-    if (-128..=127).contains(&zp) {
-        Ok(())
-    } else {
-        Err(Error::OutOfRange {
-            what,
-            index: 0,
-            value: zp as i64,
-            min: -128,
-            max: 127,
-        })
-    }
+    /// `s_in * s_w[co] / s_out` per channel (times 2^12 with a residual),
+    /// residual, activation.
+    epi: EpilogueI8<'a>,
 }
 
 fn check_scale(what: &'static str, s: f32) -> Result<()> {
@@ -424,8 +358,9 @@ impl<'a> SparseConvI8<'a> {
     /// One-time parameter math: checks shapes, weight range ([-127, 127]),
     /// zero points, the accumulator bound `K * c_in * 255 * 127 <= i32::MAX`
     /// (`CapacityExceeded` "sparse_conv.accumulator_terms" otherwise), and
-    /// derives the per-channel requantisation `s_in * s_w[co] / s_out` into
-    /// `requant` (`c_out` entries) and the residual's `s_res / s_out`.
+    /// derives the output stage ([`EpilogueI8::prepare`]: per-channel
+    /// `s_in * s_w[co] / s_out` into `requant`, `c_out` entries, and the
+    /// residual's Q19.12 rescaling).
     pub fn prepare(spec: &SparseConvI8Spec<'a>, requant: &'a mut [Requant]) -> Result<Self> {
         let (vol, c_in, c_out) = (spec.volume, spec.c_in, spec.c_out);
         check_weights_shape(vol, c_in, c_out, spec.weights.len())?;
@@ -443,35 +378,31 @@ impl<'a> SparseConvI8<'a> {
                 max: 127,
             });
         }
-        check_zp("sparse_conv.input.zero_point", spec.input.zero_point)?;
-        check_zp("sparse_conv.output.zero_point", spec.output.zero_point)?;
+        check_zero_point("sparse_conv.input.zero_point", spec.input.zero_point)?;
+        check_zero_point("sparse_conv.output.zero_point", spec.output.zero_point)?;
         check_scale("sparse_conv.input.scale", spec.input.scale)?;
         check_scale("sparse_conv.output.scale", spec.output.scale)?;
-        let ws = ChannelScales::new(spec.weight_scales)?;
-        let (s_in, s_out) = (spec.input.scale as f64, spec.output.scale as f64);
-        for (rq, &sw) in requant.iter_mut().zip(ws.scales) {
-            *rq = Requant::from_real(s_in * sw as f64 / s_out)?;
+        ChannelScales::new(spec.weight_scales)?;
+        if let Some(p) = spec.residual {
+            check_zero_point("sparse_conv.residual.zero_point", p.zero_point)?;
+            check_scale("sparse_conv.residual.scale", p.scale)?;
         }
-        let residual = match spec.residual {
-            Some(p) => {
-                check_zp("sparse_conv.residual.zero_point", p.zero_point)?;
-                check_scale("sparse_conv.residual.scale", p.scale)?;
-                Some((Requant::from_real(p.scale as f64 / s_out)?, p.zero_point))
-            }
-            None => None,
-        };
-        let requant: &'a [Requant] = requant;
+        let epi = EpilogueI8::prepare(
+            spec.input.scale,
+            spec.weight_scales,
+            spec.output,
+            spec.residual,
+            spec.act,
+            requant,
+        )?;
         Ok(SparseConvI8 {
             volume: vol,
             c_in,
             c_out,
             weights: spec.weights,
             bias: spec.bias,
-            requant,
             in_zp: spec.input.zero_point,
-            out_zp: spec.output.zero_point,
-            residual,
-            act: spec.act,
+            epi,
         })
     }
     /// Kernel volume K.
@@ -488,39 +419,19 @@ impl<'a> SparseConvI8<'a> {
     }
     /// The per-channel requantisation multipliers.
     pub fn requant(&self) -> &[Requant] {
-        self.requant
+        self.epi.requant()
     }
 
     fn check_residual(&self, given: bool) -> Result<()> {
-        match (self.residual.is_some(), given) {
-            (true, false) => Err(Error::InvalidParameter {
-                what: "sparse_conv.residual",
-                reason: "prepared with a residual, none given",
-            }),
-            (false, true) => Err(Error::InvalidParameter {
-                what: "sparse_conv.residual",
-                reason: "given a residual, prepared without one",
-            }),
-            _ => Ok(()),
-        }
+        self.epi.check_residual("sparse_conv.residual", given)
     }
 
-    /// Output epilogue of channel `co`: `acc` is the int32 sum (scale
+    /// Output stage of channel `co`: `acc` is the int32 sum (scale
     /// `s_in * s_w[co]`), `res` the residual int8 if any.
     #[inline(always)]
     fn finish(&self, co: usize, acc: i32, res: Option<i8>) -> i8 {
-        // Output LSB units (i32): acc * s_in * s_w / s_out, one rounding.
-        let mut v = self.requant[co].apply(acc.saturating_add(self.bias[co]));
-        if let (Some(r), Some((rq, zp))) = (res, self.residual) {
-            // |r - zp| <= 255; requantised to output LSB units.
-            v = v.saturating_add(rq.apply(r as i32 - zp));
-        }
-        let q = sat_i8(v.saturating_add(self.out_zp));
-        match self.act {
-            OutputAct::Identity => q,
-            OutputAct::Relu => q.max(self.out_zp as i8),
-            OutputAct::Lut(l) => l.get(q),
-        }
+        let bias = self.bias.get(co).copied().unwrap_or(0);
+        self.epi.apply(co, acc.saturating_add(bias), res)
     }
 }
 
@@ -578,7 +489,7 @@ pub fn sparse_conv_i8(
     let scratch = frame.alloc::<i32>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
     let (weights, in_zp) = (conv.weights, conv.in_zp);
     let wk_len = c_out * c_in;
-    run_parts(exec, parts, n_out, c_out, out, scratch, per_part, |part| {
+    for_each_row_part(exec, n_out, c_out, out, scratch, per_part, |part| {
         // Lengths as in the f32 kernel; part.scratch is acc_len + tile_len.
         let (acc_all, tile) = part.scratch.split_at_mut(acc_len);
         let mut local = [0u16; TILE_ROWS];
@@ -657,9 +568,8 @@ pub fn sparse_conv_i8_ref(
     if n_out == 0 || c_out == 0 {
         return Ok(());
     }
-    let parts = exec.part_count(n_out);
     let mut none: [u8; 0] = [];
-    run_parts(exec, parts, n_out, c_out, out, &mut none, 0, |part| {
+    for_each_row_part(exec, n_out, c_out, out, &mut none, 0, |part| {
         for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
             let o = part.rows.start + j;
             for (co, y) in row.iter_mut().enumerate() {

@@ -1,0 +1,526 @@
+//! The one int8 output stage of the accumulating kernels (`linear`,
+//! `conv2d`, `sparse::conv`) and the one fixed-point add of int8 terms
+//! (`add`, `upsample`, and the fused residual of the three kernels).
+//!
+//! # Pipeline ([`EpilogueI8`])
+//! Per output channel `c`, from an i32 accumulator `acc` at scale
+//! `s_acc[c] = s_in * s_w[c]` (zero point 0), an optional int8 residual `r`
+//! at `(s_r, zp_r)` and the *pre-activation* parameters `(s_pre, zp_pre)`
+//! (the output parameters for clamp activations, the LUT's input parameters
+//! otherwise):
+//! - **No residual**: `q = requantize_i8(acc, rq[c], zp_pre)` with
+//!   `rq[c] = s_acc[c] / s_pre`: exactly one rounding (half up), the direct
+//!   TFLite requantisation.
+//! - **Residual**: both terms are rescaled into the common add domain, *pre-
+//!   activation LSBs with [`ADD_FRAC_BITS`] = 12 fractional bits* (Q19.12 in
+//!   an i32): `t_acc = Requant(s_acc[c] / s_pre * 2^12)(acc)` and
+//!   `t_r = Requant(s_r / s_pre * 2^12)(r - zp_r)` ([`AddTerm`]), then the sum
+//!   is rounded **once**: `q = sat_i8(floor((t_acc + t_r) / 2^12 + 1/2) +
+//!   zp_pre)` ([`round_q12_i8`]).
+//! - Activation ([`ActI8`]): a clamp (Identity `[-128, 127]`, ReLU
+//!   `[zp_out, 127]`: exact, because quantisation is monotone and maps real 0
+//!   to `zp_out`, so clamping the rounded value equals rounding the ReLU) or
+//!   a [`Lut256`] from the pre-activation to the output parameters.
+//!
+//! The multipliers are derived once at prepare ([`EpilogueI8::prepare`],
+//! [`AddTerm::new`]) from float scales; the hot path ([`EpilogueI8::apply`])
+//! is integer only (TFLite Micro's prepare / eval split).
+//!
+//! # Why 12 fractional bits (headroom vs precision)
+//! An int8 term has `|q - zp| <= 255`. With `F` fractional bits it needs
+//! `255 * (s_i / s_pre) * 2^F <= 2^30` so that one int8 term fills at most
+//! half of the i32 range and the other half is left to the (saturating)
+//! accumulator term or the second input (see *Saturation*). So `F` trades
+//! the largest allowed scale ratio `s_i / s_pre <= 2^(30 - F) / 255` against
+//! the rounding of each term, `2^-(F+1)` LSB:
+//! - `F = 12`: ratios up to ~1028 (an input whose range is 1000x the
+//!   output's: far beyond any calibrated residual or FPN add), each term
+//!   rounded within `2^-13` LSB, i.e. `2^-12` LSB for two terms, 1/2048 of
+//!   the unavoidable final 1/2 LSB.
+//! - `F = 20` (TFLite's ADD left shift) would allow ratios of only ~4 in
+//!   this output-LSB domain; the precision gained (`2^-21` per term) is
+//!   invisible next to the final 1/2 LSB rounding.
+//!
+//! So every int8 add in fourd uses Q19.12 pre-activation (output) LSBs.
+//!
+//! # Error bound (in pre-activation LSB, before saturation)
+//! With `x_acc = acc * s_acc / s_pre` and `x_r = (r - zp_r) * s_r / s_pre`
+//! the exact terms, `|q - (x_acc + x_r + zp_pre)| <=`
+//! - no residual: `1/2 + 2^-31 |x_acc|`;
+//! - residual: `1/2 + 2 * 2^-13 + 2^-31 (|x_acc| + |x_r|)`.
+//!
+//! (`1/2`: the final rounding; `2^-13`: each term's rounding to Q.12;
+//! `2^-31` relative: the Q0.31 representation of each multiplier,
+//! `Requant::from_real` rounds `m` in [0.5, 1) to the nearest `2^-32`.)
+//! Saturation to int8 and the clamp activations are 1-Lipschitz and apply to
+//! both sides, so the bound holds for the outputs too. A pure add of two
+//! int8 tensors ([`add2_i8`]) has the residual bound with `x_acc` replaced by
+//! the first input's term.
+//!
+//! # Saturation (never wrap)
+//! `Requant::apply` saturates to i32 and the Q.12 sum uses
+//! `i32::saturating_add`. This still gives the correctly saturated int8
+//! output: an int8 term is bounded by `2^30 + 1` (prepare check above, plus
+//! the multiplier and rounding excess), so
+//! - if the accumulator term saturates (exact `|t_acc| >= 2^31 - 1`), the
+//!   computed and the exact sum both have the sign of `t_acc` and magnitude
+//!   `>= 2^31 - 1 - (2^30 + 1) = 2^30 - 2`, i.e. `>= 2^18 - 1` LSB, far past
+//!   the `255` LSB that saturate any zero point: both give -128 resp. 127;
+//! - if only the sum saturates, the computed sum keeps the exact sum's sign
+//!   and has magnitude `>= 2^31 - 1` (`>= 2^19 - 1` LSB): saturated alike.
+//!
+//! The same argument covers two int8 terms (`|sum| <= 2^31 + 2`).
+
+use crate::error::{check_len, Error, Result};
+use crate::quant::{requantize_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
+
+/// Fractional bits of the common add domain: pre-activation (output) LSBs in
+/// Q19.12 (see the module docs for the headroom / precision argument).
+pub const ADD_FRAC_BITS: u32 = 12;
+
+/// Largest `|t|` an int8 [`AddTerm`] is allowed to reach in Q19.12 before
+/// the multiplier's rounding (`255 * ratio * 2^12 <= 2^30`).
+const ADD_TERM_LIMIT: f64 = (1u32 << 30) as f64;
+
+/// `OutOfRange` naming `what` unless `zp` is a valid int8 zero point
+/// (`[-128, 127]`). Shared by the int8 kernels.
+pub fn check_zero_point(what: &'static str, zp: i32) -> Result<()> {
+    if (-128..=127).contains(&zp) {
+        Ok(())
+    } else {
+        Err(Error::OutOfRange {
+            what,
+            index: 0,
+            value: zp as i64,
+            min: -128,
+            max: 127,
+        })
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Activation
+// ---------------------------------------------------------------------------
+
+/// The int8 activation applied to the saturated pre-activation value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActI8<'a> {
+    /// Clamp to `[min, max]` (pre-activation domain == output domain):
+    /// [`ActI8::identity`] is `[-128, 127]`, [`ActI8::relu`] `[zp_out, 127]`.
+    Clamp {
+        /// Lower bound (ReLU: the output zero point).
+        min: i8,
+        /// Upper bound.
+        max: i8,
+    },
+    /// A 256-entry table from the pre-activation to the output parameters.
+    Lut(&'a Lut256),
+}
+
+impl<'a> ActI8<'a> {
+    /// No activation: the clamp `[-128, 127]` (a no-op on int8).
+    pub const fn identity() -> Self {
+        ActI8::Clamp {
+            min: i8::MIN,
+            max: i8::MAX,
+        }
+    }
+
+    /// ReLU as the exact clamp `[zp_out, 127]` (`zp_out` the output zero
+    /// point, which is also the pre-activation zero point).
+    pub const fn relu(zp_out: i8) -> Self {
+        ActI8::Clamp {
+            min: zp_out,
+            max: i8::MAX,
+        }
+    }
+
+    /// The stage for a standard activation: Identity and ReLU become the
+    /// exact clamps in the `out` domain (the caller must then requantise into
+    /// `out`, `pre` is not used); every other activation fills `lut` with the
+    /// table from `pre` to `out` and refers to it.
+    pub fn for_activation(
+        act: Activation,
+        pre: QuantParams,
+        out: QuantParams,
+        lut: &'a mut Lut256,
+    ) -> Self {
+        match act {
+            Activation::Identity => Self::identity(),
+            Activation::Relu => Self::relu(crate::quant::sat_i8(out.zero_point)),
+            _ => {
+                *lut = Lut256::for_activation(act, pre, out);
+                ActI8::Lut(lut)
+            }
+        }
+    }
+
+    /// `InvalidParameter` (`"epilogue.act"`) for a clamp with `min > max`.
+    pub fn check(&self) -> Result<()> {
+        match self {
+            ActI8::Clamp { min, max } if min > max => Err(Error::InvalidParameter {
+                what: "epilogue.act",
+                reason: "clamp min must not exceed max",
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Applies the stage to one value.
+    #[inline(always)]
+    pub fn apply(&self, q: i8) -> i8 {
+        match self {
+            ActI8::Clamp { min, max } => q.max(*min).min(*max),
+            ActI8::Lut(l) => l.get(q),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Fixed-point add of int8 terms
+// ---------------------------------------------------------------------------
+
+/// One int8 input of an add, rescaled into the common domain: target LSBs
+/// in Q19.12 ([`ADD_FRAC_BITS`]), `t = Requant(s_i / s_target * 2^12)(q -
+/// zp_i)`, `|t| <= 2^30 + 1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AddTerm {
+    rq: Requant,
+    zp: i32,
+}
+
+impl AddTerm {
+    /// Derives the multiplier `s_in / target_scale * 2^12` from float scales.
+    ///
+    /// Errors: `InvalidParameter` (`"add.scale_ratio"`) when
+    /// `255 * s_in / target_scale * 2^12 > 2^30` (ratio above ~1028: the
+    /// headroom argument of the module docs would fail); the scale and zero
+    /// point errors of `QuantParams::new`.
+    pub fn new(input: QuantParams, target_scale: f32) -> Result<Self> {
+        let input = QuantParams::new(input.scale, input.zero_point)?;
+        QuantParams::new(target_scale, 0)?;
+        let r = input.scale as f64 / target_scale as f64 * (1u32 << ADD_FRAC_BITS) as f64;
+        if r * 255.0 > ADD_TERM_LIMIT {
+            return Err(Error::InvalidParameter {
+                what: "add.scale_ratio",
+                reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
+            });
+        }
+        Ok(AddTerm {
+            rq: Requant::from_real(r)?,
+            zp: input.zero_point,
+        })
+    }
+
+    /// A precomputed term (model blob): the same checks as [`AddTerm::new`]
+    /// on the represented multiplier and the zero point.
+    pub fn from_parts(rq: Requant, zero_point: i32) -> Result<Self> {
+        check_zero_point("add.zero_point", zero_point)?;
+        if rq.to_real() * 255.0 > ADD_TERM_LIMIT * (1.0 + 1.0 / 2_147_483_648.0) {
+            return Err(Error::InvalidParameter {
+                what: "add.scale_ratio",
+                reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
+            });
+        }
+        Ok(AddTerm { rq, zp: zero_point })
+    }
+
+    /// The multiplier `s_in / s_target * 2^12`.
+    pub fn requant(&self) -> Requant {
+        self.rq
+    }
+
+    /// The input zero point.
+    pub fn zero_point(&self) -> i32 {
+        self.zp
+    }
+
+    /// `q - zp` (in [-255, 255]) in Q19.12 target LSBs; `|result| <= 2^30 + 1`.
+    #[inline(always)]
+    pub fn apply(&self, q: i8) -> i32 {
+        self.rq.apply(q as i32 - self.zp)
+    }
+}
+
+/// Rounds a Q19.12 sum once to an integer (half towards +infinity, the
+/// requant rule), adds the zero point and saturates to int8.
+///
+/// `((sum >> 11) + 1) >> 1 == floor(sum / 2^12 + 1/2)` (nested floors of
+/// divisions by powers of two), and `|sum >> 11| <= 2^20`, so nothing
+/// overflows for any i32 `sum`.
+#[inline(always)]
+pub fn round_q12_i8(sum: i32, zero_point: i32) -> i8 {
+    let q = ((sum >> (ADD_FRAC_BITS - 1)) + 1) >> 1; // |q| <= 2^19
+    crate::quant::sat_i8(q.saturating_add(zero_point))
+}
+
+/// `sat_i8(round((t1 + t2) / 2^12) + zp)`: the int8 add of two Q19.12
+/// terms, one rounding. The sum saturates (see the module docs for why the
+/// int8 result is still the correctly saturated one).
+#[inline(always)]
+pub fn add2_i8(t1: i32, t2: i32, zero_point: i32) -> i8 {
+    round_q12_i8(t1.saturating_add(t2), zero_point)
+}
+
+// ---------------------------------------------------------------------------
+// The output stage
+// ---------------------------------------------------------------------------
+
+/// The int8 output stage of an accumulating kernel: per-channel
+/// requantisation, optional residual, activation (see the module docs).
+///
+/// Invariant: `requant` is `s_acc / s_pre` without a residual and
+/// `s_acc / s_pre * 2^12` with one ([`EpilogueI8::prepare`] derives it so;
+/// a model blob must store it so).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EpilogueI8<'a> {
+    requant: &'a [Requant],
+    zero_point: i32,
+    residual: Option<AddTerm>,
+    act: ActI8<'a>,
+}
+
+impl<'a> EpilogueI8<'a> {
+    /// Validates precomputed parameters: `zero_point` (the pre-activation
+    /// one) in int8 range (`OutOfRange` `"epilogue.zero_point"`), the
+    /// activation ([`ActI8::check`]).
+    pub fn new(
+        requant: &'a [Requant],
+        zero_point: i32,
+        residual: Option<AddTerm>,
+        act: ActI8<'a>,
+    ) -> Result<Self> {
+        check_zero_point("epilogue.zero_point", zero_point)?;
+        act.check()?;
+        Ok(EpilogueI8 {
+            requant,
+            zero_point,
+            residual,
+            act,
+        })
+    }
+
+    /// Derives the stage from float scales into `requant_out` (one entry per
+    /// weight scale): `rq[c] = input_scale * weight_scales[c] / pre.scale`,
+    /// times `2^12` when `residual` is given (whose [`AddTerm`] targets
+    /// `pre.scale`). `pre` is the domain the sum is requantised into: the
+    /// output parameters for clamp activations, the LUT's input parameters
+    /// otherwise.
+    ///
+    /// Errors: `ShapeMismatch` (`"epilogue.requant"`) when the lengths
+    /// differ; scale / zero point errors of `QuantParams::new` and
+    /// `ChannelScales::new`; [`AddTerm::new`]'s; `Requant::from_real`'s
+    /// (a multiplier at or above 2^30); [`EpilogueI8::new`]'s.
+    pub fn prepare(
+        input_scale: f32,
+        weight_scales: &[f32],
+        pre: QuantParams,
+        residual: Option<QuantParams>,
+        act: ActI8<'a>,
+        requant_out: &'a mut [Requant],
+    ) -> Result<Self> {
+        check_len("epilogue.requant", weight_scales.len(), requant_out.len())?;
+        let s_in = QuantParams::new(input_scale, 0)?.scale as f64;
+        let pre = QuantParams::new(pre.scale, pre.zero_point)?;
+        let scales = ChannelScales::new(weight_scales)?;
+        let residual = match residual {
+            Some(r) => Some(AddTerm::new(r, pre.scale)?),
+            None => None,
+        };
+        // Exact power-of-two factor: the Q.12 domain of the residual sum.
+        let frac = if residual.is_some() {
+            (1u32 << ADD_FRAC_BITS) as f64
+        } else {
+            1.0
+        };
+        for (rq, &sw) in requant_out.iter_mut().zip(scales.scales) {
+            *rq = Requant::from_real(s_in * sw as f64 / pre.scale as f64 * frac)?;
+        }
+        Self::new(requant_out, pre.zero_point, residual, act)
+    }
+
+    /// The same stage with another activation (validated).
+    pub fn with_act(self, act: ActI8<'a>) -> Result<Self> {
+        Self::new(self.requant, self.zero_point, self.residual, act)
+    }
+
+    /// Number of output channels (`requant.len()`).
+    pub fn channels(&self) -> usize {
+        self.requant.len()
+    }
+    /// The per-channel multipliers.
+    pub fn requant(&self) -> &'a [Requant] {
+        self.requant
+    }
+    /// The pre-activation zero point.
+    pub fn zero_point(&self) -> i32 {
+        self.zero_point
+    }
+    /// The residual's rescaling, when the stage adds one.
+    pub fn residual(&self) -> Option<AddTerm> {
+        self.residual
+    }
+    /// Whether the stage adds a residual (then every call must pass one).
+    pub fn has_residual(&self) -> bool {
+        self.residual.is_some()
+    }
+    /// The activation.
+    pub fn act(&self) -> ActI8<'a> {
+        self.act
+    }
+
+    /// `InvalidParameter` naming `what` unless a residual is `given` exactly
+    /// when the stage was prepared with one.
+    pub fn check_residual(&self, what: &'static str, given: bool) -> Result<()> {
+        match (self.has_residual(), given) {
+            (true, false) => Err(Error::InvalidParameter {
+                what,
+                reason: "prepared with a residual; none given",
+            }),
+            (false, true) => Err(Error::InvalidParameter {
+                what,
+                reason: "given a residual; prepared without residual parameters",
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// The output of channel `c` from its i32 accumulator (at
+    /// `s_in * s_w[c]`) and residual value. Integer only. A channel outside
+    /// `requant` uses the multiplier 0 (callers check shapes, so this only
+    /// keeps indexing panic-free); a residual missing although prepared
+    /// counts as real 0, one given although not prepared is ignored (kernels
+    /// reject both with [`EpilogueI8::check_residual`]).
+    #[inline(always)]
+    pub fn apply(&self, c: usize, acc: i32, residual: Option<i8>) -> i8 {
+        let rq = self.requant.get(c).copied().unwrap_or(Requant::ZERO);
+        let q = match self.residual {
+            Some(term) => {
+                // t_acc: Q19.12 pre-activation LSBs, saturated to i32;
+                // t_r: Q19.12, |t_r| <= 2^30 + 1. One rounding of the sum.
+                let t_acc = rq.apply(acc);
+                let t_r = residual.map_or(0, |r| term.apply(r));
+                add2_i8(t_acc, t_r, self.zero_point)
+            }
+            // One direct requantisation (single rounding).
+            None => requantize_i8(acc, rq, self.zero_point),
+        };
+        self.act.apply(q)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn qp(scale: f32, zp: i32) -> QuantParams {
+        QuantParams::new(scale, zp).unwrap()
+    }
+
+    #[test]
+    fn rounds_half_up_and_saturates() {
+        let one = 1 << ADD_FRAC_BITS;
+        assert_eq!(round_q12_i8(one / 2, 0), 1);
+        assert_eq!(round_q12_i8(-one / 2, 0), 0);
+        assert_eq!(round_q12_i8(one / 2 - 1, 0), 0);
+        assert_eq!(round_q12_i8(-one / 2 - 1, 0), -1);
+        assert_eq!(add2_i8(3 * one, -one, 5), 7);
+        assert_eq!(add2_i8(i32::MAX, i32::MAX, 0), 127);
+        assert_eq!(add2_i8(i32::MIN, i32::MIN, 0), -128);
+        assert_eq!(round_q12_i8(i32::MAX, -128), 127);
+        assert_eq!(round_q12_i8(i32::MIN, 127), -128);
+        for s in [-5 * one - 1, -one / 2, -1, 0, 1, one / 2 + 7, 77 * one] {
+            let want = ((s as f64) / one as f64 + 0.5).floor() as i32;
+            assert_eq!(round_q12_i8(s, 0) as i32, want.clamp(-128, 127));
+        }
+    }
+
+    #[test]
+    fn same_scale_add_is_exact() {
+        let p = qp(0.05, 3);
+        let t = AddTerm::new(p, 0.05).unwrap();
+        for a in [-128i8, -1, 0, 3, 60, 127] {
+            for b in [-128i8, 0, 3, 50, 127] {
+                let want = (a as i32 - 3) + (b as i32 - 3) - 7;
+                assert_eq!(
+                    add2_i8(t.apply(a), t.apply(b), -7),
+                    want.clamp(-128, 127) as i8
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn scale_ratio_limit() {
+        assert!(AddTerm::new(qp(1000.0, 0), 1.0).is_ok());
+        assert!(matches!(
+            AddTerm::new(qp(1030.0, 0), 1.0),
+            Err(Error::InvalidParameter {
+                what: "add.scale_ratio",
+                ..
+            })
+        ));
+        let t = AddTerm::new(qp(1028.0, -128), 1.0).unwrap();
+        assert!(t.apply(127) <= (1 << 30) + 1);
+        assert_eq!(AddTerm::from_parts(t.requant(), t.zero_point()), Ok(t));
+        let big = Requant::from_real(1e7).unwrap();
+        assert!(AddTerm::from_parts(big, 0).is_err());
+        assert!(AddTerm::from_parts(t.requant(), 128).is_err());
+    }
+
+    #[test]
+    fn saturated_accumulator_term_gives_saturated_output() {
+        // acc * 2^12 saturates i32; the residual pulls the other way at full
+        // strength: the result must still be the saturated int8.
+        let mut rq = [Requant::ZERO; 1];
+        let e = EpilogueI8::prepare(
+            1.0,
+            &[1.0],
+            qp(1.0, 0),
+            Some(qp(1000.0, 0)),
+            ActI8::identity(),
+            &mut rq,
+        )
+        .unwrap();
+        assert_eq!(e.apply(0, i32::MAX, Some(-128)), 127);
+        assert_eq!(e.apply(0, i32::MIN, Some(127)), -128);
+        assert_eq!(e.apply(0, 5, Some(0)), 5);
+        // Without a residual: exactly requantize_i8.
+        let mut rq2 = [Requant::ZERO; 1];
+        let d =
+            EpilogueI8::prepare(0.5, &[0.25], qp(0.1, 3), None, ActI8::relu(3), &mut rq2).unwrap();
+        for acc in [-1000, -3, -1, 0, 1, 7, 100, 1 << 20] {
+            assert_eq!(
+                d.apply(0, acc, None),
+                requantize_i8(acc, d.requant()[0], 3).max(3)
+            );
+        }
+    }
+
+    #[test]
+    fn bad_parameters() {
+        let act = ActI8::Clamp { min: 5, max: 4 };
+        assert!(matches!(
+            EpilogueI8::new(&[], 0, None, act),
+            Err(Error::InvalidParameter {
+                what: "epilogue.act",
+                ..
+            })
+        ));
+        assert!(matches!(
+            EpilogueI8::new(&[], 128, None, ActI8::identity()),
+            Err(Error::OutOfRange {
+                what: "epilogue.zero_point",
+                ..
+            })
+        ));
+        let mut rq = [Requant::ZERO; 2];
+        assert!(matches!(
+            EpilogueI8::prepare(1.0, &[1.0], qp(1.0, 0), None, ActI8::identity(), &mut rq),
+            Err(Error::ShapeMismatch {
+                what: "epilogue.requant",
+                ..
+            })
+        ));
+    }
+}
