@@ -63,7 +63,7 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
-use crate::exec::{for_each_row_part, Executor, RowPart};
+use crate::exec::{for_each_row_part, Executor};
 use crate::fmath;
 use crate::kernels::softmax::{self, SoftmaxParams};
 use crate::quant::{requantize_i8, sat_i32, QuantParams, Requant};
@@ -311,60 +311,52 @@ pub fn attention_i8<E: Executor>(
     let logits = frame.alloc::<i32>(per)?;
     let (d, nk) = (params.head_dim, x.nk);
     // Per part: its output rows and `nk` i32 logits of scratch.
-    for_each_row_part(
-        exec,
-        x.tq,
-        dm,
-        out,
-        logits,
-        nk,
-        |p: &mut RowPart<'_, i8, i32>| {
-            for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-                let q_row = &x.q[i * dm..(i + 1) * dm];
-                let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-                for h in 0..params.heads {
-                    let c0 = h * d;
-                    let qh = &q_row[c0..c0 + d];
-                    // Logits in the int32 domain of scale s_L.
-                    for (j, l) in p.scratch.iter_mut().enumerate() {
-                        let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                        // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
-                        let mut acc = 0i32;
-                        for (&a, &b) in qh.iter().zip(kh) {
-                            acc += (a as i32 - params.zq) * (b as i32 - params.zke);
-                        }
-                        let mut logit = params.qk_rq.apply(acc);
-                        if let (Some(mr), Some(rq)) = (m_row, params.mask_rq) {
-                            // Both terms <= 2^29 + 1: the sum fits i32.
-                            logit += rq.apply(params.mask_sign * (mr[j] as i32 - params.zm));
-                        }
-                        *l = logit;
+    for_each_row_part(exec, x.tq, dm, out, logits, nk, |p| {
+        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
+            let q_row = &x.q[i * dm..(i + 1) * dm];
+            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+            for h in 0..params.heads {
+                let c0 = h * d;
+                let qh = &q_row[c0..c0 + d];
+                // Logits in the int32 domain of scale s_L.
+                for (j, l) in p.scratch.iter_mut().enumerate() {
+                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                    // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
+                    let mut acc = 0i32;
+                    for (&a, &b) in qh.iter().zip(kh) {
+                        acc += (a as i32 - params.zq) * (b as i32 - params.zke);
                     }
-                    // Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each
-                    // < 2^31). The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
-                    let sum = softmax::exp_row_i32(&params.softmax, p.scratch);
-                    // Deferred normalisation (no per-key probability rounding):
-                    // acc_c = sum_j e_j (v_jc - zv) in i64, |acc| < Nk * 2^31 * 255
-                    // < 2^61, then n_c = round(acc_c * 2^16 / sum): the
-                    // attention-weighted mean of (v - zv) in Q8.16, |n| <= 255 * 2^16.
-                    let out_h = &mut out_row[c0..c0 + d];
-                    for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                        let cs = c0 + blk * PV_BLOCK;
-                        let mut acc = [0i64; PV_BLOCK];
-                        for (j, &e) in p.scratch.iter().enumerate() {
-                            let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                            for (a, &vv) in acc.iter_mut().zip(vr) {
-                                *a += e as i64 * (vv as i64 - params.zv as i64);
-                            }
+                    let mut logit = params.qk_rq.apply(acc);
+                    if let (Some(mr), Some(rq)) = (m_row, params.mask_rq) {
+                        // Both terms <= 2^29 + 1: the sum fits i32.
+                        logit += rq.apply(params.mask_sign * (mr[j] as i32 - params.zm));
+                    }
+                    *l = logit;
+                }
+                // Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each
+                // < 2^31). The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
+                let sum = softmax::exp_row_i32(&params.softmax, p.scratch);
+                // Deferred normalisation (no per-key probability rounding):
+                // acc_c = sum_j e_j (v_jc - zv) in i64, |acc| < Nk * 2^31 * 255
+                // < 2^61, then n_c = round(acc_c * 2^16 / sum): the
+                // attention-weighted mean of (v - zv) in Q8.16, |n| <= 255 * 2^16.
+                let out_h = &mut out_row[c0..c0 + d];
+                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                    let cs = c0 + blk * PV_BLOCK;
+                    let mut acc = [0i64; PV_BLOCK];
+                    for (j, &e) in p.scratch.iter().enumerate() {
+                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                        for (a, &vv) in acc.iter_mut().zip(vr) {
+                            *a += e as i64 * (vv as i64 - params.zv as i64);
                         }
-                        for (o, &a) in ob.iter_mut().zip(acc.iter()) {
-                            *o = requantize_i8(normalise_q16(a, sum), params.out_rq, params.zo);
-                        }
+                    }
+                    for (o, &a) in ob.iter_mut().zip(acc.iter()) {
+                        *o = requantize_i8(normalise_q16(a, sum), params.out_rq, params.zo);
                     }
                 }
             }
-        },
-    );
+        }
+    });
     Ok(())
 }
 
@@ -411,47 +403,39 @@ pub fn attention_f32<E: Executor>(
     let nk = x.nk;
     let alpha = cfg.alpha;
     let inv_sqrt_d = (1.0 / fmath::sqrt64(d as f64)) as f32;
-    for_each_row_part(
-        exec,
-        x.tq,
-        dm,
-        out,
-        logits,
-        nk,
-        |p: &mut RowPart<'_, f32, f32>| {
-            for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-                let q_row = &x.q[i * dm..(i + 1) * dm];
-                let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-                for h in 0..cfg.heads {
-                    let c0 = h * d;
-                    let qh = &q_row[c0..c0 + d];
-                    for (j, l) in p.scratch.iter_mut().enumerate() {
-                        let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                        let mut dot = 0.0f32;
-                        for (&a, &b) in qh.iter().zip(kh) {
-                            dot += a * b;
-                        }
-                        if let Some(mr) = m_row {
-                            dot += alpha * mr[j];
-                        }
-                        *l = dot * inv_sqrt_d;
+    for_each_row_part(exec, x.tq, dm, out, logits, nk, |p| {
+        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
+            let q_row = &x.q[i * dm..(i + 1) * dm];
+            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+            for h in 0..cfg.heads {
+                let c0 = h * d;
+                let qh = &q_row[c0..c0 + d];
+                for (j, l) in p.scratch.iter_mut().enumerate() {
+                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                    let mut dot = 0.0f32;
+                    for (&a, &b) in qh.iter().zip(kh) {
+                        dot += a * b;
                     }
-                    softmax::softmax_row_f32(p.scratch);
-                    let out_h = &mut out_row[c0..c0 + d];
-                    for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                        let cs = c0 + blk * PV_BLOCK;
-                        let mut acc = [0.0f32; PV_BLOCK];
-                        for (j, &pj) in p.scratch.iter().enumerate() {
-                            let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                            for (a, &vv) in acc.iter_mut().zip(vr) {
-                                *a += pj * vv;
-                            }
-                        }
-                        ob.copy_from_slice(&acc[..ob.len()]);
+                    if let Some(mr) = m_row {
+                        dot += alpha * mr[j];
                     }
+                    *l = dot * inv_sqrt_d;
+                }
+                softmax::softmax_row_f32(p.scratch);
+                let out_h = &mut out_row[c0..c0 + d];
+                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                    let cs = c0 + blk * PV_BLOCK;
+                    let mut acc = [0.0f32; PV_BLOCK];
+                    for (j, &pj) in p.scratch.iter().enumerate() {
+                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                        for (a, &vv) in acc.iter_mut().zip(vr) {
+                            *a += pj * vv;
+                        }
+                    }
+                    ob.copy_from_slice(&acc[..ob.len()]);
                 }
             }
-        },
-    );
+        }
+    });
     Ok(())
 }

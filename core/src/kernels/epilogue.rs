@@ -200,12 +200,7 @@ impl AddTerm {
         let input = QuantParams::new(input.scale, input.zero_point)?;
         QuantParams::new(target_scale, 0)?;
         let r = input.scale as f64 / target_scale as f64 * (1u32 << ADD_FRAC_BITS) as f64;
-        if r * 255.0 > ADD_TERM_LIMIT {
-            return Err(Error::InvalidParameter {
-                what: "add.scale_ratio",
-                reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
-            });
-        }
+        check_term_multiplier(r)?;
         Ok(AddTerm {
             rq: Requant::from_real(r)?,
             zp: input.zero_point,
@@ -216,12 +211,8 @@ impl AddTerm {
     /// on the represented multiplier and the zero point.
     pub fn from_parts(rq: Requant, zero_point: i32) -> Result<Self> {
         check_zero_point("add.zero_point", zero_point)?;
-        if rq.to_real() * 255.0 > ADD_TERM_LIMIT * (1.0 + 1.0 / 2_147_483_648.0) {
-            return Err(Error::InvalidParameter {
-                what: "add.scale_ratio",
-                reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
-            });
-        }
+        // Allow the Q0.31 rounding of a multiplier that passed `new`.
+        check_term_multiplier(rq.to_real() / (1.0 + 1.0 / 2_147_483_648.0))?;
         Ok(AddTerm { rq, zp: zero_point })
     }
 
@@ -239,6 +230,19 @@ impl AddTerm {
     #[inline(always)]
     pub fn apply(&self, q: i8) -> i32 {
         self.rq.apply(q as i32 - self.zp)
+    }
+}
+
+/// `InvalidParameter` (`"add.scale_ratio"`) when the term multiplier `r`
+/// (`s_in / s_target * 2^12`) lets `255 * r` exceed 2^30.
+fn check_term_multiplier(r: f64) -> Result<()> {
+    if r * 255.0 > ADD_TERM_LIMIT {
+        Err(Error::InvalidParameter {
+            what: "add.scale_ratio",
+            reason: "input scale / output scale must be <= 2^30 / (255 * 2^12) (~1028)",
+        })
+    } else {
+        Ok(())
     }
 }
 
