@@ -9,8 +9,8 @@
 //! to the map by the stride: `u_f = u / stride`, `v_f = v / stride`. Then
 //! `x = u_f - 0.5`, `x0 = floor(x)`, `ax = x - x0` (same for y), and the
 //! output is
-//! `(1-ay)(1-ax) f[y0][x0] + (1-ay) ax f[y0][x0+1] + ay (1-ax) f[y0+1][x0]
-//! + ay ax f[y0+1][x0+1]`, where a corner outside the map contributes 0 and
+//! `(1-ay)(1-ax) f[y0][x0] + (1-ay) ax f[y0][x0+1] +`
+//! `ay (1-ax) f[y0+1][x0] + ay ax f[y0+1][x0+1]`, where a corner outside the map contributes 0 and
 //! the remaining weights are **not** renormalised (zero padding). This is
 //! grid_sample's `ix = ((x_n + 1) W - 1) / 2` with `x_n = 2 u_f / W - 1`.
 //!
