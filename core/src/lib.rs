@@ -25,5 +25,6 @@ pub mod exec;
 pub mod fmath;
 pub mod kernels;
 pub mod quant;
+pub mod track;
 
 pub use error::{Error, Result};
