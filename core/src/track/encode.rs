@@ -1,7 +1,7 @@
 //! The 64-D sine/cosine encodings of the TAM input and the TAM pair-feature
 //! row (paper §3.3, supplement A).
 //!
-//! All arguments are formed and evaluated in f64 ([`fmath::sin_cos64`]) and
+//! All arguments are formed and evaluated in f64 ([`crate::fmath::sin_cos64`]) and
 //! rounded once to f32, so every output is the correctly-rounded-or-1-ulp f32
 //! of the exact value, in `[-1, 1]`, the same on every target.
 //!
