@@ -26,5 +26,6 @@ pub mod exec;
 pub mod fmath;
 pub mod kernels;
 pub mod quant;
+pub mod track;
 
 pub use error::{Error, Result};
