@@ -413,50 +413,56 @@ mod tests {
         assert_eq!(ClassSet::NuScenes.name(16), None);
     }
 
+    /// The `what` of a validation error.
+    fn bad_field(c: Config) -> &'static str {
+        match c.validate() {
+            Err(Error::InvalidParameter { what, .. })
+            | Err(Error::OutOfRange { what, .. })
+            | Err(Error::CapacityExceeded { what, .. }) => what,
+            other => panic!("expected a named error, got {other:?}"),
+        }
+    }
+
     #[test]
     fn validate_names_the_bad_field() {
-        let mut c = Config::embedded();
-        c.heads = 3;
-        assert!(matches!(
-            c.validate(),
-            Err(Error::InvalidParameter {
-                what: "config.heads",
-                ..
-            })
-        ));
-        let mut c = Config::embedded();
-        c.d_model = 66;
-        assert!(matches!(
-            c.validate(),
-            Err(Error::InvalidParameter {
-                what: "config.d_model",
-                ..
-            })
-        ));
-        let mut c = Config::embedded();
+        let e = Config::embedded();
+        assert_eq!(bad_field(Config { heads: 3, ..e }), "config.heads");
+        assert_eq!(bad_field(Config { d_model: 66, ..e }), "config.d_model");
+        assert_eq!(
+            bad_field(Config {
+                widths: [0; 9],
+                ..e
+            }),
+            "config.widths"
+        );
+        assert_eq!(
+            bad_field(Config {
+                score_threshold: f32::NAN,
+                ..e
+            }),
+            "config.score_threshold"
+        );
+        assert_eq!(
+            bad_field(Config {
+                voxel_size: 0.0,
+                ..e
+            }),
+            "config.voxel_size"
+        );
+        let mut c = e;
         c.capacities.max_voxels[2] = c.capacities.max_voxels[1] + 1;
         assert!(matches!(
             c.validate(),
-            Err(Error::OutOfRange {
-                what: "config.max_voxels",
-                index: 2,
-                ..
-            })
+            Err(Error::OutOfRange { index: 2, .. })
         ));
-        let mut c = Config::embedded();
+        c = e;
         c.capacities.max_cameras = 7;
-        assert!(matches!(c.validate(), Err(Error::CapacityExceeded { .. })));
-        let mut c = Config::tiny();
-        c.score_threshold = f32::NAN;
-        assert!(c.validate().is_err());
-        let mut c = Config::tiny();
+        assert_eq!(bad_field(c), "config.max_cameras");
+        c = e;
         c.capacities.max_points = MAX_POINTS_LIMIT + 1;
-        assert!(matches!(
-            c.validate(),
-            Err(Error::OutOfRange {
-                what: "config.max_points",
-                ..
-            })
-        ));
+        assert_eq!(bad_field(c), "config.max_points");
+        c = e;
+        c.capacities.max_tracks = e.queries - 1;
+        assert_eq!(bad_field(c), "config.max_tracks");
     }
 }

@@ -20,8 +20,9 @@ fn pow2i(n: i32) -> f64 {
     f64::from_bits(((n + 1023) as u64) << 52)
 }
 
-/// Rounds half away from zero (f64), for |x| < 2^52.
-fn round64(x: f64) -> f64 {
+/// Rounds half away from zero (f64), for |x| < 2^52 (larger values are
+/// already integers and pass through, as does NaN).
+pub fn round64(x: f64) -> f64 {
     let t = trunc64(x);
     let d = x - t;
     if d >= 0.5 {

@@ -246,20 +246,6 @@ pub fn posenc_f32<E: Executor>(
     Ok(())
 }
 
-/// Round half away from zero of a finite f64 with |x| < 2^52.
-#[inline(always)]
-fn round_away(x: f64) -> f64 {
-    let t = (x as i64) as f64; // truncation
-    let d = x - t;
-    if d >= 0.5 {
-        t + 1.0
-    } else if d <= -0.5 {
-        t - 1.0
-    } else {
-        t
-    }
-}
-
 /// int8 positional encodings: the f64 value of [`posenc_f32`] quantised
 /// once with `out_q` (`sat_i8(round_half_away(v / scale) + zp)`, see the
 /// module docs). Errors: as [`posenc_f32`], plus `InvalidParameter` /
@@ -287,7 +273,7 @@ pub fn posenc_i8<E: Executor>(
                 // |v| <= 1 and scale >= 2^-149, so |v / scale| < 2^150:
                 // clamp before rounding keeps the cast in range.
                 let t = (v / scale).clamp(-512.0, 512.0);
-                o[i] = (round_away(t) + zp).clamp(-128.0, 127.0) as i8;
+                o[i] = (fmath::round64(t) + zp).clamp(-128.0, 127.0) as i8;
             });
         }
     });
