@@ -29,14 +29,16 @@ fn int8_case(c: &mut Criterion, group: &str, s: Conv2dShape) {
     let ws = vec![0.005f32; s.c_out];
     let cfg = Conv2dI8Config {
         shape: s,
-        input: QuantParams::new(0.05, -10).unwrap(),
+        weights: &w,
         weight_scales: &ws,
+        bias: Some(&b),
+        input: QuantParams::new(0.05, -10).unwrap(),
         output: QuantParams::new(0.5, -128).unwrap(),
         residual: None,
         act: ActI8::relu(-128),
     };
     let mut rq = vec![Requant::ZERO; s.c_out];
-    let conv = Conv2dI8::prepare(&cfg, &w, Some(&b), &mut rq).unwrap();
+    let conv = Conv2dI8::prepare(&cfg, &mut rq).unwrap();
     let mut out = vec![0i8; d.output_len];
     let mut g = c.benchmark_group(group);
     g.sample_size(10);

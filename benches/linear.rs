@@ -6,11 +6,12 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::SingleThread;
+use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::layer_norm::{
     layer_norm_f32, layer_norm_i8, LayerNormChannelI8, LayerNormF32, LayerNormI8,
 };
 use fourd_core::kernels::linear::{linear_f32, linear_i8, LinearF32, LinearI8, LinearI8Config};
-use fourd_core::quant::{Activation, Lut256, QuantParams, Requant};
+use fourd_core::quant::{Activation, QuantParams, Requant};
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
 
@@ -40,16 +41,11 @@ fn bench_linear(c: &mut Criterion) {
         bias: Some(&bias),
         input: QuantParams::new(0.05, -3).unwrap(),
         output: QuantParams::new(0.5, 10).unwrap(),
-        pre_activation: None,
         residual: None,
-        act: Activation::Relu,
+        act: ActI8::relu(10),
     };
-    let (mut b, mut rq, mut lut) = (
-        vec![0i32; C_OUT],
-        vec![Requant::ZERO; C_OUT],
-        Lut256::identity(),
-    );
-    let layer = LinearI8::prepare(&cfg, &mut b, &mut rq, &mut lut).unwrap();
+    let (mut rq, mut b) = (vec![Requant::ZERO; C_OUT], vec![0i32; C_OUT]);
+    let layer = LinearI8::prepare(&cfg, &mut rq, &mut b).unwrap();
     let x = rng.vec_i8(ROWS * C_IN);
     let mut y = vec![0i8; ROWS * C_OUT];
     group.bench_function("i8_relu (elem/s = MAC/s)", |bch| {

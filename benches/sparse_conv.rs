@@ -120,13 +120,13 @@ fn benches(c: &mut Criterion) {
         let xi = rng.vec_i8(map.n_in() * ch);
         let mut oi = vec![0i8; map.n_out() * ch];
         let mut rq = vec![Requant::ZERO; ch];
-        let spec = SparseConvI8Spec {
+        let spec = SparseConvI8Config {
             volume: 27,
             c_in: ch,
             c_out: ch,
             weights: &wi,
             weight_scales: &sw,
-            bias: &bi,
+            bias: Some(&bi),
             input: QuantParams::new(0.05, -3).unwrap(),
             output: QuantParams::new(0.1, -20).unwrap(),
             residual: None,

@@ -19,9 +19,10 @@
 //! operation); `F64_EVAL` covers it.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::Sequential;
 use fourd_core::kernels::conv2d::{
-    conv2d_i8_params_bytes, conv_out_dim, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
+    conv2d_i8_prepare_plan, conv_out_dim, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
 };
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
@@ -199,14 +200,16 @@ fn i8_case(s: Conv2dShape, seed: u64, with_res: bool) -> I8Case {
 fn run_i8(c: &I8Case, act: ActI8, parts: usize) -> Vec<i8> {
     let cfg = Conv2dI8Config {
         shape: c.shape,
-        input: c.input,
+        weights: &c.w,
         weight_scales: &c.ws,
+        bias: Some(&c.b),
+        input: c.input,
         output: c.output,
         residual: c.residual,
         act,
     };
     let mut rq = vec![Requant::ZERO; c.shape.c_out];
-    let conv = Conv2dI8::prepare(&cfg, &c.w, Some(&c.b), &mut rq).unwrap();
+    let conv = Conv2dI8::prepare(&cfg, &mut rq).unwrap();
     let mut out = vec![0i8; conv.dims().output_len];
     let res = c.residual.map(|_| c.r.as_slice());
     conv.run(&Sequential(parts), &c.x, res, &mut out).unwrap();
@@ -538,12 +541,29 @@ fn cfg<'s>(
 ) -> Conv2dI8Config<'s> {
     Conv2dI8Config {
         shape,
-        input: p(0.05, zp_in),
+        weights: &[],
         weight_scales: ws,
+        bias: None,
+        input: p(0.05, zp_in),
         output: p(0.1, 0),
         residual,
         act: ActI8::identity(),
     }
+}
+
+/// [`Conv2dI8::prepare`] of `c` with the given weights and bias.
+fn prepare_wb<'s>(
+    c: &Conv2dI8Config<'s>,
+    weights: &'s [i8],
+    bias: Option<&'s [i32]>,
+    requant: &'s mut [Requant],
+) -> Result<Conv2dI8<'s>, Error> {
+    let c = Conv2dI8Config {
+        weights,
+        bias,
+        ..*c
+    };
+    Conv2dI8::prepare(&c, requant)
 }
 
 #[test]
@@ -709,7 +729,7 @@ fn conv2d_i8_prepare_errors() {
     let ws = [0.01f32; 3];
     let mut rq = [Requant::ZERO; 3];
     let c = cfg(S33, &ws, 0, None);
-    let e = Conv2dI8::prepare(&c, &w[2..], None, &mut rq).unwrap_err();
+    let e = prepare_wb(&c, &w[2..], None, &mut rq).unwrap_err();
     assert!(
         matches!(
             e,
@@ -720,7 +740,7 @@ fn conv2d_i8_prepare_errors() {
         ),
         "{e:?}"
     );
-    let e = Conv2dI8::prepare(&cfg(S33, &ws[..2], 0, None), &w, None, &mut rq).unwrap_err();
+    let e = prepare_wb(&cfg(S33, &ws[..2], 0, None), &w, None, &mut rq).unwrap_err();
     assert!(
         matches!(
             e,
@@ -731,7 +751,7 @@ fn conv2d_i8_prepare_errors() {
         ),
         "{e:?}"
     );
-    let e = Conv2dI8::prepare(&c, &w, Some(&[0; 4]), &mut rq).unwrap_err();
+    let e = prepare_wb(&c, &w, Some(&[0; 4]), &mut rq).unwrap_err();
     assert!(
         matches!(
             e,
@@ -742,7 +762,7 @@ fn conv2d_i8_prepare_errors() {
         ),
         "{e:?}"
     );
-    let e = Conv2dI8::prepare(&c, &w, None, &mut rq[..1]).unwrap_err();
+    let e = prepare_wb(&c, &w, None, &mut rq[..1]).unwrap_err();
     assert!(
         matches!(
             e,
@@ -755,7 +775,7 @@ fn conv2d_i8_prepare_errors() {
     );
     let mut w128 = w.clone();
     w128[7] = -128;
-    let e = Conv2dI8::prepare(&c, &w128, None, &mut rq).unwrap_err();
+    let e = prepare_wb(&c, &w128, None, &mut rq).unwrap_err();
     assert!(
         matches!(
             e,
@@ -767,7 +787,7 @@ fn conv2d_i8_prepare_errors() {
         ),
         "{e:?}"
     );
-    let e = Conv2dI8::prepare(
+    let e = prepare_wb(
         &cfg(S33, &[0.01, f32::NAN, 0.01], 0, None),
         &w,
         None,
@@ -777,7 +797,7 @@ fn conv2d_i8_prepare_errors() {
     assert!(matches!(e, Error::NonFinite { index: 1, .. }), "{e:?}");
     let mut bad = c;
     bad.output.scale = 0.0;
-    let e = Conv2dI8::prepare(&bad, &w, None, &mut rq).unwrap_err();
+    let e = prepare_wb(&bad, &w, None, &mut rq).unwrap_err();
     assert!(
         matches!(
             e,
@@ -791,11 +811,11 @@ fn conv2d_i8_prepare_errors() {
     let mut bad = c;
     bad.input.zero_point = 200;
     assert!(matches!(
-        Conv2dI8::prepare(&bad, &w, None, &mut rq),
+        prepare_wb(&bad, &w, None, &mut rq),
         Err(Error::OutOfRange { .. })
     ));
     // Residual scale far above the output scale breaks the add headroom.
-    let e = Conv2dI8::prepare(&cfg(S33, &ws, 0, Some(p(200.0, 0))), &w, None, &mut rq).unwrap_err();
+    let e = prepare_wb(&cfg(S33, &ws, 0, Some(p(200.0, 0))), &w, None, &mut rq).unwrap_err();
     assert!(
         matches!(
             e,
@@ -807,9 +827,20 @@ fn conv2d_i8_prepare_errors() {
         "{e:?}"
     );
     assert_eq!(
-        conv2d_i8_params_bytes(3),
+        conv2d_i8_prepare_plan(ArenaPlan::new(), 3).bytes(),
         3 * core::mem::size_of::<Requant>()
     );
+    // prepare_in carves exactly that plan (from an aligned start); one byte
+    // less is too small.
+    let c = Conv2dI8Config { weights: &w, ..c };
+    let n = conv2d_i8_prepare_plan(ArenaPlan::new(), 3).bytes();
+    let mut buf = ArenaBuffer::<64>::new();
+    let conv = Conv2dI8::prepare_in(&c, &mut Arena::new(&mut buf.as_mut_bytes()[..n])).unwrap();
+    assert_eq!(conv.dims(), d);
+    assert!(matches!(
+        Conv2dI8::prepare_in(&c, &mut Arena::new(&mut buf.as_mut_bytes()[..n - 1])),
+        Err(Error::ArenaTooSmall { .. })
+    ));
 }
 
 /// `max|bias| + k*k*c_in*127*X < 2^31`, X = max(127 - zp_in, 128 + zp_in):
@@ -828,7 +859,7 @@ fn conv2d_i8_accumulator_bound() {
         };
         let w = vec![0i8; s.validate().unwrap().weights_len];
         let mut rq = [Requant::ZERO; 1];
-        Conv2dI8::prepare(&cfg(s, &[0.01], zp_in, None), &w, bias, &mut rq).map(|_| ())
+        prepare_wb(&cfg(s, &[0.01], zp_in, None), &w, bias, &mut rq).map(|_| ())
     };
     // zp_in = 0: X = 128; 49 * 2696 * 127 * 128 = 2147482624 <= 2^31 - 1.
     assert!(run(2696, 0, None).is_ok());
@@ -863,7 +894,7 @@ fn conv2d_i8_run_errors() {
     let x = vec![0i8; d.input_len];
     let mut out = vec![0i8; d.output_len];
     let mut rq = [Requant::ZERO; 3];
-    let conv = Conv2dI8::prepare(&cfg(S33, &ws, 0, None), &w, None, &mut rq).unwrap();
+    let conv = prepare_wb(&cfg(S33, &ws, 0, None), &w, None, &mut rq).unwrap();
     let e = conv
         .run(&Sequential(1), &x[1..], None, &mut out)
         .unwrap_err();
@@ -896,7 +927,7 @@ fn conv2d_i8_run_errors() {
         }
     ));
     let mut rq2 = [Requant::ZERO; 3];
-    let conv = Conv2dI8::prepare(&cfg(S33, &ws, 0, Some(p(0.1, 0))), &w, None, &mut rq2).unwrap();
+    let conv = prepare_wb(&cfg(S33, &ws, 0, Some(p(0.1, 0))), &w, None, &mut rq2).unwrap();
     let e = conv.run(&Sequential(1), &x, None, &mut out).unwrap_err();
     assert!(matches!(
         e,
@@ -1075,7 +1106,7 @@ fn empty_inputs() {
         let wq = vec![1i8; d.weights_len];
         let ws = vec![0.01f32; s.c_out];
         let mut rq = vec![Requant::ZERO; s.c_out];
-        let conv = Conv2dI8::prepare(&cfg(s, &ws, 0, Some(p(0.1, 0))), &wq, None, &mut rq).unwrap();
+        let conv = prepare_wb(&cfg(s, &ws, 0, Some(p(0.1, 0))), &wq, None, &mut rq).unwrap();
         conv.run(&Sequential(3), &vec![0i8; d.input_len], Some(&[]), &mut [])
             .unwrap();
     }
@@ -1089,8 +1120,7 @@ fn empty_inputs() {
     let ws = [0.01f32; 3];
     let mut rq = [Requant::ZERO; 3];
     // s_in * s_w / s_out = 0.05 * 0.01 / 0.1 = 0.005: bias 1000 -> 5.
-    let conv =
-        Conv2dI8::prepare(&cfg(s, &ws, 3, None), &[], Some(&[1000, -1000, 0]), &mut rq).unwrap();
+    let conv = prepare_wb(&cfg(s, &ws, 3, None), &[], Some(&[1000, -1000, 0]), &mut rq).unwrap();
     let mut out = vec![9i8; d.output_len];
     conv.run(&Sequential(2), &[], None, &mut out).unwrap();
     assert!(out.chunks(3).all(|c| c == [5, -5, 0]));

@@ -58,6 +58,10 @@ struct I8Layer {
 
 impl I8Layer {
     fn prepared(&mut self) -> LinearI8<'_> {
+        // The layer takes the pre-activation domain as `output` (the output
+        // domain itself for the clamps) and a ready ActI8.
+        let pre = self.pre_params();
+        let act = ActI8::for_activation(self.act, pre, self.output, &mut self.st_lut);
         let cfg = LinearI8Config {
             c_in: self.c_in,
             c_out: self.c_out,
@@ -65,12 +69,11 @@ impl I8Layer {
             weight_scales: &self.ws,
             bias: self.bias.as_deref(),
             input: self.input,
-            output: self.output,
-            pre_activation: self.pre,
+            output: pre,
             residual: self.res,
-            act: self.act,
+            act,
         };
-        LinearI8::prepare(&cfg, &mut self.st_bias, &mut self.st_rq, &mut self.st_lut).unwrap()
+        LinearI8::prepare(&cfg, &mut self.st_rq, &mut self.st_bias).unwrap()
     }
     /// The pre-activation parameters the kernel uses.
     fn pre_params(&self) -> QuantParams {
@@ -388,9 +391,8 @@ fn linear_i8_folds_input_zero_point_exactly() {
         bias: Some(&bias),
         input: qp(1.0, -3),
         output: qp(1.0, 2),
-        pre_activation: None,
         residual: None,
-        act: Activation::Identity,
+        act: ActI8::identity(),
     };
     let mut buf = vec![0u8; linear_i8_prepare_plan(ArenaPlan::new(), c_out).bytes_unaligned()];
     let mut arena = Arena::new(&mut buf);
@@ -768,17 +770,12 @@ fn linear_bad_input() {
         bias: None,
         input: qp(0.1, 0),
         output: qp(0.1, 0),
-        pre_activation: None,
         residual: None,
-        act: Activation::Identity,
+        act: ActI8::identity(),
     };
     let prep = |cfg: &LinearI8Config<'_>| {
-        let (mut b, mut r, mut l) = (
-            vec![0i32; cfg.c_out],
-            vec![Requant::ZERO; cfg.c_out],
-            Lut256::identity(),
-        );
-        LinearI8::prepare(cfg, &mut b, &mut r, &mut l).map(|_| ())
+        let (mut r, mut b) = (vec![Requant::ZERO; cfg.c_out], vec![0i32; cfg.c_out]);
+        LinearI8::prepare(cfg, &mut r, &mut b).map(|_| ())
     };
     assert_eq!(prep(&base), Ok(()));
     assert_eq!(
@@ -938,12 +935,32 @@ fn linear_bad_input() {
             ..
         })
     ));
+    // A clamp with min > max.
+    assert!(matches!(
+        prep(&LinearI8Config {
+            act: ActI8::Clamp { min: 3, max: 2 },
+            ..base
+        }),
+        Err(Error::InvalidParameter {
+            what: "epilogue.act",
+            ..
+        })
+    ));
     // Storage of the wrong size.
-    let (mut b, mut r, mut lu) = (vec![0i32; 1], vec![Requant::ZERO; 2], Lut256::identity());
+    let (mut r, mut b) = (vec![Requant::ZERO; 2], vec![0i32; 1]);
     assert_eq!(
-        LinearI8::prepare(&base, &mut b, &mut r, &mut lu).err(),
+        LinearI8::prepare(&base, &mut r, &mut b).err(),
         Some(Error::ShapeMismatch {
-            what: "linear.bias_out",
+            what: "linear.folded_bias",
+            expected: 2,
+            got: 1
+        })
+    );
+    let (mut r, mut b) = (vec![Requant::ZERO; 1], vec![0i32; 2]);
+    assert_eq!(
+        LinearI8::prepare(&base, &mut r, &mut b).err(),
+        Some(Error::ShapeMismatch {
+            what: "linear.requant",
             expected: 2,
             got: 1
         })
@@ -1140,12 +1157,11 @@ fn empty_and_zero_width() {
         bias: Some(&[30, -30]),
         input: qp(0.1, 4),
         output: qp(0.01, 1),
-        pre_activation: None,
         residual: None,
-        act: Activation::Identity,
+        act: ActI8::identity(),
     };
-    let (mut bb, mut rr, mut lu) = (vec![0; 2], vec![Requant::ZERO; 2], Lut256::identity());
-    let li = LinearI8::prepare(&cfg, &mut bb, &mut rr, &mut lu).unwrap();
+    let (mut rr, mut bb) = (vec![Requant::ZERO; 2], vec![0; 2]);
+    let li = LinearI8::prepare(&cfg, &mut rr, &mut bb).unwrap();
     let mut yi = [0i8; 4];
     linear_i8(e, &li, 2, &[], None, &mut yi).unwrap();
     // 30 * 0.1 * 0.1 / 0.01 = 30 -> 31 with zp 1.

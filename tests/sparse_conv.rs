@@ -10,7 +10,7 @@
 //!     1..16 against an independent brute-force count.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use fourd_core::arena::{Arena, ArenaPlan};
+use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::{Executor, Sequential};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::sparse::conv::*;
@@ -477,13 +477,13 @@ fn check_i8_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, wi
     .unwrap();
 
     let mut rq = vec![Requant::ZERO; c_out];
-    let spec = SparseConvI8Spec {
+    let spec = SparseConvI8Config {
         volume: vol,
         c_in,
         c_out,
         weights: &w,
         weight_scales: &sw,
-        bias: &b,
+        bias: Some(&b),
         input: inp,
         output: outp,
         residual: with_res.then_some(resp),
@@ -614,13 +614,13 @@ fn run_i8(
         1 => ActI8::relu(p.outp.zero_point as i8),
         _ => ActI8::Lut(&p.lut),
     };
-    let spec = SparseConvI8Spec {
+    let spec = SparseConvI8Config {
         volume: case.volume(),
         c_in,
         c_out,
         weights: &p.w,
         weight_scales: &p.sw,
-        bias: &p.b,
+        bias: Some(&p.b),
         input: p.inp,
         output: p.outp,
         residual: p.res,
@@ -1213,13 +1213,13 @@ fn conv_shape_and_parameter_errors() {
     let sw = vec![0.01f32; c_out];
     let bi = vec![0i32; c_out];
     let q = QuantParams::new(0.1, 3).unwrap();
-    let spec = SparseConvI8Spec {
+    let spec = SparseConvI8Config {
         volume: 27,
         c_in,
         c_out,
         weights: &wi,
         weight_scales: &sw,
-        bias: &bi,
+        bias: Some(&bi),
         input: q,
         output: q,
         residual: None,
@@ -1228,7 +1228,7 @@ fn conv_shape_and_parameter_errors() {
     let mut rq = vec![Requant::ZERO; c_out];
     assert!(matches!(
         SparseConvI8::prepare(
-            &SparseConvI8Spec {
+            &SparseConvI8Config {
                 weights: &wi[1..],
                 ..spec
             },
@@ -1241,7 +1241,7 @@ fn conv_shape_and_parameter_errors() {
     ));
     assert!(matches!(
         SparseConvI8::prepare(
-            &SparseConvI8Spec {
+            &SparseConvI8Config {
                 weight_scales: &sw[1..],
                 ..spec
             },
@@ -1259,11 +1259,34 @@ fn conv_shape_and_parameter_errors() {
             ..
         })
     ));
+    assert!(matches!(
+        SparseConvI8::prepare(
+            &SparseConvI8Config {
+                bias: Some(&bi[1..]),
+                ..spec
+            },
+            &mut rq
+        ),
+        Err(Error::ShapeMismatch {
+            what: "sparse_conv.bias",
+            ..
+        })
+    ));
+    // prepare_in carves exactly sparse_conv_i8_prepare_plan (from an aligned
+    // start); one byte less is too small.
+    let np = sparse_conv_i8_prepare_plan(ArenaPlan::new(), c_out).bytes();
+    let mut pbuf = ArenaBuffer::<64>::new();
+    let pc = SparseConvI8::prepare_in(&spec, &mut Arena::new(&mut pbuf.as_mut_bytes()[..np]));
+    assert_eq!(pc.map(|c| c.c_out()).ok(), Some(c_out));
+    assert!(matches!(
+        SparseConvI8::prepare_in(&spec, &mut Arena::new(&mut pbuf.as_mut_bytes()[..np - 1])),
+        Err(Error::ArenaTooSmall { .. })
+    ));
     let mut w128 = wi.clone();
     w128[17] = -128;
     assert!(matches!(
         SparseConvI8::prepare(
-            &SparseConvI8Spec {
+            &SparseConvI8Config {
                 weights: &w128,
                 ..spec
             },
@@ -1277,7 +1300,7 @@ fn conv_shape_and_parameter_errors() {
     ));
     let neg = [0.01, -0.01, 0.01];
     assert!(SparseConvI8::prepare(
-        &SparseConvI8Spec {
+        &SparseConvI8Config {
             weight_scales: &neg,
             ..spec
         },
@@ -1290,7 +1313,7 @@ fn conv_shape_and_parameter_errors() {
     };
     assert!(matches!(
         SparseConvI8::prepare(
-            &SparseConvI8Spec {
+            &SparseConvI8Config {
                 input: bad_zp,
                 ..spec
             },
@@ -1306,7 +1329,7 @@ fn conv_shape_and_parameter_errors() {
     let wb = vec![0i8; 27 * c_out * big_c_in];
     assert!(matches!(
         SparseConvI8::prepare(
-            &SparseConvI8Spec {
+            &SparseConvI8Config {
                 c_in: big_c_in,
                 weights: &wb,
                 ..spec
@@ -1322,7 +1345,7 @@ fn conv_shape_and_parameter_errors() {
     let ok_c_in = MAX_I8_TERMS / 27;
     let wb = vec![0i8; 27 * c_out * ok_c_in];
     assert!(SparseConvI8::prepare(
-        &SparseConvI8Spec {
+        &SparseConvI8Config {
             c_in: ok_c_in,
             weights: &wb,
             ..spec
@@ -1383,13 +1406,13 @@ fn worst_case_accumulator_does_not_overflow() {
     let sw = [(100.0 / 2.146e9) as f32];
     let inp = QuantParams::new(1.0, 127).unwrap();
     let outp = QuantParams::new(1.0, 5).unwrap();
-    let spec = SparseConvI8Spec {
+    let spec = SparseConvI8Config {
         volume: 27,
         c_in,
         c_out: 1,
         weights: &w,
         weight_scales: &sw,
-        bias: &[0],
+        bias: Some(&[0]),
         input: inp,
         output: outp,
         residual: None,

@@ -64,6 +64,7 @@
 //! taps `ky, kx, ci` ascending, residual, activation. Any part count gives
 //! bit-identical results, f32 included. No scratch is needed.
 
+use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
 use crate::kernels::epilogue::{ActI8, EpilogueI8};
@@ -332,15 +333,21 @@ impl<'a> Conv2dF32<'a> {
 // int8
 // ---------------------------------------------------------------------------
 
-/// One-time parameters of an int8 convolution (float scales, read once).
+/// One-time parameters of an int8 convolution (float scales, read once),
+/// for [`Conv2dI8::prepare`]. The fields mean what the same fields of
+/// `LinearI8Config` and `SparseConvI8Config` mean.
 #[derive(Clone, Copy, Debug)]
 pub struct Conv2dI8Config<'a> {
     /// Geometry.
     pub shape: Conv2dShape,
-    /// Input activation parameters.
-    pub input: QuantParams,
+    /// `[c_out][k][k][c_in]`, symmetric per output channel, in [-127, 127].
+    pub weights: &'a [i8],
     /// Per-output-channel weight scales (`c_out`), zero point 0.
     pub weight_scales: &'a [f32],
+    /// Optional int32 bias at scale `s_in * s_w[c]` (`c_out`).
+    pub bias: Option<&'a [i32]>,
+    /// Input activation parameters.
+    pub input: QuantParams,
     /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
     /// i.e. the LUT's input params; with a clamp such as
     /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
@@ -351,12 +358,10 @@ pub struct Conv2dI8Config<'a> {
     pub act: ActI8<'a>,
 }
 
-/// Arena bytes for the per-channel [`Requant`] table [`Conv2dI8::prepare`]
-/// fills (`c_out` values, as `Arena::alloc::<Requant>(c_out)` lays them out).
-pub const fn conv2d_i8_params_bytes(c_out: usize) -> usize {
-    crate::arena::ArenaPlan::new()
-        .slice::<Requant>(c_out)
-        .bytes()
+/// Appends the storage [`Conv2dI8::prepare_in`] carves (one [`Requant`]
+/// per output channel) to `plan`, exactly.
+pub const fn conv2d_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> ArenaPlan {
+    plan.slice::<Requant>(c_out)
 }
 
 /// A prepared int8 convolution: integer-only hot path.
@@ -374,7 +379,7 @@ pub struct Conv2dI8<'a> {
 
 impl<'a> Conv2dI8<'a> {
     /// Validates everything and derives the multipliers into `requant`
-    /// (`c_out` entries, e.g. from an arena: [`conv2d_i8_params_bytes`]).
+    /// (`c_out` entries; [`Conv2dI8::prepare_in`] carves them from an arena).
     ///
     /// Errors: shape errors of [`Conv2dShape::validate`]; `ShapeMismatch`
     /// for `"conv2d.weights"`, `"conv2d.weight_scales"`, `"conv2d.bias"`,
@@ -383,13 +388,8 @@ impl<'a> Conv2dI8<'a> {
     /// bad quantisation parameters or multipliers (`Requant::from_real`);
     /// `CapacityExceeded` (`"conv2d.accumulator"`, capacity `i32::MAX`) when
     /// `max|bias| + k*k*c_in*127*X` does not fit an i32 (module docs).
-    pub fn prepare(
-        cfg: &Conv2dI8Config<'a>,
-        weights: &'a [i8],
-        bias: Option<&'a [i32]>,
-        requant: &'a mut [Requant],
-    ) -> Result<Self> {
-        let shape = cfg.shape;
+    pub fn prepare(cfg: &Conv2dI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
+        let (shape, weights, bias) = (cfg.shape, cfg.weights, cfg.bias);
         let dims = shape.validate()?;
         check_len("conv2d.weights", dims.weights_len, weights.len())?;
         check_len("conv2d.weight_scales", shape.c_out, cfg.weight_scales.len())?;
@@ -441,6 +441,13 @@ impl<'a> Conv2dI8<'a> {
             in_zp: input.zero_point,
             epi,
         })
+    }
+
+    /// [`Conv2dI8::prepare`] with the storage carved from `arena` (layout:
+    /// [`conv2d_i8_prepare_plan`]).
+    pub fn prepare_in(cfg: &Conv2dI8Config<'a>, arena: &mut Arena<'a>) -> Result<Self> {
+        let requant = arena.alloc::<Requant>(cfg.shape.c_out)?;
+        Self::prepare(cfg, requant)
     }
 
     /// The validated sizes.

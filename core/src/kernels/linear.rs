@@ -32,16 +32,20 @@
 //!    `<= 1/2 + 2^-12 LSB` with it (two Q.12 term roundings of `2^-13`),
 //!    plus the Q0.31 multiplier representation error
 //!    `(|acc * r_o| + |(r - zp_r) * s_r/s_pre|) * 2^-31`.
-//! 3. Activation ([`ActI8`]): `Identity` and `ReLU` are computed in the output
-//!    domain (`s_pre = s_out`, `zp_pre = zp_out`) as a clamp to
-//!    `[-128, 127]` resp. `[zp_out, 127]` - exact, no extra error, and
-//!    identical to the ReLU LUT. Every other activation is a [`Lut256`] from
-//!    the pre-activation parameters to the output parameters (adds the LUT's
-//!    own 1/2 LSB output rounding and the activation's Lipschitz constant
-//!    times the pre-activation error).
+//! 3. Activation ([`ActI8`], as in `conv2d` and `sparse::conv`): a clamp
+//!    ([`ActI8::identity`] `[-128, 127]`, [`ActI8::relu`]`(zp_out)`
+//!    `[zp_out, 127]`) works in the output domain (`s_pre = s_out`,
+//!    `zp_pre = zp_out`) - exact, no extra error, and identical to the ReLU
+//!    LUT. [`ActI8::Lut`] maps through a [`Lut256`](crate::quant::Lut256)
+//!    from the pre-activation to the output parameters (adds the LUT's own
+//!    1/2 LSB output rounding and the activation's Lipschitz constant times
+//!    the pre-activation error); [`LinearI8Config::output`] then holds the
+//!    pre-activation parameters. The layer never builds a LUT: a model blob
+//!    stores it, and a caller starting from an [`Activation`] uses
+//!    [`ActI8::for_activation`].
 //!
 //! The hot-path struct [`LinearI8`] is a plain view of slices (weights,
-//! folded bias, multipliers, an optional LUT): [`LinearI8::prepare`] fills
+//! folded bias, multipliers, the activation): [`LinearI8::prepare`] fills
 //! caller-provided storage from float scales (or [`LinearI8::prepare_in`]
 //! from an [`Arena`]); a model blob holding precomputed values uses
 //! [`LinearI8::new`], which validates them.
@@ -56,7 +60,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
-use crate::quant::{Activation, Lut256, QuantParams, Requant};
+use crate::quant::{Activation, QuantParams, Requant};
 
 /// Largest magnitude of an int8 activation (`-128`).
 const X_ABS_MAX: i64 = 128;
@@ -250,7 +254,9 @@ pub struct LinearI8<'a> {
     p: LinearI8Parts<'a>,
 }
 
-/// Float description of an int8 layer, for [`LinearI8::prepare`].
+/// Float description of an int8 layer, for [`LinearI8::prepare`]. The
+/// fields mean what the same fields of `Conv2dI8Config` and
+/// `SparseConvI8Config` mean.
 #[derive(Clone, Copy, Debug)]
 pub struct LinearI8Config<'a> {
     /// Input channels.
@@ -265,24 +271,20 @@ pub struct LinearI8Config<'a> {
     pub bias: Option<&'a [i32]>,
     /// Input parameters `(s_in, zp_in)`.
     pub input: QuantParams,
-    /// Output parameters `(s_out, zp_out)`.
+    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
+    /// i.e. the LUT's input params; with a clamp such as
+    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
     pub output: QuantParams,
-    /// Pre-activation parameters for LUT activations (from calibration);
-    /// `None` means the output parameters. Ignored for `Identity` and `Relu`,
-    /// which always work in the output domain (exact clamp).
-    pub pre_activation: Option<QuantParams>,
     /// Parameters of the residual tensor, when the layer adds one.
     pub residual: Option<QuantParams>,
-    /// The activation.
-    pub act: Activation,
+    /// Activation.
+    pub act: ActI8<'a>,
 }
 
-/// Appends the storage [`LinearI8::prepare_in`] carves (folded bias, one
-/// [`Requant`] per output channel, one [`Lut256`]) to `plan`, exactly.
+/// Appends the storage [`LinearI8::prepare_in`] carves (one [`Requant`] per
+/// output channel, then the folded bias, `c_out` i32) to `plan`, exactly.
 pub const fn linear_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> ArenaPlan {
-    plan.slice::<i32>(c_out)
-        .slice::<Requant>(c_out)
-        .slice::<Lut256>(1)
+    plan.slice::<Requant>(c_out).slice::<i32>(c_out)
 }
 
 impl<'a> LinearI8<'a> {
@@ -321,16 +323,26 @@ impl<'a> LinearI8<'a> {
         Ok(LinearI8 { p })
     }
 
-    /// Derives the int8 parameters from float scales into caller storage:
-    /// `bias_out` and `requant_out` of length `c_out`, `lut_out` (filled only
-    /// for LUT activations). Folds `zp_in` into the bias (exact, i64), derives
-    /// the output stage with [`EpilogueI8::prepare`] and checks the result
-    /// with [`LinearI8::new`].
+    /// Derives the int8 parameters from float scales into caller storage,
+    /// both of length `c_out`: the multipliers into `requant` (as
+    /// `Conv2dI8::prepare` and `SparseConvI8::prepare`) and the bias with
+    /// `zp_in` folded in (exact, i64) into `folded_bias` - the one extra
+    /// argument, because only this kernel folds the zero point (its inputs
+    /// have no padding or missing neighbours). Derives the output stage with
+    /// [`EpilogueI8::prepare`] (`cfg.output` as the pre-activation domain)
+    /// and checks the result with [`LinearI8::new`].
+    ///
+    /// Errors: `ShapeMismatch` for `"linear.weights"`,
+    /// `"linear.weight_scales"`, `"linear.bias"`, `"linear.requant"`,
+    /// `"linear.folded_bias"`; `NonFinite` / `InvalidParameter` for bad
+    /// weight scales; `InvalidParameter` / `OutOfRange` for bad `input`,
+    /// `output` or `residual` parameters; `OutOfRange` (`"linear.bias"`) for
+    /// a folded bias outside i32; [`EpilogueI8::prepare`]'s and
+    /// [`LinearI8::new`]'s errors.
     pub fn prepare(
         cfg: &LinearI8Config<'a>,
-        bias_out: &'a mut [i32],
-        requant_out: &'a mut [Requant],
-        lut_out: &'a mut Lut256,
+        requant: &'a mut [Requant],
+        folded_bias: &'a mut [i32],
     ) -> Result<Self> {
         let (c_in, c_out) = (cfg.c_in, cfg.c_out);
         check_len(
@@ -342,8 +354,8 @@ impl<'a> LinearI8<'a> {
         if let Some(b) = cfg.bias {
             check_len("linear.bias", c_out, b.len())?;
         }
-        check_len("linear.bias_out", c_out, bias_out.len())?;
-        check_len("linear.requant_out", c_out, requant_out.len())?;
+        check_len("linear.requant", c_out, requant.len())?;
+        check_len("linear.folded_bias", c_out, folded_bias.len())?;
         check_quant_params("linear.input", cfg.input)?;
         check_quant_params("linear.output", cfg.output)?;
         for (i, s) in cfg.weight_scales.iter().enumerate() {
@@ -360,13 +372,6 @@ impl<'a> LinearI8<'a> {
                 });
             }
         }
-        let uses_lut = !matches!(cfg.act, Activation::Identity | Activation::Relu);
-        let pre = if uses_lut {
-            cfg.pre_activation.unwrap_or(cfg.output)
-        } else {
-            cfg.output
-        };
-        check_quant_params("linear.pre_activation", pre)?;
         if let Some(rp) = cfg.residual {
             check_quant_params("linear.residual", rp)?;
         }
@@ -384,24 +389,23 @@ impl<'a> LinearI8<'a> {
                 min: i32::MIN as i64,
                 max: i32::MAX as i64,
             })?;
-            if let Some(slot) = bias_out.get_mut(o) {
+            if let Some(slot) = folded_bias.get_mut(o) {
                 *slot = folded;
             }
         }
-        let act = ActI8::for_activation(cfg.act, pre, cfg.output, lut_out);
         let epilogue = EpilogueI8::prepare(
             cfg.input.scale,
             cfg.weight_scales,
-            pre,
+            cfg.output,
             cfg.residual,
-            act,
-            requant_out,
+            cfg.act,
+            requant,
         )?;
         LinearI8::new(LinearI8Parts {
             c_in,
             c_out,
             weights: cfg.weights,
-            bias: bias_out,
+            bias: folded_bias,
             epilogue,
         })
     }
@@ -409,14 +413,9 @@ impl<'a> LinearI8<'a> {
     /// [`LinearI8::prepare`] with the storage carved from `arena` (layout:
     /// [`linear_i8_prepare_plan`]).
     pub fn prepare_in(cfg: &LinearI8Config<'a>, arena: &mut Arena<'a>) -> Result<Self> {
-        let bias = arena.alloc::<i32>(cfg.c_out)?;
-        let rq = arena.alloc::<Requant>(cfg.c_out)?;
-        let lut = arena.alloc::<Lut256>(1)?;
-        let lut = lut.first_mut().ok_or(Error::ArenaTooSmall {
-            needed: 0,
-            available: 0,
-        })?;
-        Self::prepare(cfg, bias, rq, lut)
+        let requant = arena.alloc::<Requant>(cfg.c_out)?;
+        let folded_bias = arena.alloc::<i32>(cfg.c_out)?;
+        Self::prepare(cfg, requant, folded_bias)
     }
 
     /// Input channels.

@@ -80,6 +80,12 @@ pub const fn sparse_conv_i8_scratch_bytes(c_in: usize, c_out: usize, parts: usiz
     ArenaPlan::new().slice::<i32>(n).bytes()
 }
 
+/// Appends the storage [`SparseConvI8::prepare_in`] carves (one
+/// [`Requant`] per output channel) to `plan`, exactly.
+pub const fn sparse_conv_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> ArenaPlan {
+    plan.slice::<Requant>(c_out)
+}
+
 fn check_weights_shape(volume: usize, c_in: usize, c_out: usize, got: usize) -> Result<()> {
     let n = checked_mul("sparse_conv.weights", volume, c_out)?;
     let n = checked_mul("sparse_conv.weights", n, c_in)?;
@@ -303,9 +309,10 @@ pub fn sparse_conv_f32_ref(
 // --------------------------------------------------------------- int8 ----
 
 /// Float-side description of an int8 sparse convolution, turned into a
-/// [`SparseConvI8`] by [`SparseConvI8::prepare`].
+/// [`SparseConvI8`] by [`SparseConvI8::prepare`]. The fields mean what the
+/// same fields of `LinearI8Config` and `Conv2dI8Config` mean.
 #[derive(Clone, Copy, Debug)]
-pub struct SparseConvI8Spec<'a> {
+pub struct SparseConvI8Config<'a> {
     /// Kernel volume K (27 subm k3, 8 k2 s2).
     pub volume: usize,
     /// Input channels.
@@ -316,16 +323,17 @@ pub struct SparseConvI8Spec<'a> {
     pub weights: &'a [i8],
     /// Per-output-channel weight scales `s_w[co]` (`c_out`).
     pub weight_scales: &'a [f32],
-    /// int32 bias at scale `s_in * s_w[co]` (`c_out`).
-    pub bias: &'a [i32],
+    /// Optional int32 bias at scale `s_in * s_w[co]` (`c_out`).
+    pub bias: Option<&'a [i32]>,
     /// Input activation parameters.
     pub input: QuantParams,
-    /// Output activation parameters (before any LUT; a clamp such as
-    /// [`ActI8::relu`]`(zp_out)` is in this domain).
+    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
+    /// i.e. the LUT's input params; with a clamp such as
+    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
     pub output: QuantParams,
     /// Parameters of the residual tensor, if one is added.
     pub residual: Option<QuantParams>,
-    /// Output activation.
+    /// Activation.
     pub act: ActI8<'a>,
 }
 
@@ -336,7 +344,7 @@ pub struct SparseConvI8<'a> {
     c_in: usize,
     c_out: usize,
     weights: &'a [i8],
-    bias: &'a [i32],
+    bias: Option<&'a [i32]>,
     in_zp: i32,
     /// `s_in * s_w[co] / s_out` per channel (times 2^12 with a residual),
     /// residual, activation.
@@ -361,15 +369,17 @@ impl<'a> SparseConvI8<'a> {
     /// derives the output stage ([`EpilogueI8::prepare`]: per-channel
     /// `s_in * s_w[co] / s_out` into `requant`, `c_out` entries, and the
     /// residual's Q19.12 rescaling).
-    pub fn prepare(spec: &SparseConvI8Spec<'a>, requant: &'a mut [Requant]) -> Result<Self> {
-        let (vol, c_in, c_out) = (spec.volume, spec.c_in, spec.c_out);
-        check_weights_shape(vol, c_in, c_out, spec.weights.len())?;
-        check_len("sparse_conv.bias", c_out, spec.bias.len())?;
-        check_len("sparse_conv.weight_scales", c_out, spec.weight_scales.len())?;
+    pub fn prepare(cfg: &SparseConvI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
+        let (vol, c_in, c_out) = (cfg.volume, cfg.c_in, cfg.c_out);
+        check_weights_shape(vol, c_in, c_out, cfg.weights.len())?;
+        if let Some(b) = cfg.bias {
+            check_len("sparse_conv.bias", c_out, b.len())?;
+        }
+        check_len("sparse_conv.weight_scales", c_out, cfg.weight_scales.len())?;
         check_len("sparse_conv.requant", c_out, requant.len())?;
         let terms = checked_mul("sparse_conv.accumulator_terms", vol, c_in)?;
         crate::error::check_capacity("sparse_conv.accumulator_terms", MAX_I8_TERMS, terms)?;
-        if let Some(i) = spec.weights.iter().position(|&w| w == i8::MIN) {
+        if let Some(i) = cfg.weights.iter().position(|&w| w == i8::MIN) {
             return Err(Error::OutOfRange {
                 what: "sparse_conv.weights",
                 index: i,
@@ -378,33 +388,41 @@ impl<'a> SparseConvI8<'a> {
                 max: 127,
             });
         }
-        check_zero_point("sparse_conv.input.zero_point", spec.input.zero_point)?;
-        check_zero_point("sparse_conv.output.zero_point", spec.output.zero_point)?;
-        check_scale("sparse_conv.input.scale", spec.input.scale)?;
-        check_scale("sparse_conv.output.scale", spec.output.scale)?;
-        ChannelScales::new(spec.weight_scales)?;
-        if let Some(p) = spec.residual {
+        check_zero_point("sparse_conv.input.zero_point", cfg.input.zero_point)?;
+        check_zero_point("sparse_conv.output.zero_point", cfg.output.zero_point)?;
+        check_scale("sparse_conv.input.scale", cfg.input.scale)?;
+        check_scale("sparse_conv.output.scale", cfg.output.scale)?;
+        ChannelScales::new(cfg.weight_scales)?;
+        if let Some(p) = cfg.residual {
             check_zero_point("sparse_conv.residual.zero_point", p.zero_point)?;
             check_scale("sparse_conv.residual.scale", p.scale)?;
         }
         let epi = EpilogueI8::prepare(
-            spec.input.scale,
-            spec.weight_scales,
-            spec.output,
-            spec.residual,
-            spec.act,
+            cfg.input.scale,
+            cfg.weight_scales,
+            cfg.output,
+            cfg.residual,
+            cfg.act,
             requant,
         )?;
         Ok(SparseConvI8 {
             volume: vol,
             c_in,
             c_out,
-            weights: spec.weights,
-            bias: spec.bias,
-            in_zp: spec.input.zero_point,
+            weights: cfg.weights,
+            bias: cfg.bias,
+            in_zp: cfg.input.zero_point,
             epi,
         })
     }
+
+    /// [`SparseConvI8::prepare`] with the storage carved from `arena`
+    /// (layout: [`sparse_conv_i8_prepare_plan`]).
+    pub fn prepare_in(cfg: &SparseConvI8Config<'a>, arena: &mut Arena<'a>) -> Result<Self> {
+        let requant = arena.alloc::<Requant>(cfg.c_out)?;
+        Self::prepare(cfg, requant)
+    }
+
     /// Kernel volume K.
     pub fn volume(&self) -> usize {
         self.volume
@@ -430,7 +448,7 @@ impl<'a> SparseConvI8<'a> {
     /// `s_in * s_w[co]`), `res` the residual int8 if any.
     #[inline(always)]
     fn finish(&self, co: usize, acc: i32, res: Option<i8>) -> i8 {
-        let bias = self.bias.get(co).copied().unwrap_or(0);
+        let bias = self.bias.and_then(|b| b.get(co)).copied().unwrap_or(0);
         self.epi.apply(co, acc.saturating_add(bias), res)
     }
 }
@@ -447,7 +465,7 @@ fn dot_i8(w: &[i8], x: &[i32]) -> i32 {
 }
 
 /// int8 sparse convolution, gather-GEMM-scatter (see the module doc).
-/// `input`: `map.n_in() x c_in` at the spec's input parameters; `residual`
+/// `input`: `map.n_in() x c_in` at the config's input parameters; `residual`
 /// (iff prepared with one): `map.n_out() x c_out`; `out`: `map.n_out() x
 /// c_out`. Scratch: [`sparse_conv_i8_scratch_bytes`]`(c_in, c_out,
 /// exec.part_count(n_out))` bytes in a frame of `arena`.
