@@ -153,6 +153,10 @@ pub struct Config {
     pub ffn: usize,
     /// Camera network.
     pub backbone: ImageBackbone,
+    /// Channels of the camera network's stem (64 in a standard ResNet; the
+    /// four stages have 1x, 2x, 4x, 8x this, times 4 for ResNet-50's
+    /// bottleneck outputs).
+    pub image_width: usize,
     /// Label set.
     pub classes: ClassSet,
     /// Frames of tracking history `T_hist`.
@@ -206,6 +210,7 @@ impl Config {
     pub const fn paper() -> Self {
         Config {
             name: "paper",
+            image_width: 64,
             d_model: 128,
             widths: scaled_widths(1, 1),
             queries: 100,
@@ -229,6 +234,7 @@ impl Config {
     pub const fn embedded() -> Self {
         Config {
             name: "embedded",
+            image_width: 64,
             d_model: 64,
             widths: scaled_widths(1, 2),
             queries: 32,
@@ -246,10 +252,12 @@ impl Config {
     }
 
     /// The Cortex-M firmware smoke test: D 16, widths x0.125, 8 queries,
-    /// 2 heads, FFN 32, one small camera (64 x 48), 4096 points per scan.
+    /// 2 heads, FFN 32, one small camera (64 x 48) with a ResNet-18 of stem
+    /// width 8, 4096 points per scan.
     pub const fn tiny() -> Self {
         Config {
             name: "tiny",
+            image_width: 8,
             d_model: 16,
             widths: scaled_widths(1, 8),
             queries: 8,
@@ -300,6 +308,9 @@ impl Config {
         }
         if self.heads == 0 || self.d_model % self.heads != 0 {
             return bad("config.heads", "must be positive and divide d_model");
+        }
+        if self.image_width == 0 {
+            return bad("config.image_width", "must be positive");
         }
         if self.widths.contains(&0) {
             return bad("config.widths", "every width must be positive");
