@@ -24,6 +24,7 @@ pub mod config;
 pub mod error;
 pub mod exec;
 pub mod fmath;
+pub mod graph;
 pub mod kernels;
 pub mod quant;
 pub mod track;

@@ -1,0 +1,11 @@
+//! The network graph: one definition of every network component, generic
+//! over a [`backend::Backend`], so the f32 reference and the int8 path run the
+//! same code and cannot drift apart.
+//!
+//! - [`backend`]: the `Backend` trait (element type, prepared-layer types,
+//!   one method per kernel), its f32 and int8 implementations, and the
+//!   [`backend::Observer`] hook that sees every named layer output.
+//! - [`image`]: the camera network (ResNet-18/50 + FPN giving I4 and I8).
+
+pub mod backend;
+pub mod image;
