@@ -102,7 +102,7 @@ impl<O: Observer + ?Sized> Observer for &mut O {
 /// The operations a network graph is written against.
 pub trait Backend {
     /// Activation element (`f32` or `i8`).
-    type Elem: bytemuck::Pod + Send + Sync;
+    type Elem: bytemuck::Pod + Default + Send + Sync;
     /// What a layer output needs besides its data to be viewed (`()` for
     /// f32, [`QuantParams`] for int8).
     type Params: Copy;
