@@ -528,11 +528,9 @@ fn arena_is_exact() {
     let bytes = image_encoder_scratch_bytes::<f32>(&cfg, H, W);
     let d = g.dims;
     let elems = d.stage_lens.iter().sum::<usize>() + 5 * d.work;
-    assert!(
-        bytes >= elems * 4 && bytes < elems * 4 + 9 * 4,
-        "{bytes} vs {elems}"
-    );
-    assert!(image_encoder_scratch_bytes::<i8>(&cfg, H, W) >= elems);
+    // f32 slices are 4-aligned and follow each other without padding.
+    assert_eq!(bytes, elems * 4);
+    assert_eq!(image_encoder_scratch_bytes::<i8>(&cfg, H, W), elems);
     let mut buf = vec![0u8; bytes + ARENA_ALIGN];
     let skip = buf.as_ptr().align_offset(ARENA_ALIGN);
     let (mut i4, mut i8) = (vec![0.0; 16 * 24 * 16], vec![0.0; 8 * 12 * 16]);
@@ -641,6 +639,19 @@ fn bad_inputs() {
             got: 25
         })
     ));
+    // A wrong layer deep in the list is found before any work is done.
+    let mut swapped = f32_weights(&g, &p);
+    let n = swapped.convs.len();
+    swapped.convs.swap(n - 2, n - 1);
+    let mut rec = Record::default();
+    assert!(matches!(
+        run(&be, &cfg, &swapped, &img, (H, W), &mut rec),
+        Err(Error::ShapeMismatch {
+            what: "image.i4",
+            ..
+        })
+    ));
+    assert!(rec.order.is_empty());
     // Layers prepared for another image size: named after the first layer.
     let g_small = image_graph(&cfg, 32, 48).unwrap();
     let wv_small = f32_weights(&g_small, &p);

@@ -369,19 +369,16 @@ fn check_image_size(cfg: &Config, h: usize, w: usize) -> Result<ImageDims> {
     Ok(image_dims(cfg, h, w))
 }
 
-/// The graph description for an `h x w` image (shapes, names, dataflow).
-///
-/// Errors: `CapacityExceeded` as [`image_encoder`] for a too-large image.
-pub fn image_graph(cfg: &Config, h: usize, w: usize) -> Result<ImageGraph> {
-    let dims = check_image_size(cfg, h, w)?;
+/// Calls `f` on every convolution of the graph, in execution order (the
+/// one list [`image_graph`] and the forward's up-front weight check share).
+fn for_each_conv<F: FnMut(ConvSpec) -> Result<()>>(
+    cfg: &Config,
+    dims: &ImageDims,
+    h: usize,
+    w: usize,
+    mut push: F,
+) -> Result<()> {
     let (bb, width, d) = (cfg.backbone, cfg.image_width, cfg.d_model);
-    let mut convs: heapless::Vec<ConvSpec, MAX_IMAGE_CONVS> = heapless::Vec::new();
-    let full = Error::CapacityExceeded {
-        what: "image.convs",
-        capacity: MAX_IMAGE_CONVS,
-        requested: MAX_IMAGE_CONVS + 1,
-    };
-    let mut push = |c: ConvSpec| convs.push(c).map_err(|_| full);
     push(ConvSpec {
         name: "image.stem",
         input: IMAGE_INPUT,
@@ -470,6 +467,23 @@ pub fn image_graph(cfg: &Config, h: usize, w: usize) -> Result<ImageGraph> {
             act: Activation::Identity,
         })?;
     }
+    Ok(())
+}
+
+/// The graph description for an `h x w` image (shapes, names, dataflow).
+///
+/// Errors: `CapacityExceeded` as [`image_encoder`] for a too-large image.
+pub fn image_graph(cfg: &Config, h: usize, w: usize) -> Result<ImageGraph> {
+    let dims = check_image_size(cfg, h, w)?;
+    let d = cfg.d_model;
+    let mut convs: heapless::Vec<ConvSpec, MAX_IMAGE_CONVS> = heapless::Vec::new();
+    for_each_conv(cfg, &dims, h, w, |c| {
+        convs.push(c).map_err(|_| Error::CapacityExceeded {
+            what: "image.convs",
+            capacity: MAX_IMAGE_CONVS,
+            requested: MAX_IMAGE_CONVS + 1,
+        })
+    })?;
     let up = |lvl: usize, coarse: &'static str| {
         let (sh, sw, _) = dims.stages[lvl];
         UpsampleSpec {
@@ -662,8 +676,7 @@ enum Src {
 /// module docs). Scratch comes from one frame of `arena`, released on
 /// return ([`image_encoder_scratch_bytes`] bytes).
 ///
-/// Errors (checked before any work, except the per-layer shape checks,
-/// which run as the layers are reached): `CapacityExceeded` for
+/// Errors (all checked before any work): `CapacityExceeded` for
 /// `"image.width"` / `"image.height"` beyond `config.capacities.max_image`;
 /// `ShapeMismatch` for `"image.input"` (`h * w * 3`), `"image.i4"`,
 /// `"image.i8"`, `"image.weights.convs"` / `"image.weights.upsamples"`
@@ -696,6 +709,12 @@ pub fn image_encoder<B: Backend, O: Observer>(
         FPN_UPSAMPLES,
         weights.upsamples.len(),
     )?;
+    // Every prepared layer against the graph, before any work.
+    let mut pre = Convs::<B> {
+        layers: &weights.convs,
+        next: 0,
+    };
+    for_each_conv(cfg, &dims, h, w, |c| pre.take(c.name, &c.shape).map(|_| ()))?;
     let (bb, width) = (cfg.backbone, cfg.image_width);
 
     let mut frame = arena.frame();
