@@ -21,8 +21,8 @@ use fourd_core::graph::backend::{
     UpsampleAddF32, UpsampleAddI8Layer,
 };
 use fourd_core::graph::image::{
-    image_conv_count, image_encoder, image_encoder_scratch_bytes, image_graph, ImageGraph,
-    ImageInput, ImageOutputs, ImageWeights, IMAGE_INPUT,
+    image_conv_count, image_encoder, image_encoder_macs, image_encoder_scratch_bytes, image_graph,
+    ImageGraph, ImageInput, ImageOutputs, ImageWeights, IMAGE_INPUT,
 };
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
@@ -389,6 +389,21 @@ fn graph_structure_and_shapes() {
         };
         assert_eq!(by(last).unwrap().residual, Some(prev));
         assert_eq!(by("image.layer4.0.conv1").unwrap().residual, None);
+    }
+    // MACs: the sum over the graph's convs; the stem alone is
+    // 32*48 outputs x 8 channels x 7*7*3 taps.
+    let cfg = config(ImageBackbone::ResNet18);
+    let g = image_graph(&cfg, H, W).unwrap();
+    let macs = image_encoder_macs(&cfg, H, W).unwrap();
+    assert_eq!(macs, g.convs.iter().map(|c| c.shape.macs()).sum::<u64>());
+    assert_eq!(g.convs[0].shape.macs(), 32 * 48 * 8 * 147);
+    for (c, h, w) in [(Config::embedded(), 240, 428), (Config::paper(), 480, 856)] {
+        let m = image_encoder_macs(&c, h, w).unwrap();
+        println!(
+            "{} image encoder {w}x{h}: {:.2} GMAC",
+            c.name,
+            m as f64 * 1e-9
+        );
     }
     // The paper's ResNet-50 at its camera size.
     let p = Config::paper();

@@ -505,6 +505,19 @@ pub fn image_graph(cfg: &Config, h: usize, w: usize) -> Result<ImageGraph> {
     })
 }
 
+/// Multiply-accumulates of one image through every convolution (padded
+/// taps counted, as [`Conv2dShape::macs`]; pool and upsample-adds not
+/// counted), for throughput reports. Errors as [`image_graph`].
+pub fn image_encoder_macs(cfg: &Config, h: usize, w: usize) -> Result<u64> {
+    let dims = check_image_size(cfg, h, w)?;
+    let mut macs = 0u64;
+    for_each_conv(cfg, &dims, h, w, |c| {
+        macs = macs.saturating_add(c.shape.macs());
+        Ok(())
+    })?;
+    Ok(macs)
+}
+
 /// The prepared image-encoder layers of one backend (see the module docs
 /// for the order).
 pub struct ImageWeights<'m, B: Backend> {
