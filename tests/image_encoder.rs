@@ -17,8 +17,8 @@ use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::config::{Config, ImageBackbone};
 use fourd_core::exec::{Sequential, SingleThread};
 use fourd_core::graph::backend::{
-    Backend, Conv2dI8Layer, F32Backend, I8Backend, NoObserver, Observer, TensorView,
-    UpsampleAddF32, UpsampleAddI8Layer,
+    Backend, Conv2dI8Layer, F32Backend, I8Backend, NoObserver, Observer, UpsampleAddF32,
+    UpsampleAddI8Layer,
 };
 use fourd_core::graph::image::{
     image_conv_count, image_encoder, image_encoder_macs, image_encoder_scratch_bytes, image_graph,
@@ -28,10 +28,12 @@ use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8};
-use fourd_core::quant::{Activation, QuantParams};
+use fourd_core::quant::Activation;
 use fourd_core::Error;
+use fourd_testkit::calib::{
+    layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,
+};
 use fourd_testkit::rng::Rng;
-use fourd_testkit::sqnr_db;
 
 const H: usize = 64;
 const W: usize = 96;
@@ -119,62 +121,6 @@ fn f32_weights<'m>(g: &ImageGraph, p: &'m F32Params) -> ImageWeights<'m, Fb> {
         assert!(wv.upsamples.push(UpsampleAddF32).is_ok());
     }
     wv
-}
-
-// ---------------------------------------------------------------------------
-// Observers
-// ---------------------------------------------------------------------------
-
-/// Records every layer: order, shape, raw bits and real values.
-#[derive(Default)]
-struct Record {
-    order: Vec<String>,
-    shape: HashMap<String, Vec<usize>>,
-    raw: HashMap<String, Vec<i64>>,
-    real: HashMap<String, Vec<f64>>,
-}
-
-impl Observer for Record {
-    fn observe(&mut self, name: &str, t: TensorView<'_>) {
-        let raw: Vec<i64> = match t {
-            TensorView::F32 { data, .. } => data.iter().map(|x| x.to_bits() as i64).collect(),
-            TensorView::I8 { data, .. } => data.iter().map(|&x| x as i64).collect(),
-        };
-        assert_eq!(raw.len(), t.shape().iter().product::<usize>(), "{name}");
-        let real = (0..t.len()).map(|i| t.real(i).unwrap() as f64).collect();
-        assert!(!self.raw.contains_key(name), "{name} observed twice");
-        self.order.push(name.to_string());
-        self.shape.insert(name.to_string(), t.shape().to_vec());
-        self.raw.insert(name.to_string(), raw);
-        self.real.insert(name.to_string(), real);
-    }
-}
-
-/// Per-tensor min/max over every run.
-#[derive(Default)]
-struct Ranges(HashMap<String, (f32, f32)>);
-
-impl Ranges {
-    fn add(&mut self, name: &str, xs: impl Iterator<Item = f32>) {
-        let e = self
-            .0
-            .entry(name.to_string())
-            .or_insert((f32::INFINITY, f32::NEG_INFINITY));
-        for x in xs {
-            e.0 = e.0.min(x);
-            e.1 = e.1.max(x);
-        }
-    }
-    fn params(&self, name: &str) -> QuantParams {
-        let (lo, hi) = self.0[name];
-        QuantParams::from_range(lo, hi)
-    }
-}
-
-impl Observer for Ranges {
-    fn observe(&mut self, name: &str, t: TensorView<'_>) {
-        self.add(name, (0..t.len()).map(|i| t.real(i).unwrap()));
-    }
 }
 
 // ---------------------------------------------------------------------------
@@ -269,23 +215,11 @@ fn quantise(g: &ImageGraph, p: &F32Params, ranges: Ranges) -> I8Params {
         ranges,
     };
     for (i, c) in g.convs.iter().enumerate() {
-        let per = p.w[i].len() / c.shape.c_out;
-        let s_in = q.ranges.params(c.input).scale as f64;
-        let (mut wq, mut sc, mut bq) = (vec![], vec![], vec![]);
-        for co in 0..c.shape.c_out {
-            let ws = &p.w[i][co * per..(co + 1) * per];
-            let amax = ws.iter().fold(0.0f32, |m, w| m.max(w.abs()));
-            let s = QuantParams::symmetric(amax).scale;
-            sc.push(s);
-            wq.extend(
-                ws.iter()
-                    .map(|&w| (w as f64 / s as f64).round().clamp(-127.0, 127.0) as i8),
-            );
-            bq.push((p.b[i][co] as f64 / (s_in * s as f64)).round() as i32);
-        }
-        q.w.push(wq);
-        q.s.push(sc);
-        q.b.push(bq);
+        let s_in = q.ranges.params(c.input).scale;
+        let qw = quantise_weights_per_channel(&p.w[i], c.shape.c_out);
+        q.b.push(quantise_bias(&p.b[i], s_in, &qw.scales));
+        q.w.push(qw.q);
+        q.s.push(qw.scales);
     }
     q
 }
@@ -511,7 +445,7 @@ fn int8_per_layer_sqnr_determinism_and_partitions() {
         println!("{bb}: per-layer SQNR int8 vs f32 (dB)");
         let mut worst = f64::INFINITY;
         for name in &rf.order {
-            let s = sqnr_db(&rf.real[name], &ri.real[name]);
+            let s = layer_sqnr_db(&rf, &ri, name);
             println!("  {name:<28} {s:6.1}");
             worst = worst.min(s);
             assert!(s >= bound, "{bb} {name}: {s:.1} dB < {bound}");

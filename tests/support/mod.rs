@@ -2,6 +2,7 @@
 //! data, error metrics and readers for `../shared/data`.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+pub mod calib;
 pub mod data;
 pub mod rng;
 
