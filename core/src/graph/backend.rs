@@ -14,15 +14,24 @@
 //! they borrow) and are `Sync` so a weight view can be shared by executor
 //! threads. int8 layers also carry their output [`QuantParams`], which is how
 //! the graph turns an int8 buffer into a dequantisable [`TensorView`]
-//! ([`Backend::view`]). Later components add methods the same way (linear,
-//! sparse conv, attention, layer norm).
+//! ([`Backend::view`]). Layers: 2D convolution, max-pool, FPN upsample-add
+//! (image encoder), linear, element-wise add, LayerNorm and multi-head
+//! attention (decoder). Later components add methods the same way (sparse
+//! conv, ...).
 
+use crate::arena::Arena;
 use crate::error::Result;
 use crate::exec::Executor;
+use crate::kernels::add::{add_f32, add_i8, AddI8};
+use crate::kernels::attention::{
+    attention_f32, attention_i8, AttentionConfig, AttentionI8, AttentionInputs,
+};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32, Conv2dI8};
+use crate::kernels::layer_norm::{layer_norm_f32, layer_norm_i8, LayerNormF32, LayerNormI8};
+use crate::kernels::linear::{linear_f32, linear_i8, LinearF32, LinearI8};
 use crate::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
 use crate::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8, Upsample2xShape};
-use crate::quant::QuantParams;
+use crate::quant::{Activation, QuantParams};
 
 /// A borrowed view of one named layer output, as the observer sees it.
 /// `shape` is the logical shape, row-major (images: `[h, w, c]`).
@@ -111,6 +120,16 @@ pub trait Backend {
     type Conv2d<'m>: Sync;
     /// A prepared FPN upsample-2x-add.
     type UpsampleAdd<'m>: Sync;
+    /// A prepared fully connected layer (weights, bias, optional fused
+    /// residual, activation).
+    type Linear<'m>: Sync;
+    /// A prepared element-wise add (`act(a + b)`, Identity or ReLU).
+    type Add<'m>: Sync;
+    /// A prepared LayerNorm over the channels of each row.
+    type LayerNorm<'m>: Sync;
+    /// A prepared multi-head attention on projected inputs (optional soft
+    /// mask term with its alpha).
+    type Attention<'m>: Sync;
 
     /// Sizes of a prepared convolution (the graph checks them against the
     /// shape it expects before running).
@@ -119,6 +138,28 @@ pub trait Backend {
     fn conv2d_params(layer: &Self::Conv2d<'_>) -> Self::Params;
     /// Output parameters of an upsample-add.
     fn upsample_params(layer: &Self::UpsampleAdd<'_>) -> Self::Params;
+    /// `(c_in, c_out)` of a linear layer.
+    fn linear_dims(layer: &Self::Linear<'_>) -> (usize, usize);
+    /// Output parameters of a linear layer.
+    fn linear_params(layer: &Self::Linear<'_>) -> Self::Params;
+    /// Output parameters of an add.
+    fn add_params(layer: &Self::Add<'_>) -> Self::Params;
+    /// Channels of a LayerNorm.
+    fn layer_norm_channels(layer: &Self::LayerNorm<'_>) -> usize;
+    /// Output parameters of a LayerNorm.
+    fn layer_norm_params(layer: &Self::LayerNorm<'_>) -> Self::Params;
+    /// The configuration (`d_model`, heads, alpha) of an attention layer.
+    fn attention_config(layer: &Self::Attention<'_>) -> AttentionConfig;
+    /// Whether an attention layer expects a mask: `Some(true/false)` when
+    /// fixed at preparation (int8), `None` when either works (f32).
+    fn attention_mask(layer: &Self::Attention<'_>) -> Option<bool>;
+    /// Output parameters of an attention layer.
+    fn attention_params(layer: &Self::Attention<'_>) -> Self::Params;
+    /// Exact scratch bytes [`Backend::attention`] takes from its arena
+    /// frame for `nk` keys and `parts` executor parts.
+    fn attention_scratch_bytes(nk: usize, parts: usize) -> usize;
+    /// The executor's part count for `rows` output rows.
+    fn part_count(&self, rows: usize) -> usize;
     /// A view of a tensor with the given output parameters.
     fn view<'t>(params: Self::Params, data: &'t [Self::Elem], shape: &'t [usize])
         -> TensorView<'t>;
@@ -147,6 +188,41 @@ pub trait Backend {
         lateral: &[Self::Elem],
         out: &mut [Self::Elem],
     ) -> Result<()>;
+    /// `out = act(x W^T + b [+ residual])` for `rows` rows.
+    fn linear(
+        &self,
+        layer: &Self::Linear<'_>,
+        rows: usize,
+        x: &[Self::Elem],
+        residual: Option<&[Self::Elem]>,
+        out: &mut [Self::Elem],
+    ) -> Result<()>;
+    /// `out = act(a + b)` element-wise (equal lengths).
+    fn add(
+        &self,
+        layer: &Self::Add<'_>,
+        a: &[Self::Elem],
+        b: &[Self::Elem],
+        out: &mut [Self::Elem],
+    ) -> Result<()>;
+    /// LayerNorm of `rows` rows.
+    fn layer_norm(
+        &self,
+        layer: &Self::LayerNorm<'_>,
+        rows: usize,
+        x: &[Self::Elem],
+        out: &mut [Self::Elem],
+    ) -> Result<()>;
+    /// Multi-head attention `softmax((Q (K+E)^T + alpha M) / sqrt(d)) V`
+    /// with K+E precomputed; scratch from a frame of `arena`
+    /// ([`Backend::attention_scratch_bytes`]), released on return.
+    fn attention(
+        &self,
+        layer: &Self::Attention<'_>,
+        x: &AttentionInputs<'_, Self::Elem>,
+        out: &mut [Self::Elem],
+        arena: &mut Arena<'_>,
+    ) -> Result<()>;
 }
 
 /// The f32 reference backend over an executor.
@@ -167,11 +243,77 @@ impl<'e, E: Executor> F32Backend<'e, E> {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct UpsampleAddF32;
 
+/// A prepared f32 add: only its activation (Identity or ReLU, checked by
+/// the kernel).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AddF32 {
+    /// The activation applied to the sum.
+    pub act: Activation,
+}
+
 impl<'e, E: Executor> Backend for F32Backend<'e, E> {
     type Elem = f32;
     type Params = ();
     type Conv2d<'m> = Conv2dF32<'m>;
     type UpsampleAdd<'m> = UpsampleAddF32;
+    type Linear<'m> = LinearF32<'m>;
+    type Add<'m> = AddF32;
+    type LayerNorm<'m> = LayerNormF32<'m>;
+    type Attention<'m> = AttentionConfig;
+
+    fn linear_dims(layer: &LinearF32<'_>) -> (usize, usize) {
+        (layer.c_in(), layer.c_out())
+    }
+    fn linear_params(_layer: &LinearF32<'_>) {}
+    fn add_params(_layer: &AddF32) {}
+    fn layer_norm_channels(layer: &LayerNormF32<'_>) -> usize {
+        layer.channels()
+    }
+    fn layer_norm_params(_layer: &LayerNormF32<'_>) {}
+    fn attention_config(layer: &AttentionConfig) -> AttentionConfig {
+        *layer
+    }
+    fn attention_mask(_layer: &AttentionConfig) -> Option<bool> {
+        None
+    }
+    fn attention_params(_layer: &AttentionConfig) {}
+    fn attention_scratch_bytes(nk: usize, parts: usize) -> usize {
+        crate::kernels::attention::attention_f32_scratch_bytes(nk, parts)
+    }
+    fn part_count(&self, rows: usize) -> usize {
+        self.exec.part_count(rows)
+    }
+    fn linear(
+        &self,
+        layer: &LinearF32<'_>,
+        rows: usize,
+        x: &[f32],
+        residual: Option<&[f32]>,
+        out: &mut [f32],
+    ) -> Result<()> {
+        linear_f32(self.exec, layer, rows, x, residual, out)
+    }
+    fn add(&self, layer: &AddF32, a: &[f32], b: &[f32], out: &mut [f32]) -> Result<()> {
+        add_f32(self.exec, a, b, out, layer.act)
+    }
+    fn layer_norm(
+        &self,
+        layer: &LayerNormF32<'_>,
+        rows: usize,
+        x: &[f32],
+        out: &mut [f32],
+    ) -> Result<()> {
+        layer_norm_f32(self.exec, layer, rows, x, out)
+    }
+    fn attention(
+        &self,
+        layer: &AttentionConfig,
+        x: &AttentionInputs<'_, f32>,
+        out: &mut [f32],
+        arena: &mut Arena<'_>,
+    ) -> Result<()> {
+        attention_f32(self.exec, layer, x, out, arena)
+    }
 
     fn conv2d_dims(layer: &Conv2dF32<'_>) -> Conv2dDims {
         layer.dims()
@@ -239,11 +381,136 @@ pub struct UpsampleAddI8Layer {
     pub output: QuantParams,
 }
 
+/// A prepared int8 linear layer with its output parameters (the
+/// post-activation parameters: with a LUT activation, the LUT's output).
+#[derive(Clone, Copy, Debug)]
+pub struct LinearI8Layer<'m> {
+    /// The prepared kernel.
+    pub kernel: LinearI8<'m>,
+    /// Its output parameters.
+    pub output: QuantParams,
+}
+
+/// A prepared int8 add with its output parameters (the `out` given to
+/// [`AddI8::prepare`]).
+#[derive(Clone, Copy, Debug)]
+pub struct AddI8Layer {
+    /// The prepared kernel.
+    pub kernel: AddI8,
+    /// Its output parameters.
+    pub output: QuantParams,
+}
+
+/// A prepared int8 LayerNorm with its output parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct LayerNormI8Layer<'m> {
+    /// The prepared kernel.
+    pub kernel: LayerNormI8<'m>,
+    /// Its output parameters.
+    pub output: QuantParams,
+}
+
+/// A prepared int8 attention with the configuration and quant parameters
+/// it was built from ([`AttentionI8::new`]`(&config, &quant)`; keep them
+/// consistent: [`AttentionI8Layer::new`] does).
+#[derive(Clone, Copy, Debug)]
+pub struct AttentionI8Layer {
+    /// The prepared kernel.
+    pub kernel: AttentionI8,
+    /// `d_model`, heads, alpha.
+    pub config: AttentionConfig,
+    /// Whether it was prepared with mask parameters.
+    pub has_mask: bool,
+    /// Its output parameters.
+    pub output: QuantParams,
+}
+
+impl AttentionI8Layer {
+    /// Prepares the kernel and records its configuration.
+    pub fn new(
+        config: AttentionConfig,
+        quant: &crate::kernels::attention::AttentionQuant,
+    ) -> Result<Self> {
+        Ok(AttentionI8Layer {
+            kernel: AttentionI8::new(&config, quant)?,
+            config,
+            has_mask: quant.mask.is_some(),
+            output: quant.out,
+        })
+    }
+}
+
 impl<'e, E: Executor> Backend for I8Backend<'e, E> {
     type Elem = i8;
     type Params = QuantParams;
     type Conv2d<'m> = Conv2dI8Layer<'m>;
     type UpsampleAdd<'m> = UpsampleAddI8Layer;
+    type Linear<'m> = LinearI8Layer<'m>;
+    type Add<'m> = AddI8Layer;
+    type LayerNorm<'m> = LayerNormI8Layer<'m>;
+    type Attention<'m> = AttentionI8Layer;
+
+    fn linear_dims(layer: &LinearI8Layer<'_>) -> (usize, usize) {
+        (layer.kernel.c_in(), layer.kernel.c_out())
+    }
+    fn linear_params(layer: &LinearI8Layer<'_>) -> QuantParams {
+        layer.output
+    }
+    fn add_params(layer: &AddI8Layer) -> QuantParams {
+        layer.output
+    }
+    fn layer_norm_channels(layer: &LayerNormI8Layer<'_>) -> usize {
+        layer.kernel.channels()
+    }
+    fn layer_norm_params(layer: &LayerNormI8Layer<'_>) -> QuantParams {
+        layer.output
+    }
+    fn attention_config(layer: &AttentionI8Layer) -> AttentionConfig {
+        layer.config
+    }
+    fn attention_mask(layer: &AttentionI8Layer) -> Option<bool> {
+        Some(layer.has_mask)
+    }
+    fn attention_params(layer: &AttentionI8Layer) -> QuantParams {
+        layer.output
+    }
+    fn attention_scratch_bytes(nk: usize, parts: usize) -> usize {
+        crate::kernels::attention::attention_scratch_bytes(nk, parts)
+    }
+    fn part_count(&self, rows: usize) -> usize {
+        self.exec.part_count(rows)
+    }
+    fn linear(
+        &self,
+        layer: &LinearI8Layer<'_>,
+        rows: usize,
+        x: &[i8],
+        residual: Option<&[i8]>,
+        out: &mut [i8],
+    ) -> Result<()> {
+        linear_i8(self.exec, &layer.kernel, rows, x, residual, out)
+    }
+    fn add(&self, layer: &AddI8Layer, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<()> {
+        add_i8(self.exec, &layer.kernel, a, b, out)
+    }
+    fn layer_norm(
+        &self,
+        layer: &LayerNormI8Layer<'_>,
+        rows: usize,
+        x: &[i8],
+        out: &mut [i8],
+    ) -> Result<()> {
+        layer_norm_i8(self.exec, &layer.kernel, rows, x, out)
+    }
+    fn attention(
+        &self,
+        layer: &AttentionI8Layer,
+        x: &AttentionInputs<'_, i8>,
+        out: &mut [i8],
+        arena: &mut Arena<'_>,
+    ) -> Result<()> {
+        attention_i8(self.exec, &layer.kernel, x, out, arena)
+    }
 
     fn conv2d_dims(layer: &Conv2dI8Layer<'_>) -> Conv2dDims {
         layer.kernel.dims()
