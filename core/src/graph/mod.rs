@@ -6,6 +6,8 @@
 //!   one method per kernel), its f32 and int8 implementations, and the
 //!   [`backend::Observer`] hook that sees every named layer output.
 //! - [`image`]: the camera network (ResNet-18/50 + FPN giving I4 and I8).
+//! - [`decoder`]: one fusion block of the panoptic decoder.
 
 pub mod backend;
+pub mod decoder;
 pub mod image;

@@ -1,0 +1,541 @@
+//! One fusion block of the panoptic decoder (paper §3.2, DESIGN.md §1),
+//! generic over a [`Backend`], on given inputs.
+//!
+//! For queries `X` (`T x D`, optional query positional embedding `P`), voxel
+//! features `V` (`N x D`) with positional encodings `E_v`, optional mask
+//! logits `M` (`T x N`, weighted by the layer's alpha) and image features
+//! `F` (`M x D`) with their voxels' encodings `E_f`, the block computes, in
+//! DETR post-norm order:
+//!
+//! ```text
+//! X = LN1(X + XAttn(X, V, E_v, M))      soft-masked cross-attention to V
+//! X = LN2(X + SelfAttn(X))
+//! X = LN3(X + FFN1(X))
+//! X = LN4(X + XAttn(X, F, E_f))         cross-attention to F (no mask)
+//! X = LN5(X + SelfAttn(X))
+//! X = LN6(X + FFN2(X))
+//! ```
+//!
+//! An attention with projections `q, k, v, out` (linear layers, `D -> D`)
+//! runs `Q = q(X [+ P])`; cross: `K+E = k(mem) + E`, `V' = v(mem)`; self:
+//! `K = k(X [+ P])` (no `E`), `V' = v(X)`; then the attention kernel and
+//! `out(attn) + X` (the residual fused into the out projection). The FFN is
+//! `fc2(act(fc1(X))) + X` (`D -> ffn -> D`, activation of `fc1` as prepared:
+//! ReLU or a GELU LUT), residual fused into `fc2`.
+//!
+//! # Layer names (stable; observed in this order)
+//! With `p = decoder.block{b}`:
+//! - `p.xattn_voxel.qpos` (only with a query positional embedding),
+//!   `p.xattn_voxel.q`, `.k`, `.ke`, `.v`, `.attn`, `.out` (`out` includes
+//!   the residual), then `p.norm1`;
+//! - `p.sattn1.qpos` (optional), `.q`, `.k`, `.v`, `.attn`, `.out`, `p.norm2`;
+//! - `p.ffn1.fc1`, `p.ffn1.fc2` (with residual), `p.norm3`;
+//! - `p.xattn_image.qpos` (optional), `.q`, `.k`, `.ke`, `.v`, `.attn`,
+//!   `.out`, `p.norm4`;
+//! - `p.sattn2.*` as `sattn1`, `p.norm5`;
+//! - `p.ffn2.fc1`, `p.ffn2.fc2`, `p.norm6` (the block output).
+//!
+//! Shapes are `[rows, channels]`. Every weight and input shape is checked
+//! before any work ([`fusion_block`] errors leave `out` untouched).
+//!
+//! # Memory
+//! One arena frame (released on return): `4 x T x D` (q-in, Q, attention
+//! output, residual-stream pre-norm), `T x ffn`, `3 x Nk x D` (K, K+E, V',
+//! `Nk = max(N, M, T)`), then the attention kernel's scratch frame.
+//! [`fusion_block_scratch_bytes`] replays this exactly.
+
+use core::fmt::Write;
+
+use crate::arena::{Arena, ArenaPlan};
+use crate::error::{check_len, checked_mul, Error, Result};
+use crate::graph::backend::{Backend, Observer};
+use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
+
+/// The prepared layers of one attention sub-layer.
+pub struct AttentionWeights<'m, B: Backend> {
+    /// `Q + P` (needed exactly when a query positional embedding is given).
+    pub qpos: Option<B::Add<'m>>,
+    /// Query projection `D -> D`.
+    pub q: B::Linear<'m>,
+    /// Key projection `D -> D`.
+    pub k: B::Linear<'m>,
+    /// `K + E` (cross-attention only; `None` for self-attention).
+    pub ke: Option<B::Add<'m>>,
+    /// Value projection `D -> D`.
+    pub v: B::Linear<'m>,
+    /// The attention kernel (mask term only for the voxel cross-attention).
+    pub attn: B::Attention<'m>,
+    /// Output projection `D -> D` with the residual fused (prepared with
+    /// residual parameters for int8).
+    pub out: B::Linear<'m>,
+}
+
+/// The prepared layers of one FFN.
+pub struct FfnWeights<'m, B: Backend> {
+    /// `D -> ffn` with the activation.
+    pub fc1: B::Linear<'m>,
+    /// `ffn -> D` with the residual fused.
+    pub fc2: B::Linear<'m>,
+}
+
+/// A view of one fusion block's weights.
+pub struct FusionBlockWeights<'m, B: Backend> {
+    /// Soft-masked cross-attention to the voxel features.
+    pub xattn_voxel: AttentionWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm1: B::LayerNorm<'m>,
+    /// First self-attention.
+    pub sattn1: AttentionWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm2: B::LayerNorm<'m>,
+    /// First FFN.
+    pub ffn1: FfnWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm3: B::LayerNorm<'m>,
+    /// Cross-attention to the image features.
+    pub xattn_image: AttentionWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm4: B::LayerNorm<'m>,
+    /// Second self-attention.
+    pub sattn2: AttentionWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm5: B::LayerNorm<'m>,
+    /// Second FFN.
+    pub ffn2: FfnWeights<'m, B>,
+    /// LayerNorm after it (the block output).
+    pub norm6: B::LayerNorm<'m>,
+}
+
+/// The inputs of one fusion block (element type of the backend).
+#[derive(Clone, Copy, Debug)]
+pub struct FusionBlockInputs<'a, T> {
+    /// Queries `T`.
+    pub t: usize,
+    /// Voxels `N`.
+    pub n: usize,
+    /// Image features `M`.
+    pub m: usize,
+    /// Queries, `t x D`.
+    pub queries: &'a [T],
+    /// Query positional embedding, `t x D`.
+    pub query_pos: Option<&'a [T]>,
+    /// Voxel features, `n x D`.
+    pub voxels: &'a [T],
+    /// Voxel positional encodings, `n x D`.
+    pub voxel_pos: &'a [T],
+    /// Mask logits, `t x n` (voxel cross-attention only).
+    pub mask: Option<&'a [T]>,
+    /// Image features, `m x D`.
+    pub image: &'a [T],
+    /// Their voxels' positional encodings, `m x D`.
+    pub image_pos: &'a [T],
+}
+
+/// Exact scratch bytes of [`fusion_block`] for element type `T` (`f32` or
+/// `i8`), from an aligned frame start, for model width `d`, `t` queries,
+/// FFN width `ffn`, `n` voxels, `m` image features and `parts` = the
+/// executor's `part_count(t)`. (The f32 and int8 attention kernels need the
+/// same scratch: `Nk x parts` 4-byte values.)
+pub const fn fusion_block_scratch_bytes<T>(
+    d: usize,
+    t: usize,
+    ffn: usize,
+    n: usize,
+    m: usize,
+    parts: usize,
+) -> usize {
+    fusion_block_plan::<T>(ArenaPlan::new(), d, t, ffn, n, m, parts).bytes()
+}
+
+/// Appends [`fusion_block`]'s frame to `plan`.
+pub const fn fusion_block_plan<T>(
+    plan: ArenaPlan,
+    d: usize,
+    t: usize,
+    ffn: usize,
+    n: usize,
+    m: usize,
+    parts: usize,
+) -> ArenaPlan {
+    let nk = max_keys(t, n, m);
+    let inner = ArenaPlan::new()
+        .slice::<T>(t * d)
+        .slice::<T>(t * d)
+        .slice::<T>(t * d)
+        .slice::<T>(t * d)
+        .slice::<T>(t * ffn)
+        .slice::<T>(nk * d)
+        .slice::<T>(nk * d)
+        .slice::<T>(nk * d)
+        .frame_bytes(attention_scratch_bytes(nk, parts));
+    plan.frame(inner)
+}
+
+const fn max_keys(t: usize, n: usize, m: usize) -> usize {
+    let a = if n > m { n } else { m };
+    if a > t {
+        a
+    } else {
+        t
+    }
+}
+
+/// A layer name buffer (`decoder.block{b}.{suffix}`).
+type Name = heapless::String<80>;
+
+fn name(b: usize, sub: &str, leaf: &str) -> Name {
+    let mut s = Name::new();
+    // Capacity 80 holds the longest name (20-digit b): cannot fail.
+    let _ = if leaf.is_empty() {
+        write!(s, "decoder.block{b}.{sub}")
+    } else {
+        write!(s, "decoder.block{b}.{sub}.{leaf}")
+    };
+    s
+}
+
+fn check_linear<B: Backend>(
+    what: &'static str,
+    l: &B::Linear<'_>,
+    c_in: usize,
+    c_out: usize,
+) -> Result<()> {
+    let (i, o) = B::linear_dims(l);
+    check_len(what, c_in, i)?;
+    check_len(what, c_out, o)
+}
+
+fn check_attention<B: Backend>(
+    what: &'static str,
+    a: &AttentionWeights<'_, B>,
+    d: usize,
+    qpos: bool,
+    cross: bool,
+    mask: bool,
+) -> Result<()> {
+    check_linear::<B>(what, &a.q, d, d)?;
+    check_linear::<B>(what, &a.k, d, d)?;
+    check_linear::<B>(what, &a.v, d, d)?;
+    check_linear::<B>(what, &a.out, d, d)?;
+    let cfg = B::attention_config(&a.attn);
+    cfg.head_dim()?;
+    check_len(what, d, cfg.d_model)?;
+    if qpos && a.qpos.is_none() {
+        return Err(Error::InvalidParameter {
+            what,
+            reason: "query_pos given but the layer has no qpos add",
+        });
+    }
+    if cross && a.ke.is_none() {
+        return Err(Error::InvalidParameter {
+            what,
+            reason: "cross-attention needs its K + E add",
+        });
+    }
+    if let Some(expected) = B::attention_mask(&a.attn) {
+        if expected != mask {
+            return Err(Error::InvalidParameter {
+                what,
+                reason: "mask presence differs from the prepared attention",
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Checks every weight and input shape of a block; returns `D`.
+fn check_block<B: Backend>(
+    w: &FusionBlockWeights<'_, B>,
+    x: &FusionBlockInputs<'_, B::Elem>,
+) -> Result<usize> {
+    let d = B::layer_norm_channels(&w.norm1);
+    let ffn = B::linear_dims(&w.ffn1.fc1).1;
+    for ln in [&w.norm2, &w.norm3, &w.norm4, &w.norm5, &w.norm6] {
+        check_len("decoder.norm", d, B::layer_norm_channels(ln))?;
+    }
+    let qp = x.query_pos.is_some();
+    check_attention::<B>(
+        "decoder.xattn_voxel",
+        &w.xattn_voxel,
+        d,
+        qp,
+        true,
+        x.mask.is_some(),
+    )?;
+    check_attention::<B>("decoder.sattn1", &w.sattn1, d, qp, false, false)?;
+    check_attention::<B>("decoder.xattn_image", &w.xattn_image, d, qp, true, false)?;
+    check_attention::<B>("decoder.sattn2", &w.sattn2, d, qp, false, false)?;
+    for f in [&w.ffn1, &w.ffn2] {
+        check_linear::<B>("decoder.ffn.fc1", &f.fc1, d, ffn)?;
+        check_linear::<B>("decoder.ffn.fc2", &f.fc2, ffn, d)?;
+    }
+    let td = checked_mul("decoder.queries", x.t, d)?;
+    check_len("decoder.queries", td, x.queries.len())?;
+    if let Some(p) = x.query_pos {
+        check_len("decoder.query_pos", td, p.len())?;
+    }
+    let nd = checked_mul("decoder.voxels", x.n, d)?;
+    check_len("decoder.voxels", nd, x.voxels.len())?;
+    check_len("decoder.voxel_pos", nd, x.voxel_pos.len())?;
+    if let Some(m) = x.mask {
+        let tn = checked_mul("decoder.mask", x.t, x.n)?;
+        check_len("decoder.mask", tn, m.len())?;
+    }
+    let md = checked_mul("decoder.image", x.m, d)?;
+    check_len("decoder.image", md, x.image.len())?;
+    check_len("decoder.image_pos", md, x.image_pos.len())?;
+    Ok(d)
+}
+
+/// Scratch buffers of one block run.
+struct Bufs<'a, T> {
+    qin: &'a mut [T],
+    q: &'a mut [T],
+    attn: &'a mut [T],
+    res: &'a mut [T],
+    hid: &'a mut [T],
+    k: &'a mut [T],
+    ke: &'a mut [T],
+    v: &'a mut [T],
+}
+
+/// Key side of an attention: `None` = self-attention.
+struct Memory<'a, T> {
+    rows: usize,
+    feats: &'a [T],
+    pos: &'a [T],
+    mask: Option<&'a [T]>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn attention_sub<B: Backend, O: Observer>(
+    be: &B,
+    b: usize,
+    sub: &str,
+    w: &AttentionWeights<'_, B>,
+    (t, d): (usize, usize),
+    x: &[B::Elem],
+    qpos: Option<&[B::Elem]>,
+    mem: Option<Memory<'_, B::Elem>>,
+    bufs: &mut Bufs<'_, B::Elem>,
+    arena: &mut Arena<'_>,
+    obs: &mut O,
+) -> Result<()> {
+    let td = t * d;
+    let shape_t = [t, d];
+    // Q input: X + P.
+    let qin: &[B::Elem] = match (qpos, &w.qpos) {
+        (Some(p), Some(add)) => {
+            let buf = bufs.qin.get_mut(..td).unwrap_or(&mut []);
+            be.add(add, x, p, buf)?;
+            obs.observe(
+                &name(b, sub, "qpos"),
+                B::view(B::add_params(add), buf, &shape_t),
+            );
+            buf
+        }
+        _ => x,
+    };
+    let q = bufs.q.get_mut(..td).unwrap_or(&mut []);
+    be.linear(&w.q, t, qin, None, q)?;
+    obs.observe(
+        &name(b, sub, "q"),
+        B::view(B::linear_params(&w.q), q, &shape_t),
+    );
+    let (nk, kin, vin, pos, mask) = match &mem {
+        Some(m) => (m.rows, m.feats, m.feats, Some(m.pos), m.mask),
+        None => (t, qin, x, None, None),
+    };
+    let nkd = nk * d;
+    let shape_k = [nk, d];
+    let k = bufs.k.get_mut(..nkd).unwrap_or(&mut []);
+    be.linear(&w.k, nk, kin, None, k)?;
+    obs.observe(
+        &name(b, sub, "k"),
+        B::view(B::linear_params(&w.k), k, &shape_k),
+    );
+    let ke: &[B::Elem] = match (pos, &w.ke) {
+        (Some(e), Some(add)) => {
+            let buf = bufs.ke.get_mut(..nkd).unwrap_or(&mut []);
+            be.add(add, k, e, buf)?;
+            obs.observe(
+                &name(b, sub, "ke"),
+                B::view(B::add_params(add), buf, &shape_k),
+            );
+            buf
+        }
+        _ => k,
+    };
+    let v = bufs.v.get_mut(..nkd).unwrap_or(&mut []);
+    be.linear(&w.v, nk, vin, None, v)?;
+    obs.observe(
+        &name(b, sub, "v"),
+        B::view(B::linear_params(&w.v), v, &shape_k),
+    );
+    let attn = bufs.attn.get_mut(..td).unwrap_or(&mut []);
+    let inputs = AttentionInputs {
+        tq: t,
+        nk,
+        q,
+        ke,
+        v,
+        mask,
+    };
+    be.attention(&w.attn, &inputs, attn, arena)?;
+    obs.observe(
+        &name(b, sub, "attn"),
+        B::view(B::attention_params(&w.attn), attn, &shape_t),
+    );
+    let res = bufs.res.get_mut(..td).unwrap_or(&mut []);
+    be.linear(&w.out, t, attn, Some(x), res)?;
+    obs.observe(
+        &name(b, sub, "out"),
+        B::view(B::linear_params(&w.out), res, &shape_t),
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn ffn_sub<B: Backend, O: Observer>(
+    be: &B,
+    b: usize,
+    sub: &str,
+    w: &FfnWeights<'_, B>,
+    (t, d, ffn): (usize, usize, usize),
+    x: &[B::Elem],
+    bufs: &mut Bufs<'_, B::Elem>,
+    obs: &mut O,
+) -> Result<()> {
+    let hid = bufs.hid.get_mut(..t * ffn).unwrap_or(&mut []);
+    be.linear(&w.fc1, t, x, None, hid)?;
+    obs.observe(
+        &name(b, sub, "fc1"),
+        B::view(B::linear_params(&w.fc1), hid, &[t, ffn]),
+    );
+    let res = bufs.res.get_mut(..t * d).unwrap_or(&mut []);
+    be.linear(&w.fc2, t, hid, Some(x), res)?;
+    obs.observe(
+        &name(b, sub, "fc2"),
+        B::view(B::linear_params(&w.fc2), res, &[t, d]),
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn norm_sub<B: Backend, O: Observer>(
+    be: &B,
+    b: usize,
+    sub: &str,
+    ln: &B::LayerNorm<'_>,
+    (t, d): (usize, usize),
+    res: &[B::Elem],
+    out: &mut [B::Elem],
+    obs: &mut O,
+) -> Result<()> {
+    be.layer_norm(ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
+    obs.observe(
+        &name(b, sub, ""),
+        B::view(B::layer_norm_params(ln), out, &[t, d]),
+    );
+    Ok(())
+}
+
+/// Runs fusion block `b` (used in the layer names) on `x`, writing the
+/// block output (`t x D`, the `norm6` output) to `out`. Every layer output
+/// goes to `observer` (names in the module docs). Scratch: one frame of
+/// `arena` ([`fusion_block_scratch_bytes`] with `parts =
+/// be.part_count(t)`), released on return.
+///
+/// Errors: `ShapeMismatch` for any weight or input shape (checked before
+/// any work), `InvalidParameter` for a missing qpos / K+E add or a mask
+/// whose presence differs from the prepared voxel attention,
+/// `ArenaTooSmall`, and the kernels' errors. `t == 0` returns Ok.
+pub fn fusion_block<B: Backend, O: Observer>(
+    be: &B,
+    b: usize,
+    w: &FusionBlockWeights<'_, B>,
+    x: &FusionBlockInputs<'_, B::Elem>,
+    arena: &mut Arena<'_>,
+    observer: &mut O,
+    out: &mut [B::Elem],
+) -> Result<()> {
+    let d = check_block::<B>(w, x)?;
+    let ffn = B::linear_dims(&w.ffn1.fc1).1;
+    let t = x.t;
+    check_len("decoder.out", t * d, out.len())?;
+    if t == 0 || d == 0 {
+        return Ok(());
+    }
+    let nk = max_keys(t, x.n, x.m);
+    let nkd = checked_mul("decoder.keys", nk, d)?;
+    let tf = checked_mul("decoder.ffn", t, ffn)?;
+    let mut frame = arena.frame();
+    let mut bufs = Bufs {
+        qin: frame.alloc::<B::Elem>(t * d)?,
+        q: frame.alloc::<B::Elem>(t * d)?,
+        attn: frame.alloc::<B::Elem>(t * d)?,
+        res: frame.alloc::<B::Elem>(t * d)?,
+        hid: frame.alloc::<B::Elem>(tf)?,
+        k: frame.alloc::<B::Elem>(nkd)?,
+        ke: frame.alloc::<B::Elem>(nkd)?,
+        v: frame.alloc::<B::Elem>(nkd)?,
+    };
+    let obs = observer;
+    let td = (t, d);
+    let qp = x.query_pos;
+    // The residual stream lives in `out`.
+    out.copy_from_slice(x.queries);
+    let voxel = Memory {
+        rows: x.n,
+        feats: x.voxels,
+        pos: x.voxel_pos,
+        mask: x.mask,
+    };
+    attention_sub(
+        be,
+        b,
+        "xattn_voxel",
+        &w.xattn_voxel,
+        td,
+        out,
+        qp,
+        Some(voxel),
+        &mut bufs,
+        &mut frame,
+        obs,
+    )?;
+    norm_sub(be, b, "norm1", &w.norm1, td, bufs.res, out, obs)?;
+    attention_sub(
+        be, b, "sattn1", &w.sattn1, td, out, qp, None, &mut bufs, &mut frame, obs,
+    )?;
+    norm_sub(be, b, "norm2", &w.norm2, td, bufs.res, out, obs)?;
+    ffn_sub(be, b, "ffn1", &w.ffn1, (t, d, ffn), out, &mut bufs, obs)?;
+    norm_sub(be, b, "norm3", &w.norm3, td, bufs.res, out, obs)?;
+    let image = Memory {
+        rows: x.m,
+        feats: x.image,
+        pos: x.image_pos,
+        mask: None,
+    };
+    attention_sub(
+        be,
+        b,
+        "xattn_image",
+        &w.xattn_image,
+        td,
+        out,
+        qp,
+        Some(image),
+        &mut bufs,
+        &mut frame,
+        obs,
+    )?;
+    norm_sub(be, b, "norm4", &w.norm4, td, bufs.res, out, obs)?;
+    attention_sub(
+        be, b, "sattn2", &w.sattn2, td, out, qp, None, &mut bufs, &mut frame, obs,
+    )?;
+    norm_sub(be, b, "norm5", &w.norm5, td, bufs.res, out, obs)?;
+    ffn_sub(be, b, "ffn2", &w.ffn2, (t, d, ffn), out, &mut bufs, obs)?;
+    norm_sub(be, b, "norm6", &w.norm6, td, bufs.res, out, obs)?;
+    Ok(())
+}
