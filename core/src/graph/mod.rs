@@ -7,7 +7,9 @@
 //!   [`backend::Observer`] hook that sees every named layer output.
 //! - [`image`]: the camera network (ResNet-18/50 + FPN giving I4 and I8).
 //! - [`decoder`]: one fusion block of the panoptic decoder.
+//! - [`heads`]: mask and class heads and the mask pooling into voxels.
 
 pub mod backend;
 pub mod decoder;
+pub mod heads;
 pub mod image;
