@@ -557,3 +557,25 @@ fn arena_and_bad_shapes() {
     assert_eq!(r.shape["decoder.mask_pool.s1"], [T, 0]);
     assert_eq!(ar.used(), 0);
 }
+
+#[test]
+fn f32_nan_propagates_to_its_rows_only() {
+    let p = class_params(31);
+    let mut x = inputs(32);
+    let pv = point_voxel(33);
+    let vp = map(&pv, NV);
+    let i = (0..N).find(|&i| pv[i] != NOT_VOXELISED).unwrap();
+    x.z[i * D + 5] = f32::NAN;
+    let o = run(&Fb::new(&SEQ[1]), &f32_heads(&p), &x, &vp, &mut NoObserver);
+    for r in 0..N {
+        let row = &o.mp[r * T..(r + 1) * T];
+        assert!(row.iter().all(|v| v.is_nan() == (r == i)), "row {r}");
+    }
+    let v = pv[i] as usize;
+    for t in 0..T {
+        for u in 0..NV {
+            assert_eq!(o.mv[t * NV + u].is_nan(), u == v, "mv[{t},{u}]");
+        }
+    }
+    assert!(o.cls.iter().all(|c| c.is_finite()));
+}
