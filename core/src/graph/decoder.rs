@@ -194,6 +194,45 @@ fn name(b: usize, sub: &str, leaf: &str) -> Name {
     s
 }
 
+/// Runs one linear layer of rows x c_out into `out` and shows it to the
+/// observer as `decoder.block{b}.{sub}.{leaf}`.
+#[allow(clippy::too_many_arguments)]
+fn linear_observed<B: Backend, O: Observer>(
+    be: &B,
+    l: &B::Linear<'_>,
+    rows: usize,
+    x: &[B::Elem],
+    residual: Option<&[B::Elem]>,
+    out: &mut [B::Elem],
+    obs: &mut O,
+    (b, sub, leaf): (usize, &str, &str),
+) -> Result<()> {
+    be.linear(l, rows, x, residual, out)?;
+    let shape = [rows, B::linear_dims(l).1];
+    obs.observe(
+        &name(b, sub, leaf),
+        B::view(B::linear_params(l), out, &shape),
+    );
+    Ok(())
+}
+
+/// Runs one element-wise add (`rows x d`) into `out` and observes it.
+#[allow(clippy::too_many_arguments)]
+fn add_observed<B: Backend, O: Observer>(
+    be: &B,
+    add: &B::Add<'_>,
+    a: &[B::Elem],
+    c: &[B::Elem],
+    out: &mut [B::Elem],
+    shape: &[usize; 2],
+    obs: &mut O,
+    (b, sub, leaf): (usize, &str, &str),
+) -> Result<()> {
+    be.add(add, a, c, out)?;
+    obs.observe(&name(b, sub, leaf), B::view(B::add_params(add), out, shape));
+    Ok(())
+}
+
 fn check_linear<B: Backend>(
     what: &'static str,
     l: &B::Linear<'_>,
@@ -327,21 +366,13 @@ fn attention_sub<B: Backend, O: Observer>(
     let qin: &[B::Elem] = match (qpos, &w.qpos) {
         (Some(p), Some(add)) => {
             let buf = bufs.qin.get_mut(..td).unwrap_or(&mut []);
-            be.add(add, x, p, buf)?;
-            obs.observe(
-                &name(b, sub, "qpos"),
-                B::view(B::add_params(add), buf, &shape_t),
-            );
+            add_observed(be, add, x, p, buf, &shape_t, obs, (b, sub, "qpos"))?;
             buf
         }
         _ => x,
     };
     let q = bufs.q.get_mut(..td).unwrap_or(&mut []);
-    be.linear(&w.q, t, qin, None, q)?;
-    obs.observe(
-        &name(b, sub, "q"),
-        B::view(B::linear_params(&w.q), q, &shape_t),
-    );
+    linear_observed(be, &w.q, t, qin, None, q, obs, (b, sub, "q"))?;
     let (nk, kin, vin, pos, mask) = match &mem {
         Some(m) => (m.rows, m.feats, m.feats, Some(m.pos), m.mask),
         None => (t, qin, x, None, None),
@@ -349,29 +380,17 @@ fn attention_sub<B: Backend, O: Observer>(
     let nkd = nk * d;
     let shape_k = [nk, d];
     let k = bufs.k.get_mut(..nkd).unwrap_or(&mut []);
-    be.linear(&w.k, nk, kin, None, k)?;
-    obs.observe(
-        &name(b, sub, "k"),
-        B::view(B::linear_params(&w.k), k, &shape_k),
-    );
+    linear_observed(be, &w.k, nk, kin, None, k, obs, (b, sub, "k"))?;
     let ke: &[B::Elem] = match (pos, &w.ke) {
         (Some(e), Some(add)) => {
             let buf = bufs.ke.get_mut(..nkd).unwrap_or(&mut []);
-            be.add(add, k, e, buf)?;
-            obs.observe(
-                &name(b, sub, "ke"),
-                B::view(B::add_params(add), buf, &shape_k),
-            );
+            add_observed(be, add, k, e, buf, &shape_k, obs, (b, sub, "ke"))?;
             buf
         }
         _ => k,
     };
     let v = bufs.v.get_mut(..nkd).unwrap_or(&mut []);
-    be.linear(&w.v, nk, vin, None, v)?;
-    obs.observe(
-        &name(b, sub, "v"),
-        B::view(B::linear_params(&w.v), v, &shape_k),
-    );
+    linear_observed(be, &w.v, nk, vin, None, v, obs, (b, sub, "v"))?;
     let attn = bufs.attn.get_mut(..td).unwrap_or(&mut []);
     let inputs = AttentionInputs {
         tq: t,
@@ -387,11 +406,7 @@ fn attention_sub<B: Backend, O: Observer>(
         B::view(B::attention_params(&w.attn), attn, &shape_t),
     );
     let res = bufs.res.get_mut(..td).unwrap_or(&mut []);
-    be.linear(&w.out, t, attn, Some(x), res)?;
-    obs.observe(
-        &name(b, sub, "out"),
-        B::view(B::linear_params(&w.out), res, &shape_t),
-    );
+    linear_observed(be, &w.out, t, attn, Some(x), res, obs, (b, sub, "out"))?;
     Ok(())
 }
 
@@ -407,17 +422,9 @@ fn ffn_sub<B: Backend, O: Observer>(
     obs: &mut O,
 ) -> Result<()> {
     let hid = bufs.hid.get_mut(..t * ffn).unwrap_or(&mut []);
-    be.linear(&w.fc1, t, x, None, hid)?;
-    obs.observe(
-        &name(b, sub, "fc1"),
-        B::view(B::linear_params(&w.fc1), hid, &[t, ffn]),
-    );
+    linear_observed(be, &w.fc1, t, x, None, hid, obs, (b, sub, "fc1"))?;
     let res = bufs.res.get_mut(..t * d).unwrap_or(&mut []);
-    be.linear(&w.fc2, t, hid, Some(x), res)?;
-    obs.observe(
-        &name(b, sub, "fc2"),
-        B::view(B::linear_params(&w.fc2), res, &[t, d]),
-    );
+    linear_observed(be, &w.fc2, t, hid, Some(x), res, obs, (b, sub, "fc2"))?;
     Ok(())
 }
 
