@@ -349,14 +349,17 @@ def trilinear_corners(xyz: torch.Tensor, voxel_size: float, index: CoordIndex) -
 
 def trilinear(corners: TrilinearCorners, voxels: torch.Tensor) -> torch.Tensor:
     """v2p: ``out[p] = sum_k w_k voxels[index_k]`` over the present corners,
-    in corner order."""
+    in corner order (f32 sums as fourd's, starting from 0).
+
+    A missing corner reads row 0 with weight 0, which adds exactly 0 to a
+    finite sum; only a non-finite feature in voxel row 0 would leak into
+    points with a missing corner (fourd skips missing corners instead)."""
     n = corners.index.shape[0]
     out = voxels.new_zeros((n, voxels.shape[1]))
     if voxels.shape[0] == 0:
         return out
+    w = corners.weight.to(voxels.dtype)
     for j in range(8):
-        i = corners.index[:, j]
-        ok = i >= 0
-        g = voxels.index_select(0, i.clamp(min=0))
-        out = torch.where(ok[:, None], out + corners.weight[:, j : j + 1] * g, out)
+        g = voxels.index_select(0, corners.index[:, j].clamp(min=0))
+        out = out + w[:, j : j + 1] * g
     return out
