@@ -1,0 +1,222 @@
+"""fourd's f32 image layers (``fourd trace`` files) vs fourd_torch's ImageEncoder.
+
+Traces are read from ``$FOURD_TRACES`` (default ``/work/traces``, used once
+``READY`` exists): ``{config}_seeded.safetensors`` holds the weights in
+fourd's format, ``{config}_{source}.safetensors`` the camera inputs and
+every observed layer (train/CONTRACT.md). The k-th RGB camera of a step
+(camera order) is observed as ``image.*`` with the suffix ``""``, ``#1``,
+``#2``, ... (the Recorder / trace rule for repeated names).
+
+Run as a script for the full table::
+
+    PYTHONPATH=train python train/tests/test_image_parity.py [TRACE_DIR]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+
+from fourd_torch import weights
+from fourd_torch.config import Config
+from fourd_torch.image import ImageEncoder, layer_names
+from fourd_torch.record import Recorder
+from fourd_torch.resize import resize_to_config
+
+torch.set_num_threads(2)
+
+TRACES = Path(os.environ.get("FOURD_TRACES", "/work/traces"))
+# f32 summation-order noise through up to 60 convs; a wrong convention
+# (padding, alignment, normalisation, layout) gives 1e-2 .. 1.
+REL_TOL = 1e-4
+
+
+@dataclass
+class LayerDiff:
+    step: int
+    camera: int
+    name: str
+    shape: tuple[int, ...]
+    rel: float  # ||ours - fourd|| / ||fourd||
+    max_abs: float
+
+
+def rel_rms(a: torch.Tensor, b: torch.Tensor) -> float:
+    """``||a - b|| / ||b||`` in f64 (0 when both are 0)."""
+    a, b = a.double(), b.double()
+    nb = b.norm().item()
+    nd = (a - b).norm().item()
+    return nd / nb if nb > 0 else (0.0 if nd == 0 else float("inf"))
+
+
+def suffix(k: int) -> str:
+    return "" if k == 0 else f"#{k}"
+
+
+def read_meta(path: Path) -> tuple[Config, dict]:
+    with safe_open(str(path), "pt") as f:
+        meta = f.metadata() or {}
+    cfg = Config.from_dict(json.loads(meta["fourd.config"]))
+    return cfg, json.loads(meta.get("fourd.trace", "{}"))
+
+
+def rgb_cameras(t: dict, step: int) -> list[int]:
+    """Camera indices of step ``step`` that carry RGB, in camera order."""
+    cams = []
+    c = 0
+    while any(k.startswith(f"s{step}.camera{c}.") for k in t):
+        if f"s{step}.camera{c}.rgb" in t:
+            cams.append(c)
+        c += 1
+    return cams
+
+
+def compare_trace(trace: Path, model: Path, steps: int | None = None) -> list[LayerDiff]:
+    """Every ``image.*`` layer of every RGB camera of a trace, ours vs fourd's."""
+    cfg, info = read_meta(trace)
+    t = load_file(str(trace))
+    enc = weights.load_fourd(ImageEncoder(cfg), load_file(str(model)), prefix="image.").eval()
+    names = layer_names(cfg)
+    n_steps = info.get("steps") or 1 + max(int(k[1:].split(".")[0]) for k in t)
+    rows: list[LayerDiff] = []
+    for i in range(n_steps if steps is None else min(steps, n_steps)):
+        cams = rgb_cameras(t, i)
+        if "layers" in info:
+            observed = [n for n in info["layers"][i] if n.split("#")[0] in set(names)]
+            want = [n + suffix(k) for k in range(len(cams)) for n in names]
+            assert observed == want, f"step {i}: observed image layers differ from the expected order"
+        for k, c in enumerate(cams):
+            rec = Recorder()
+            with torch.no_grad():
+                enc(t[f"s{i}.camera{c}.rgb"], rec)
+            for n in names:
+                ref = t[f"s{i}.layer.{n}{suffix(k)}"]
+                ours = rec.layers[n]
+                assert tuple(ours.shape) == tuple(ref.shape), (n, ours.shape, ref.shape)
+                rows.append(
+                    LayerDiff(i, c, n, tuple(ref.shape), rel_rms(ours, ref),
+                              (ours.double() - ref.double()).abs().max().item())
+                )
+    return rows
+
+
+def resize_diffs(trace: Path) -> list[tuple[int, int, int, float]]:
+    """``(step, camera, max |ours - fourd| in u8 levels, fraction of differing
+    values)`` for every camera with a ``.source`` image."""
+    cfg, _ = read_meta(trace)
+    t = load_file(str(trace))
+    out = []
+    for k in sorted(t):
+        if k.endswith(".source"):
+            step, cam = k.split(".")[:2]
+            ours = resize_to_config(t[k], cfg).to(torch.int32)
+            ref = t[k[: -len("source")] + "rgb"].to(torch.int32)
+            d = (ours - ref).abs()
+            out.append((int(step[1:]), int(cam[len("camera"):]), int(d.max()), float((d > 0).float().mean())))
+    return out
+
+
+def _pairs(root: Path):
+    for model in sorted(root.glob("*_seeded.safetensors")):
+        cfg = model.name[: -len("_seeded.safetensors")]
+        for trace in sorted(root.glob(f"{cfg}_*.safetensors")):
+            if trace != model:
+                yield cfg, trace, model
+
+
+def _ready() -> bool:
+    return (TRACES / "READY").exists()
+
+
+# ---- the comparison itself, on a synthetic trace (always runs) ----------------
+
+def test_compare_trace_on_own_trace(tmp_path):
+    """The comparison machinery on a trace written by this encoder: two
+    cameras (names ``#1``), 0 error; a tampered layer is found."""
+    from test_image import cfg_for  # noqa: E402  (same directory)
+
+    cfg = cfg_for("tiny")
+    torch.manual_seed(0)
+    enc = ImageEncoder(cfg).eval()
+    w, h = cfg.capacities.max_image
+    gen = torch.Generator().manual_seed(0)
+    t, observed = {}, []
+    rec = Recorder()
+    for c in range(2):
+        rgb = torch.randint(0, 256, (h, w, 3), dtype=torch.uint8, generator=gen)
+        t[f"s0.camera{c}.rgb"] = rgb
+        with torch.no_grad():
+            enc(rgb, rec)
+    for k in rec.order:
+        t[f"s0.layer.{k}"] = rec.layers[k]
+    cfg_json = json.dumps({**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__ if f != "capacities"},
+                           "capacities": cfg.capacities.__dict__})
+    meta = {"fourd.config": cfg_json,
+            "fourd.trace": json.dumps({"steps": 1, "cameras": [2], "layers": [["input.points"] + rec.order]})}
+    save_file(t, str(tmp_path / "tiny_sim.safetensors"), metadata=meta)
+    model = {f"image.{k}": v for k, v in weights.to_fourd(enc.state_dict()).items()}
+    save_file(model, str(tmp_path / "tiny_seeded.safetensors"))
+    rows = compare_trace(tmp_path / "tiny_sim.safetensors", tmp_path / "tiny_seeded.safetensors")
+    assert len(rows) == 2 * len(layer_names(cfg))
+    assert max(r.rel for r in rows) < 1e-6
+    t["s0.layer.image.fpn.p3#1"] = t["s0.layer.image.fpn.p3#1"] * 1.01
+    save_file(t, str(tmp_path / "tiny_sim.safetensors"), metadata=meta)
+    rows = compare_trace(tmp_path / "tiny_sim.safetensors", tmp_path / "tiny_seeded.safetensors")
+    bad = [(r.camera, r.name) for r in rows if r.rel > REL_TOL]
+    assert bad == [(1, "image.fpn.p3")]
+
+
+# ---- fourd's traces ---------------------------------------------------------
+
+PAIRS = list(_pairs(TRACES)) if _ready() else []
+
+
+@pytest.mark.skipif(not _ready(), reason=f"no fourd traces ({TRACES}/READY missing)")
+@pytest.mark.parametrize("cfg,trace,model", PAIRS, ids=[p[1].stem for p in PAIRS])
+def test_image_layers_match_fourd(cfg, trace, model):
+    steps = None if os.environ.get("FOURD_PARITY_ALL") else 1
+    rows = compare_trace(trace, model, steps=steps)
+    if not rows:
+        pytest.skip(f"{trace.name}: no RGB cameras")
+    worst = max(rows, key=lambda r: r.rel)
+    bad = [(r.step, r.camera, r.name, f"{r.rel:.2e}") for r in rows if not r.rel < REL_TOL]
+    assert not bad, f"worst {worst}; over {REL_TOL}: {bad[:20]}"
+
+
+@pytest.mark.skipif(not _ready(), reason=f"no fourd traces ({TRACES}/READY missing)")
+@pytest.mark.parametrize("cfg,trace,model", PAIRS, ids=[p[1].stem for p in PAIRS])
+def test_resize_matches_fourd(cfg, trace, model):
+    d = resize_diffs(trace)
+    if not d:
+        pytest.skip(f"{trace.name}: no .source images")
+    assert max(x[2] for x in d) == 0, d
+
+
+def main(root: Path) -> None:
+    for cfg, trace, model in _pairs(root):
+        rows = compare_trace(trace, model)
+        print(f"\n== {trace.name} ({len(rows)} layer comparisons)")
+        if not rows:
+            print("   no RGB cameras")
+        per = {}
+        for r in rows:
+            if r.name not in per or r.rel > per[r.name].rel:
+                per[r.name] = r
+        for r in sorted(per.values(), key=lambda r: -r.rel):
+            print(f"   {r.name:32s} {str(list(r.shape)):16s} rel {r.rel:.3e}  max|d| {r.max_abs:.3e}"
+                  f"  (step {r.step} camera {r.camera})")
+        for s, c, m, frac in resize_diffs(trace):
+            print(f"   resize s{s}.camera{c}: max |d| = {m} levels, {100 * frac:.3f} % of values differ")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]) if len(sys.argv) > 1 else TRACES)
