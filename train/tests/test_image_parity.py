@@ -69,15 +69,23 @@ def read_meta(path: Path) -> tuple[Config, dict]:
     return cfg, json.loads(meta.get("fourd.trace", "{}"))
 
 
-def rgb_cameras(t: dict, step: int) -> list[int]:
-    """Camera indices of step ``step`` that carry RGB, in camera order."""
-    cams = []
+def camera_layers(t: dict, step: int, names: list[str]) -> list[tuple[int, bool, dict[str, str]]]:
+    """Per camera of step ``step`` in camera order: ``(index, has rgb,
+    {layer name: trace key})``. An RGB camera observes every ``image.*``
+    layer, one with precomputed maps only ``image.i4`` / ``image.i8``; a
+    repeated name gets ``#k`` (k = earlier observations in the step)."""
+    seen: dict[str, int] = {}
+    out = []
     c = 0
     while any(k.startswith(f"s{step}.camera{c}.") for k in t):
-        if f"s{step}.camera{c}.rgb" in t:
-            cams.append(c)
+        rgb = f"s{step}.camera{c}.rgb" in t
+        keys = {}
+        for n in names if rgb else ["image.i4", "image.i8"]:
+            keys[n] = f"s{step}.layer.{n}{suffix(seen.get(n, 0))}"
+            seen[n] = seen.get(n, 0) + 1
+        out.append((c, rgb, keys))
         c += 1
-    return cams
+    return out
 
 
 def compare_trace(trace: Path, model: Path, steps: int | None = None) -> list[LayerDiff]:
@@ -89,17 +97,20 @@ def compare_trace(trace: Path, model: Path, steps: int | None = None) -> list[La
     n_steps = info.get("steps") or 1 + max(int(k[1:].split(".")[0]) for k in t)
     rows: list[LayerDiff] = []
     for i in range(n_steps if steps is None else min(steps, n_steps)):
-        cams = rgb_cameras(t, i)
+        cams = camera_layers(t, i, names)
         if "layers" in info:
-            observed = [n for n in info["layers"][i] if n.split("#")[0] in set(names)]
-            want = [n + suffix(k) for k in range(len(cams)) for n in names]
+            # The list may hold raw names or trace keys (``#k``): compare raw.
+            observed = [n.split("#")[0] for n in info["layers"][i] if n.split("#")[0] in set(names)]
+            want = [n for _, _, keys in cams for n in keys]
             assert observed == want, f"step {i}: observed image layers differ from the expected order"
-        for k, c in enumerate(cams):
+        for c, rgb, keys in cams:
+            if not rgb:
+                continue
             rec = Recorder()
             with torch.no_grad():
                 enc(t[f"s{i}.camera{c}.rgb"], rec)
             for n in names:
-                ref = t[f"s{i}.layer.{n}{suffix(k)}"]
+                ref = t[keys[n]]
                 ours = rec.layers[n]
                 assert tuple(ours.shape) == tuple(ref.shape), (n, ours.shape, ref.shape)
                 rows.append(
