@@ -40,3 +40,6 @@ class StepOutput:
     cls: torch.Tensor  # [N_t + N_t-1] int64, -1 = void / dropped
     track_id: torch.Tensor  # [N] int64, 0 for stuff and void
     confidence: torch.Tensor  # [N] f32
+    # [N] bool: the point's best two query products are within 1e-5
+    # (relative): its query, so class and id, is not decided at f32 precision.
+    near_tie: Optional[torch.Tensor] = None
