@@ -25,14 +25,27 @@ This module is a numpy transcription of that arithmetic (every operation
 in f32, same order), so it reproduces the harness bit for bit when given
 the same decoded source image.
 
+Checked against fourd (``.source`` -> ``.rgb`` of the nuScenes traces:
+six 1600x900 cameras to 428x240, one to 856x480, one to 64x48): identical,
+max difference 0 u8 levels.
+
 Which resize should a PyTorch model trained for fourd use? This one
-(:func:`resize_rgb`) on the u8 image, before normalisation: it is what the
-deployed harness feeds the network. torchvision's antialiased bilinear
-resize is the same filter but runs horizontal-first (in PIL's fixed point
-for u8 tensors), so it differs from fourd by at most about one u8 level on a
-small fraction of pixels; non-antialiased ``F.interpolate(mode="bilinear")``
-(torch's default for tensors before torchvision 0.17) is a different filter
-when shrinking 1600x900 to 428x240 and should not be used.
+(:func:`resize_rgb`, or :func:`resize_to_config`) on the decoded u8 image,
+before normalisation: it is what the deployed harness feeds the network, so
+training and deployment see the same pixels. Measured on the same cameras:
+torch's ``F.interpolate(float, mode="bilinear", antialias=True,
+align_corners=False)`` + round is the same filter up to f32 summation
+order (max 1 level, on 2-11 of 308,160 values per 428x240 camera); torch's
+u8 antialias path (PIL-compatible fixed point, torchvision's
+``resize(antialias=True)`` on u8 tensors) is off by 1 level on ~9.6 % of
+values; non-antialiased bilinear (``antialias=False``, torch's tensor
+default) is a different filter when shrinking 3.7x: up to 79 levels, ~70 %
+of values differ. Use the first two, never the last.
+
+The resize is ``resize_exact``: the aspect ratio is not kept (1600x900 ->
+428x240 stretches x by 0.3 %, -> 856x480 by 0.3 % too), and the intrinsics
+are scaled per axis (:func:`scale_intrinsic`). The paper resizes keeping
+the aspect ratio with the short side at 480 (853.3 x 480).
 """
 
 from __future__ import annotations

@@ -62,11 +62,36 @@ def suffix(k: int) -> str:
     return "" if k == 0 else f"#{k}"
 
 
+class Trace:
+    """A trace file read lazily (the embedded ones are up to 2 GB)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._f = safe_open(str(path), "pt")
+        meta = self._f.metadata() or {}
+        self.cfg = Config.from_dict(json.loads(meta["fourd.config"]))
+        self.info = json.loads(meta.get("fourd.trace", "{}"))
+        self.keys = set(self._f.keys())
+
+    def __contains__(self, k: str) -> bool:
+        return k in self.keys
+
+    def __iter__(self):
+        return iter(self.keys)
+
+    def __getitem__(self, k: str) -> torch.Tensor:
+        return self._f.get_tensor(k)
+
+    def model_path(self) -> Path:
+        """The weights the trace ran (its ``model`` entry, relative to the
+        trace's folder when the recorded path does not exist)."""
+        m = Path(self.info["model"])
+        return m if m.exists() else self.path.parent / m.name
+
+
 def read_meta(path: Path) -> tuple[Config, dict]:
-    with safe_open(str(path), "pt") as f:
-        meta = f.metadata() or {}
-    cfg = Config.from_dict(json.loads(meta["fourd.config"]))
-    return cfg, json.loads(meta.get("fourd.trace", "{}"))
+    t = Trace(path)
+    return t.cfg, t.info
 
 
 def camera_layers(t: dict, step: int, names: list[str]) -> list[tuple[int, bool, dict[str, str]]]:
@@ -88,10 +113,16 @@ def camera_layers(t: dict, step: int, names: list[str]) -> list[tuple[int, bool,
     return out
 
 
-def compare_trace(trace: Path, model: Path, steps: int | None = None) -> list[LayerDiff]:
-    """Every ``image.*`` layer of every RGB camera of a trace, ours vs fourd's."""
-    cfg, info = read_meta(trace)
-    t = load_file(str(trace))
+def compare_trace(
+    trace: Path, model: Path | None = None, steps: int | None = None, cameras: int | None = None
+) -> list[LayerDiff]:
+    """Every ``image.*`` layer of the RGB cameras of a trace, ours vs fourd's
+    (``model``: the fourd weights, default the trace's ``model`` entry;
+    ``steps`` / ``cameras``: only the first so many, default all). The
+    observed name order is checked for every camera of the compared steps."""
+    t = Trace(trace)
+    cfg, info = t.cfg, t.info
+    model = t.model_path() if model is None else model
     enc = weights.load_fourd(ImageEncoder(cfg), load_file(str(model)), prefix="image.").eval()
     names = layer_names(cfg)
     n_steps = info.get("steps") or 1 + max(int(k[1:].split(".")[0]) for k in t)
@@ -103,7 +134,7 @@ def compare_trace(trace: Path, model: Path, steps: int | None = None) -> list[La
             observed = [n.split("#")[0] for n in info["layers"][i] if n.split("#")[0] in set(names)]
             want = [n for _, _, keys in cams for n in keys]
             assert observed == want, f"step {i}: observed image layers differ from the expected order"
-        for c, rgb, keys in cams:
+        for c, rgb, keys in cams[:cameras]:
             if not rgb:
                 continue
             rec = Recorder()
@@ -123,8 +154,8 @@ def compare_trace(trace: Path, model: Path, steps: int | None = None) -> list[La
 def resize_diffs(trace: Path) -> list[tuple[int, int, int, float]]:
     """``(step, camera, max |ours - fourd| in u8 levels, fraction of differing
     values)`` for every camera with a ``.source`` image."""
-    cfg, _ = read_meta(trace)
-    t = load_file(str(trace))
+    t = Trace(trace)
+    cfg = t.cfg
     out = []
     for k in sorted(t):
         if k.endswith(".source"):
@@ -136,12 +167,14 @@ def resize_diffs(trace: Path) -> list[tuple[int, int, int, float]]:
     return out
 
 
-def _pairs(root: Path):
-    for model in sorted(root.glob("*_seeded.safetensors")):
-        cfg = model.name[: -len("_seeded.safetensors")]
-        for trace in sorted(root.glob(f"{cfg}_*.safetensors")):
-            if trace != model:
-                yield cfg, trace, model
+def _traces(root: Path) -> list[Path]:
+    """Trace files (``fourd.format`` = ``fourd-trace/1``) under ``root``."""
+    out = []
+    for p in sorted(root.glob("*.safetensors")):
+        with safe_open(str(p), "pt") as f:
+            if (f.metadata() or {}).get("fourd.format", "").startswith("fourd-trace"):
+                out.append(p)
+    return out
 
 
 def _ready() -> bool:
@@ -188,14 +221,16 @@ def test_compare_trace_on_own_trace(tmp_path):
 
 # ---- fourd's traces ---------------------------------------------------------
 
-PAIRS = list(_pairs(TRACES)) if _ready() else []
+TRACE_FILES = _traces(TRACES) if _ready() else []
 
 
 @pytest.mark.skipif(not _ready(), reason=f"no fourd traces ({TRACES}/READY missing)")
-@pytest.mark.parametrize("cfg,trace,model", PAIRS, ids=[p[1].stem for p in PAIRS])
-def test_image_layers_match_fourd(cfg, trace, model):
-    steps = None if os.environ.get("FOURD_PARITY_ALL") else 1
-    rows = compare_trace(trace, model, steps=steps)
+@pytest.mark.parametrize("trace", TRACE_FILES, ids=[p.stem for p in TRACE_FILES])
+def test_image_layers_match_fourd(trace):
+    # Step 0, camera 0 only unless FOURD_PARITY_ALL=1 (the encoder has no
+    # state; every camera is the same code; the script runs everything).
+    full = bool(os.environ.get("FOURD_PARITY_ALL"))
+    rows = compare_trace(trace, steps=None if full else 1, cameras=None if full else 1)
     if not rows:
         pytest.skip(f"{trace.name}: no RGB cameras")
     worst = max(rows, key=lambda r: r.rel)
@@ -204,8 +239,8 @@ def test_image_layers_match_fourd(cfg, trace, model):
 
 
 @pytest.mark.skipif(not _ready(), reason=f"no fourd traces ({TRACES}/READY missing)")
-@pytest.mark.parametrize("cfg,trace,model", PAIRS, ids=[p[1].stem for p in PAIRS])
-def test_resize_matches_fourd(cfg, trace, model):
+@pytest.mark.parametrize("trace", TRACE_FILES, ids=[p.stem for p in TRACE_FILES])
+def test_resize_matches_fourd(trace):
     d = resize_diffs(trace)
     if not d:
         pytest.skip(f"{trace.name}: no .source images")
@@ -213,8 +248,8 @@ def test_resize_matches_fourd(cfg, trace, model):
 
 
 def main(root: Path) -> None:
-    for cfg, trace, model in _pairs(root):
-        rows = compare_trace(trace, model)
+    for trace in _traces(root):
+        rows = compare_trace(trace)
         print(f"\n== {trace.name} ({len(rows)} layer comparisons)")
         if not rows:
             print("   no RGB cameras")
