@@ -42,6 +42,14 @@ values; non-antialiased bilinear (``antialias=False``, torch's tensor
 default) is a different filter when shrinking 3.7x: up to 79 levels, ~70 %
 of values differ. Use the first two, never the last.
 
+The JPEG decoder matters about as much: fourd decodes with the image
+crate's (zune-jpeg 0.5), PIL with libjpeg-turbo; on the six nuScenes
+cameras the two decodes differ by up to 4 levels on ~5.5 % of values, and
+after this resize by up to 2 levels on ~7 %. A training pipeline that
+decodes with PIL / torchvision and resizes here is within 2 levels of
+fourd's input (under 1 % of the normalised range); pixel-exact agreement
+needs the decoded ``.source`` image (as the traces carry).
+
 The resize is ``resize_exact``: the aspect ratio is not kept (1600x900 ->
 428x240 stretches x by 0.3 %, -> 856x480 by 0.3 % too), and the intrinsics
 are scaled per axis (:func:`scale_intrinsic`). The paper resizes keeping
