@@ -10,8 +10,11 @@ Rule by rank (names are the same on both sides, docs/tensors.md):
   num_batches_tracked}`` are folded into ``{layer}.weight`` / ``{layer}.bias``
   (eval-mode BN: ``s = gamma / sqrt(var + eps)`` per output channel = dim 0,
   ``w' = w * s``, ``b' = (b - mean) * s + beta``, ``b = 0`` when the layer has
-  no bias), in f64 with one rounding to f32, so the fourd file holds exactly
-  the docs/tensors.md names.
+  no bias; gamma 1 / beta 0 for ``affine=False``), in f64 with one rounding
+  to f32, so the fourd file holds exactly the docs/tensors.md names. This is
+  fourd-quant's ``fold_batch_norms`` (quant/src/bn_fold.rs) except that eps
+  is the f64 ``1e-5`` torch's BatchNorm uses, where fourd widens the f32
+  ``1e-5`` (a 2.5e-14 difference in ``var + eps``: at most 1 ulp, rarely).
 
 ``from_fourd`` gives a state_dict without any ``bn`` entry; ``load_fourd``
 loads it into a module after replacing every ``*.bn`` BatchNorm submodule
@@ -59,14 +62,15 @@ def fold_bn(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(w', b')`` of a layer followed by eval-mode BN (output channels on dim 0),
     computed in f64 and rounded once to f32."""
-    for k in ("weight", "bias", "running_mean", "running_var"):
+    for k in ("running_mean", "running_var"):
         if k not in bn:
             raise ValueError(f"BatchNorm group without {k!r}")
     c = weight.shape[0]
     w = weight.detach().to(torch.float64)
     b = torch.zeros(c, dtype=torch.float64) if bias is None else bias.detach().to(torch.float64)
-    gamma = bn["weight"].detach().to(torch.float64)
-    beta = bn["bias"].detach().to(torch.float64)
+    # affine=False BatchNorm: gamma 1, beta 0 (as fourd-quant's fold).
+    gamma = bn["weight"].detach().to(torch.float64) if "weight" in bn else torch.ones(c, dtype=torch.float64)
+    beta = bn["bias"].detach().to(torch.float64) if "bias" in bn else torch.zeros(c, dtype=torch.float64)
     mean = bn["running_mean"].detach().to(torch.float64)
     var = bn["running_var"].detach().to(torch.float64)
     for name, t in (("weight", gamma), ("bias", beta), ("running_mean", mean), ("running_var", var)):

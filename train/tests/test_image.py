@@ -170,6 +170,23 @@ def test_fold_single_conv_matches_conv_bn():
     assert ((a - b).norm() / b.norm()).item() < 1e-6
 
 
+def test_fold_affine_false_bn():
+    gen = torch.Generator().manual_seed(4)
+    conv = torch.nn.Conv2d(3, 4, 3, padding=1, bias=False)
+    bn = torch.nn.BatchNorm2d(4, affine=False).eval()
+    bn.running_mean = torch.randn(4, generator=gen)
+    bn.running_var = torch.rand(4, generator=gen) + 0.5
+    sd = {"c.weight": conv.weight.data, **{f"c.bn.{k}": v for k, v in bn.state_dict().items()}}
+    t = weights.to_fourd(sd)
+    assert sorted(t) == ["c.bias", "c.weight"]
+    back = weights.from_fourd(t)
+    x = torch.randn(1, 3, 6, 5, generator=gen)
+    with torch.no_grad():
+        a = F.conv2d(x.double(), back["c.weight"].double(), back["c.bias"].double(), padding=1)
+        b = bn.double()(conv.double()(x.double()))
+    assert ((a - b).norm() / b.norm()).item() < 1e-6
+
+
 @pytest.mark.parametrize("backbone", ["resnet18", "resnet50"])
 def test_bn_folding_whole_encoder(backbone):
     from dataclasses import replace
