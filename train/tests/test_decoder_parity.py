@@ -23,10 +23,11 @@ C. **end to end from the LiDAR outputs**: our decoder's logits through our
 
 **Near-ties** (counted separately, not as disagreements): a kept point whose
 two best products ``score_q * sigmoid(Mp)`` are within a relative 1e-5 of
-each other, or whose winning query (on either side) is a near-tie query: a
-query whose score is within a relative 1e-5 of the threshold or whose two
-best class logits are within 1e-5 (relative to max(1, |logit|)). Near-ties
-are computed from our float64 evaluation of the logits used in that check.
+each other, or for which a near-tie query comes within 1e-5 of its best
+product: a query whose best probability is within a relative 1e-5 of the
+threshold or whose two best class logits are within 1e-5 (relative to
+max(1, |logit|)). Evaluated in float64 on the logits of the check (B: fourd's;
+C: ours, and fourd's: a point is a near-tie if it is one on either side).
 
 Run as a script for the tables::
 
@@ -75,7 +76,8 @@ except ImportError:
 
 TRACES = Path(os.environ.get("FOURD_TRACES", "/work/traces"))
 # f32 summation-order noise through the decoder; a wrong convention gives 1e-2 .. 1.
-REL_TOL = 1e-4
+REL_TOL = 2e-4  # propagated through 4 blocks; fourd's f32 attention sums alone reach ~5e-5 (see local)
+LOCAL_TOL = 1e-5  # one layer from fourd's own inputs
 NEAR_TIE = 1e-5
 
 
@@ -99,6 +101,8 @@ class LayerDiff:
     rel: float
     max_abs: float
     note: str = ""
+    f64_fourd: Optional[float] = None  # attention layers: fourd vs a float64 attention on fourd's inputs
+    f64_ours: Optional[float] = None  # ours vs the same
 
 
 class Trace:
@@ -107,26 +111,35 @@ class Trace:
 
     def __init__(self, path: Path):
         self.path = Path(path)
-        with safe_open(str(path), "pt") as f:
-            meta = f.metadata() or {}
+        self._f = safe_open(str(path), "pt")  # tensors are read on demand (traces reach 2 GB)
+        meta = self._f.metadata() or {}
         self.info = json.loads(meta["fourd.trace"])
         self.cfg = Config.from_dict(json.loads(meta["fourd.config"]))
-        self.tensors = load_file(str(path))
+        self.keys = set(self._f.keys())
         self.steps = int(self.info["steps"])
         self.score_threshold = float(self.info.get("score_threshold", self.cfg.score_threshold))
 
     def has(self, i: int, key: str) -> bool:
-        return f"s{i}.{key}" in self.tensors
+        return f"s{i}.{key}" in self.keys
 
     def get(self, i: int, key: str) -> torch.Tensor:
-        return self.tensors[f"s{i}.{key}"]
+        return self._f.get_tensor(f"s{i}.{key}")
 
     def layer(self, i: int, name: str) -> torch.Tensor:
-        return self.tensors[f"s{i}.layer.{name}"]
+        return self.get(i, f"layer.{name}")
 
     def layers(self, i: int, prefix: str = "") -> dict[str, torch.Tensor]:
         p = f"s{i}.layer."
-        return {k[len(p):]: v for k, v in self.tensors.items() if k.startswith(p + prefix)}
+        return {k[len(p):]: self._f.get_tensor(k) for k in sorted(self.keys) if k.startswith(p + prefix)}
+
+    def weights_path(self) -> Optional[Path]:
+        """The model the trace ran (``info["model"]``), looked up beside the trace."""
+        m = self.info.get("model")
+        if m and (self.path.parent / Path(m).name).exists():
+            return self.path.parent / Path(m).name
+        sfx = "_kitti" if self.cfg.classes == "semantickitti" else ""
+        p = self.path.parent / f"{self.cfg.name}_seeded{sfx}.safetensors"
+        return p if p.exists() else None
 
     def observed(self, i: int) -> list[str]:
         return list(self.info["layers"][i])
@@ -169,11 +182,6 @@ def compare_recorded(
         if n.startswith(prefix) and n not in theirs:
             out.append(LayerDiff(step, n, tuple(ours.layers[n].shape), math.inf, math.inf, "not in the trace"))
     return out
-
-
-def load_weights(cfg_name: str) -> Optional[dict[str, torch.Tensor]]:
-    p = TRACES / f"{cfg_name}_seeded.safetensors"
-    return load_file(str(p)) if p.exists() else None
 
 
 def sub_state(weights: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
@@ -309,6 +317,68 @@ def trace_lidar(tr: Trace, i: int, pts: Points) -> DecoderLidar:
     return DecoderLidar(z=tr.layer(i, "lidar.z"), voxels=vox, centres=centres, point_voxel=pv)
 
 
+def local_decoder_check(tr: Trace, i: int, dec: PanopticDecoder, lid: DecoderLidar, cams, maps) -> list[LayerDiff]:
+    """Every decoder layer recomputed from fourd's own inputs of that layer
+    (teacher forcing): a layer's error here is its own, not propagated."""
+    from fourd_torch.decoder import image_features, scatter_mean
+
+    L = lambda n: tr.layer(i, n)  # noqa: E731
+    rec = Recorder()
+    with torch.no_grad():
+        for b, s in enumerate(BLOCK_STRIDES):
+            qin = L("decoder.queries") if b == 0 else L(f"decoder.block{b - 1}.norm6")
+            rec(f"decoder.head{b}.mask_logits", lid.z @ qin.t())
+            mp = L(f"decoder.head{b}.mask_logits")
+            rec(f"decoder.head{b}.mask_pool.s{s}", scatter_mean(mp, lid.point_voxel[s], lid.voxels[s].shape[0]).t())
+            rec(f"decoder.pos.s{s}", dec.posenc(lid.centres[s]))
+            img, rows = image_features(lid.centres[s], maps, cams)
+            rec(f"decoder.image.s{s}", img if img.numel() else torch.zeros(0, dec.d_model))
+            blk, p = dec.block(b), f"decoder.block{b}"
+            qp = L("decoder.query_pos")
+            pos = L(f"decoder.pos.s{s}")
+            fimg = L(f"decoder.image.s{s}")
+            inputs = {"xattn_voxel": qin, "norm1": L(f"{p}.xattn_voxel.out"), "sattn1": L(f"{p}.norm1"),
+                      "norm2": L(f"{p}.sattn1.out"), "ffn1": L(f"{p}.norm2"), "norm3": L(f"{p}.ffn1.fc2"),
+                      "xattn_image": L(f"{p}.norm3"), "norm4": L(f"{p}.xattn_image.out"), "sattn2": L(f"{p}.norm4"),
+                      "norm5": L(f"{p}.sattn2.out"), "ffn2": L(f"{p}.norm5"), "norm6": L(f"{p}.ffn2.fc2")}
+            blk.xattn_voxel(inputs["xattn_voxel"], qp, lid.voxels[s], pos, L(f"decoder.head{b}.mask_pool.s{s}"), rec, f"{p}.xattn_voxel")
+            blk.sattn1(inputs["sattn1"], qp, rec=rec, prefix=f"{p}.sattn1")
+            blk.ffn1(inputs["ffn1"], rec, f"{p}.ffn1")
+            blk.xattn_image(inputs["xattn_image"], qp, fimg, pos[rows] if fimg.shape[0] == rows.shape[0] else pos[:0],
+                            None, rec, f"{p}.xattn_image")
+            blk.sattn2(inputs["sattn2"], qp, rec=rec, prefix=f"{p}.sattn2")
+            blk.ffn2(inputs["ffn2"], rec, f"{p}.ffn2")
+            for k in range(1, 7):
+                rec(f"{p}.norm{k}", getattr(blk, f"norm{k}")(inputs[f"norm{k}"]))
+            # out = out(attn) + X from fourd's attn (ours differs there, see below)
+            for sub in ("xattn_voxel", "sattn1", "xattn_image", "sattn2"):
+                rec.layers[f"{p}.{sub}.out"] = getattr(blk, sub).out(L(f"{p}.{sub}.attn")) + inputs[sub]
+        q4 = L("decoder.block3.norm6")
+        rec("decoder.head4.mask_logits", lid.z @ q4.t())
+        rec("decoder.head4.class_logits", dec.head4.class_logits(q4))
+    theirs = {n: L(n) for n in rec.order}
+    diffs = compare_recorded(i, rec, theirs, "decoder.")
+    # Attention: who is off? Both against float64 attention on fourd's own q / ke / v.
+    from fourd_torch.decoder import multi_head_attention
+
+    for d in diffs:
+        if not d.name.endswith(".attn"):
+            continue
+        p = d.name[: -len(".attn")]
+        q, v = L(f"{p}.q"), L(f"{p}.v")
+        ke = L(f"{p}.ke") if f"s{i}.layer.{p}.ke" in tr.keys else L(f"{p}.k")
+        mask = alpha = None
+        if p.endswith("xattn_voxel"):
+            b = int(p.split(".block")[1].split(".")[0])
+            mask = L(f"decoder.head{b}.mask_pool.s{BLOCK_STRIDES[b]}").double()
+            alpha = dec.block(b).xattn_voxel.attn.alpha.detach().double()
+        ref = multi_head_attention(q.double(), ke.double(), v.double(), dec.heads, mask, alpha)
+        d.f64_fourd = rel_rms(L(d.name), ref)
+        d.f64_ours = rel_rms(rec.layers[d.name], ref)
+        d.note = f"vs f64: fourd {d.f64_fourd:.2e}, ours {d.f64_ours:.2e} (keys {ke.shape[0]})"
+    return diffs
+
+
 # ---------------------------------------------------------------------------
 # Panoptic + tracking over a trace's steps
 # ---------------------------------------------------------------------------
@@ -345,6 +415,24 @@ def near_tie_queries(class_logits: torch.Tensor, threshold: float, rel: float = 
     return close_class | close_thr
 
 
+def near_ties(mask_logits: torch.Tensor, class_logits: torch.Tensor, threshold: float, rel: float = NEAR_TIE) -> torch.Tensor:
+    """[N] bool per kept point (see the module doc), from a float64
+    evaluation of these logits."""
+    qi = panoptic_queries(class_logits, threshold)
+    pi = panoptic_points(mask_logits, qi)
+    tie = near_tie_points(pi.products, rel)
+    ntq = near_tie_queries(class_logits, threshold, rel)
+    if ntq.any():
+        # A near-tie query (kept or not) whose product, at its unthresholded
+        # score, comes within rel of the point's best: either side may have
+        # given the point to it.
+        alt_score = torch.softmax(class_logits.double(), dim=1)[:, :-1].max(dim=1).values
+        alt = alt_score[ntq][None, :] * torch.sigmoid(mask_logits.double()[:, ntq])
+        best = pi.products.max(dim=1).values if pi.products.shape[1] else torch.zeros(len(alt))
+        tie = tie | (alt >= (1 - rel) * best[:, None]).any(dim=1)
+    return tie
+
+
 def run_outputs(
     tr: Trace,
     i: int,
@@ -355,6 +443,7 @@ def run_outputs(
     mask_logits: torch.Tensor,
     class_logits: torch.Tensor,
     rec: Recorder,
+    other_logits: Optional[tuple[torch.Tensor, torch.Tensor]] = None,
 ) -> tuple[OutputAgreement, dict]:
     """Our panoptic inference + tracking of one step; compared with the
     trace's ``out.*``."""
@@ -376,18 +465,10 @@ def run_outputs(
     cls[pts.src] = pi.point_class
     ids[pts.src] = inst
     conf[pts.src] = pi.confidence
-    # near-ties, per input point
-    tie = near_tie_points(pi.products, NEAR_TIE)
-    ntq = near_tie_queries(class_logits, tr.score_threshold)
-    if ntq.any():
-        # A near-tie query (kept or not) whose product, at its unthresholded
-        # score, comes within NEAR_TIE of the point's best: either side may
-        # have given the point to it.
-        lg = class_logits.double()
-        alt_score = torch.softmax(lg, dim=1)[:, :-1].max(dim=1).values
-        alt = alt_score[ntq][None, :] * torch.sigmoid(mask_logits.double()[:, ntq])
-        best = pi.products.max(dim=1).values if pi.products.shape[1] else torch.zeros(len(alt))
-        tie = tie | (alt >= (1 - NEAR_TIE) * best[:, None]).any(dim=1)
+    # near-ties, per input point: on our logits and (end to end) on fourd's
+    tie = near_ties(mask_logits, class_logits, tr.score_threshold)
+    if other_logits is not None:
+        tie = tie | near_ties(other_logits[0], other_logits[1], tr.score_threshold)
     near = torch.zeros(total, dtype=torch.bool)
     near[pts.src] = tie
     f_cls = tr.get(i, "out.class").to(torch.int64)
@@ -418,10 +499,12 @@ def run_outputs(
 class TraceReport:
     name: str
     decoder: list[LayerDiff] = field(default_factory=list)
+    local: list[LayerDiff] = field(default_factory=list)  # teacher-forced, per layer
     tam: list[LayerDiff] = field(default_factory=list)
     isolated: OutputAgreement = field(default_factory=OutputAgreement)
     end_to_end: OutputAgreement = field(default_factory=OutputAgreement)
     notes: list[str] = field(default_factory=list)
+    order_mismatch: list[str] = field(default_factory=list)  # steps whose decoder.* / tam.* order differs
 
 
 def check_trace(path: Path, weights: dict[str, torch.Tensor], end_to_end: bool = True) -> TraceReport:
@@ -448,8 +531,11 @@ def check_trace(path: Path, weights: dict[str, torch.Tensor], end_to_end: bool =
         rec = Recorder()
         with torch.no_grad():
             out = dec(lid, maps, cams, rec)
-        theirs = tr.layers(i)
-        rep.decoder += compare_recorded(i, rec, theirs, "decoder.")
+        rep.decoder += compare_recorded(i, rec, tr.layers(i, "decoder."), "decoder.")
+        theirs_order = [n for n in tr.observed(i) if n.startswith("decoder.")]
+        if rec.order != theirs_order:
+            rep.order_mismatch.append(f"s{i} decoder: ours {len(rec.order)} names, fourd {len(theirs_order)}")
+        rep.local += local_decoder_check(tr, i, dec, lid, cams, maps)
         # B: panoptic + tracking on fourd's own decoder outputs
         rec_b = Recorder()
         ag, info = run_outputs(
@@ -458,12 +544,16 @@ def check_trace(path: Path, weights: dict[str, torch.Tensor], end_to_end: bool =
             tr.layer(i, "decoder.head4.class_logits"), rec_b,
         )
         rep.isolated.add(ag)
-        rep.tam += compare_recorded(i, rec_b, theirs, "tam.")
+        rep.tam += compare_recorded(i, rec_b, tr.layers(i, "tam."), "tam.")
+        if rec_b.order != [n for n in tr.observed(i) if n.startswith("tam.")]:
+            rep.order_mismatch.append(f"s{i} tam")
         rep.notes.append(f"s{i}: N={pts.xyz.shape[0]} cams={len(cams)} kept queries={info['kept_queries']} "
                          f"tracklets={info['tracklets']} {info['summary']}")
         # C: end to end from our decoder
         if end_to_end:
-            ag_c, _ = run_outputs(tr, i, pts, tam, tr_e2e, out.queries, out.mask_logits, out.class_logits, Recorder(False))
+            fourd_logits = (tr.layer(i, "decoder.head4.mask_logits"), tr.layer(i, "decoder.head4.class_logits"))
+            ag_c, _ = run_outputs(tr, i, pts, tam, tr_e2e, out.queries, out.mask_logits, out.class_logits,
+                                  Recorder(False), fourd_logits)
             rep.end_to_end.add(ag_c)
     return rep
 
@@ -471,11 +561,12 @@ def check_trace(path: Path, weights: dict[str, torch.Tensor], end_to_end: bool =
 def trace_files() -> list[Path]:
     if not (TRACES / "READY").exists():
         return []
-    return sorted(p for p in TRACES.glob("*.safetensors") if not p.stem.endswith("_seeded"))
+    return sorted(p for p in TRACES.glob("*.safetensors") if "_seeded" not in p.stem)
 
 
 def _weights_for(path: Path) -> Optional[dict]:
-    return load_weights(path.stem.split("_")[0])
+    p = Trace(path).weights_path()
+    return load_file(str(p)) if p is not None else None
 
 
 ready = pytest.mark.skipif(not (TRACES / "READY").exists(), reason=f"no fourd traces in {TRACES} (READY missing)")
@@ -501,8 +592,26 @@ def _report(path: Path) -> TraceReport:
 @pytest.mark.parametrize("path", trace_files(), ids=lambda p: p.stem)
 def test_decoder_layers(path):
     rep = _report(path)
+    assert not rep.order_mismatch, rep.order_mismatch
     bad = [d for d in rep.decoder if not d.rel <= REL_TOL]
     assert rep.decoder and not bad, "\n".join(f"s{d.step} {d.name} {d.shape} rel {d.rel:.3g} {d.note}" for d in worst(bad, 20))
+
+
+@ready
+@pytest.mark.parametrize("path", trace_files(), ids=lambda p: p.stem)
+def test_decoder_layers_local(path):
+    """Each layer from fourd's own inputs: within f32 noise, except fourd's
+    attention, whose sequential f32 sums over Nk keys drift (we check that
+    ours is the one close to float64 there)."""
+    rep = _report(path)
+    bad = []
+    for d in rep.local:
+        if d.f64_ours is not None:
+            if not d.f64_ours <= LOCAL_TOL:
+                bad.append(d)
+        elif not d.rel <= LOCAL_TOL:
+            bad.append(d)
+    assert rep.local and not bad, "\n".join(f"s{d.step} {d.name} rel {d.rel:.3g} {d.note}" for d in worst(bad, 20))
 
 
 @ready
@@ -533,8 +642,12 @@ def main(argv: list[str]) -> None:
         print(f"== {rep.name}")
         for n in rep.notes:
             print("  ", n)
+        print(f"  layer order: {'same as fourd' if not rep.order_mismatch else rep.order_mismatch}")
         print(f"  decoder layers: {len(rep.decoder)}, worst:")
         for d in worst(rep.decoder):
+            print(f"    s{d.step} {d.name:42s} {str(d.shape):14s} rel {d.rel:.3e} max|d| {d.max_abs:.3e} {d.note}")
+        print(f"  decoder layers from fourd's own inputs (local error), worst:")
+        for d in worst(rep.local):
             print(f"    s{d.step} {d.name:42s} {str(d.shape):14s} rel {d.rel:.3e} max|d| {d.max_abs:.3e} {d.note}")
         print(f"  tam layers: {len(rep.tam)}, worst:")
         for d in worst(rep.tam, 3):
