@@ -20,6 +20,7 @@ import json
 import math
 import sys
 from types import SimpleNamespace
+from collections.abc import Mapping
 from typing import Iterable, Optional, Union
 
 import torch
@@ -53,11 +54,11 @@ def compare_layers(trace_layers: dict, mine: dict, prefix: Prefix) -> list[tuple
     starts with ``prefix``, in the trace's order; ``inf`` where ``mine``
     lacks the layer or its shape differs."""
     out = []
-    for name, ref in trace_layers.items():
+    for name in list(trace_layers.keys()):
         if not name.startswith(prefix):
             continue
         a = mine.get(name)
-        out.append((name, math.inf if a is None else rel_rms(a, ref)))
+        out.append((name, math.inf if a is None else rel_rms(a, trace_layers[name])))
     return out
 
 
@@ -77,21 +78,55 @@ def format_table(rows: Iterable[tuple[str, float]], worst: Optional[int] = None)
 # ------------------------------------------------------------------ trace ----
 
 
-def load_trace(path: str) -> tuple[dict, dict]:
-    """``(tensors, metadata)`` of a safetensors file; the JSON metadata
-    values (``fourd.config``, ``fourd.trace``) are parsed."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
+class LazyTensors(Mapping):
+    """A read-only mapping over a safetensors file that reads each tensor
+    when it is asked for (traces with cameras are gigabytes)."""
 
-    with safe_open(path, framework="pt") as f:
-        meta = dict(f.metadata() or {})
+    def __init__(self, path: str, prefix: str = "", keys=None, handle=None):
+        from safetensors import safe_open
+
+        self._f = handle if handle is not None else safe_open(path, framework="pt")
+        self._path, self._prefix = path, prefix
+        all_keys = list(self._f.keys()) if keys is None else keys
+        self._keys = [k[len(prefix) :] for k in all_keys if k.startswith(prefix)]
+        self._set = set(self._keys)
+
+    def metadata(self) -> dict:
+        return dict(self._f.metadata() or {})
+
+    def sub(self, prefix: str) -> "LazyTensors":
+        """The tensors under ``prefix`` (stripped), still lazy."""
+        full = [self._prefix + k for k in self._keys]
+        return LazyTensors(self._path, self._prefix + prefix, keys=full, handle=self._f)
+
+    def __getitem__(self, k):
+        if k not in self._set:
+            raise KeyError(k)
+        return self._f.get_tensor(self._prefix + k)
+
+    def __iter__(self):
+        return iter(self._keys)
+
+    def __len__(self):
+        return len(self._keys)
+
+    def __contains__(self, k):
+        return k in self._set
+
+
+def load_trace(path: str) -> tuple[LazyTensors, dict]:
+    """``(tensors, metadata)`` of a safetensors file (tensors read lazily);
+    the JSON metadata values (``fourd.config``, ``fourd.trace``) are
+    parsed."""
+    tensors = LazyTensors(path)
+    meta = tensors.metadata()
     for k, v in list(meta.items()):
         if k in ("fourd.config", "fourd.trace"):
             try:
                 meta[k] = json.loads(v)
             except (TypeError, ValueError):
                 pass
-    return load_file(path), meta
+    return tensors, meta
 
 
 def config_from_json(d) -> Config:
@@ -138,6 +173,8 @@ def trace_steps(meta: dict, tensors: dict) -> int:
 def step_layers(tensors: dict, step: int) -> dict:
     """The layer outputs of step ``step``, keyed by fourd layer name."""
     p = f"s{step}.layer."
+    if isinstance(tensors, LazyTensors):
+        return tensors.sub(p)
     return {k[len(p) :]: v for k, v in tensors.items() if k.startswith(p)}
 
 
@@ -192,7 +229,7 @@ def step_clip(tensors: dict, step: int, cfg=None) -> Clip:
 def load_weights(module: torch.nn.Module, tensors: dict, prefix: str) -> None:
     """Loads fourd float tensors ``{prefix}{name}`` into ``module``
     (strict: every parameter present, no extra ``prefix`` tensor)."""
-    sd = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+    sd = {k[len(prefix) :]: tensors[k] for k in tensors.keys() if k.startswith(prefix)}
     module.load_state_dict(sd, strict=True)
 
 
@@ -216,16 +253,22 @@ def run_lidar_step(model, tensors: dict, step: int, cfg):
 LIDAR_PREFIX = ("input.points", "lidar.")
 
 
-def lidar_parity(trace_path: str, weights_path: str):
-    """``(per-step rows, per-step order problems)`` for one trace."""
-    from safetensors.torch import load_file
+def trace_model(meta: dict) -> Optional[str]:
+    """The float model the trace was made with (``fourd.trace`` "model")."""
+    t = meta.get("fourd.trace")
+    return t.get("model") if isinstance(t, dict) else None
 
+
+def lidar_parity(trace_path: str, weights_path: Optional[str] = None):
+    """``(per-step rows, per-step order problems)`` for one trace; the
+    weights default to the trace's own model file."""
     from .lidar import LidarBackbone
 
     tensors, meta = load_trace(trace_path)
+    weights_path = weights_path or trace_model(meta)
     cfg = config_from_json(meta["fourd.config"])
     model = LidarBackbone(cfg).eval()
-    load_weights(model, load_file(weights_path), "lidar.")
+    load_weights(model, LazyTensors(weights_path), "lidar.")
     rows, orders = [], []
     for i in range(trace_steps(meta, tensors)):
         rec, _ = run_lidar_step(model, tensors, i, cfg)
@@ -243,11 +286,11 @@ def lidar_parity(trace_path: str, weights_path: str):
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 2:
-        print("usage: python -m fourd_torch.parity TRACE.safetensors WEIGHTS.safetensors")
+    if len(argv) not in (1, 2):
+        print("usage: python -m fourd_torch.parity TRACE.safetensors [WEIGHTS.safetensors]")
         return 2
     torch.set_num_threads(2)
-    rows, orders = lidar_parity(argv[0], argv[1])
+    rows, orders = lidar_parity(argv[0], argv[1] if len(argv) > 1 else None)
     for i, (r, o) in enumerate(zip(rows, orders)):
         print(f"step {i}: {len(r)} layers, worst:")
         print(format_table(r, worst=8))

@@ -150,14 +150,25 @@ def test_compare_layers():
 def traces():
     if not (TRACES / "READY").exists():
         return []
-    return sorted(p for p in TRACES.glob("*_*.safetensors") if not p.stem.endswith("_seeded"))
+    return sorted(p for p in TRACES.glob("*_*.safetensors") if "_seeded" not in p.stem)
+
+
+def trace_weights(trace: Path) -> Path:
+    """The trace's own model file, else ``{config}_seeded[_kitti]`` beside it."""
+    from fourd_torch.parity import load_trace, trace_model
+
+    _, meta = load_trace(str(trace))
+    m = trace_model(meta)
+    if m and Path(m).exists():
+        return Path(m)
+    cfg, source = trace.stem.split("_")[:2]
+    return TRACES / (f"{cfg}_seeded_kitti.safetensors" if source == "kitti" else f"{cfg}_seeded.safetensors")
 
 
 @pytest.mark.skipif(not (TRACES / "READY").exists(), reason=f"no {TRACES}/READY")
 @pytest.mark.parametrize("trace", traces(), ids=lambda p: p.stem)
 def test_lidar_matches_fourd_trace(trace, capsys):
-    cfg_name = trace.stem.split("_")[0]
-    weights = TRACES / f"{cfg_name}_seeded.safetensors"
+    weights = trace_weights(trace)
     if not weights.exists():
         pytest.skip(f"no {weights}")
     rows, orders = lidar_parity(str(trace), str(weights))
