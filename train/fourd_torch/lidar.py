@@ -39,6 +39,18 @@ linear); ``fusion{k}`` merges them back in point order. The N+ rows
 (``fusion{k}.image``, ``fusion{k}.mlp_fusion.*``) are grouped by camera,
 ascending point order within a camera; the N- rows (``mlp_pseudo.*``) are
 in ascending point order.
+
+Conventions taken from fourd where the paper / DESIGN.md leave them open
+(``core/src/graph/lidar/{mod,weights,forward}.rs``): where the channel
+width changes (the k2 s2 conv of a down stage, w[s-1] -> w[s]; the first
+up residual block via its linear shortcut), which layers have a ReLU
+(every conv, point_stem fc1/fc2, point{k}.mlp, fusion fc1/fc2, pseudo
+fc1/fc2; not shortcut, fc3, v*, z), the residual added before the ReLU,
+the skip concat order ``[deconv, skip]``, the point-stage strides
+(1, 16, 4, 1) and widths, a point mlp at stage 1 too, V_i taken from the up
+stage outputs (not the re-voxelised points), the fusion's camera choice
+(first camera with a valid projection) and row grouping. Voxel order,
+offsets and the trilinear / p2v arithmetic: see :mod:`fourd_torch.sparse`.
 """
 
 from __future__ import annotations
@@ -443,7 +455,6 @@ class LidarBackbone(nn.Module):
         ``image_maps_i4`` their I4 maps ``[h4, w4, D]`` (default: each
         camera's ``.i4``)."""
         cfg = self.cfg
-        w = self.widths
         if points8.dim() != 2 or points8.shape[1] != 8:
             raise ValueError(f"points8 must be [N, 8], got {tuple(points8.shape)}")
         xyz = points8[:, :3].detach()
@@ -489,5 +500,4 @@ class LidarBackbone(nn.Module):
         z = self._point_stage(4, geom, x, z, px, maps, rec)
         out = self.z(z)
         rec("lidar.z", out)
-        _ = w
         return LidarFeatures(out, heads[1], heads[2], heads[3], heads[4], geom, px)

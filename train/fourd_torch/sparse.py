@@ -284,8 +284,8 @@ class SparseConv(nn.Module):
         for k, (rows, ins) in enumerate(kmap.pairs):
             if rows.numel() == 0:
                 continue
-            contrib = x.index_select(0, ins) @ self.weight[:, k, :].t()
-            acc = acc.index_add(0, rows, contrib)
+            # in place: index_add_'s backward needs neither acc nor contrib
+            acc.index_add_(0, rows, x.index_select(0, ins) @ self.weight[:, k, :].t())
         y = acc + self.bias
         if self.bn is not None:
             y = self.bn(y)
