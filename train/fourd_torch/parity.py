@@ -259,9 +259,10 @@ def trace_model(meta: dict) -> Optional[str]:
     return t.get("model") if isinstance(t, dict) else None
 
 
-def lidar_parity(trace_path: str, weights_path: Optional[str] = None):
-    """``(per-step rows, per-step order problems)`` for one trace; the
-    weights default to the trace's own model file."""
+def lidar_parity(trace_path: str, weights_path: Optional[str] = None, max_steps: Optional[int] = None):
+    """``(per-step rows, per-step order problems)`` for one trace (its
+    first ``max_steps`` steps, default all); the weights default to the
+    trace's own model file."""
     from .lidar import LidarBackbone
 
     tensors, meta = load_trace(trace_path)
@@ -270,7 +271,8 @@ def lidar_parity(trace_path: str, weights_path: Optional[str] = None):
     model = LidarBackbone(cfg).eval()
     load_weights(model, LazyTensors(weights_path), "lidar.")
     rows, orders = [], []
-    for i in range(trace_steps(meta, tensors)):
+    steps = trace_steps(meta, tensors)
+    for i in range(steps if max_steps is None else min(steps, max_steps)):
         rec, _ = run_lidar_step(model, tensors, i, cfg)
         ref = step_layers(tensors, i)
         rows.append(compare_layers(ref, rec.layers, LIDAR_PREFIX))

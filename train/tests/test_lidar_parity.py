@@ -1,5 +1,7 @@
 """The LiDAR backbone: names and shapes as fourd's, and layer-by-layer
-parity with fourd's f32 traces (skipped until /work/traces/READY exists)."""
+parity with fourd's f32 traces (skipped until /work/traces/READY exists;
+``FOURD_TRACES=DIR`` points elsewhere, ``FOURD_PARITY_FULL=1`` runs every
+step of the embedded traces too)."""
 
 import math
 import os
@@ -171,7 +173,11 @@ def test_lidar_matches_fourd_trace(trace, capsys):
     weights = trace_weights(trace)
     if not weights.exists():
         pytest.skip(f"no {weights}")
-    rows, orders = lidar_parity(str(trace), str(weights))
+    # Every step of the tiny traces; the embedded ones (32k-65k points, six
+    # cameras) only on step 0 unless FOURD_PARITY_FULL=1: step 1 adds the
+    # previous scan, which the tiny traces already cover.
+    full = os.environ.get("FOURD_PARITY_FULL") == "1" or trace.stem.startswith("tiny")
+    rows, orders = lidar_parity(str(trace), str(weights), max_steps=None if full else 1)
     bad = []
     for i, (r, o) in enumerate(zip(rows, orders)):
         with capsys.disabled():
