@@ -49,12 +49,17 @@ def rel_rms(a: torch.Tensor, b: torch.Tensor) -> float:
     return diff / nb
 
 
-def compare_layers(trace_layers: dict, mine: dict, prefix: Prefix) -> list[tuple[str, float]]:
+def compare_layers(
+    trace_layers: dict, mine: dict, prefix: Prefix, order: Optional[list] = None
+) -> list[tuple[str, float]]:
     """``[(name, rel_rms)]`` for every layer of ``trace_layers`` whose name
-    starts with ``prefix``, in the trace's order; ``inf`` where ``mine``
-    lacks the layer or its shape differs."""
+    starts with ``prefix``, in ``order`` (the trace's observed order, see
+    :func:`layer_order`; default the mapping's key order, which for a
+    safetensors file is alphabetical); ``inf`` where ``mine`` lacks the
+    layer or its shape differs."""
     out = []
-    for name in list(trace_layers.keys()):
+    names = list(trace_layers.keys()) if order is None else [n for n in order if n in trace_layers]
+    for name in names:
         if not name.startswith(prefix):
             continue
         a = mine.get(name)
@@ -275,8 +280,8 @@ def lidar_parity(trace_path: str, weights_path: Optional[str] = None, max_steps:
     for i in range(steps if max_steps is None else min(steps, max_steps)):
         rec, _ = run_lidar_step(model, tensors, i, cfg)
         ref = step_layers(tensors, i)
-        rows.append(compare_layers(ref, rec.layers, LIDAR_PREFIX))
         order = layer_order(meta, i)
+        rows.append(compare_layers(ref, rec.layers, LIDAR_PREFIX, order))
         mine = [n for n in rec.order if n.startswith(LIDAR_PREFIX)]
         if order is not None:
             theirs = [n for n in order if n.startswith(LIDAR_PREFIX)]
