@@ -146,6 +146,7 @@ def test_compare_layers():
     assert set(rows) == {"lidar.x", "lidar.y"}
     assert abs(rows["lidar.x"] - 1e-6) < 1e-9 and rows["lidar.y"] == 0.0
     assert compare_layers(a, {}, "lidar.")[0][1] == math.inf
+    assert [n for n, _ in compare_layers(a, b, "lidar.", ["lidar.y", "image.i4", "lidar.x"])] == ["lidar.y", "lidar.x"]
     assert rel_rms(torch.ones(2), torch.ones(3)) == math.inf
 
 
