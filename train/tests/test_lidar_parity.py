@@ -1,5 +1,7 @@
 """The LiDAR backbone: names and shapes as fourd's, and layer-by-layer
-parity with fourd's f32 traces (skipped until /work/traces/READY exists)."""
+parity with fourd's f32 traces (skipped until /work/traces/READY exists;
+``FOURD_TRACES=DIR`` points elsewhere, ``FOURD_PARITY_FULL=1`` runs every
+step of the embedded traces too)."""
 
 import math
 import os
@@ -144,23 +146,39 @@ def test_compare_layers():
     assert set(rows) == {"lidar.x", "lidar.y"}
     assert abs(rows["lidar.x"] - 1e-6) < 1e-9 and rows["lidar.y"] == 0.0
     assert compare_layers(a, {}, "lidar.")[0][1] == math.inf
+    assert [n for n, _ in compare_layers(a, b, "lidar.", ["lidar.y", "image.i4", "lidar.x"])] == ["lidar.y", "lidar.x"]
     assert rel_rms(torch.ones(2), torch.ones(3)) == math.inf
 
 
 def traces():
     if not (TRACES / "READY").exists():
         return []
-    return sorted(p for p in TRACES.glob("*_*.safetensors") if not p.stem.endswith("_seeded"))
+    return sorted(p for p in TRACES.glob("*_*.safetensors") if "_seeded" not in p.stem)
+
+
+def trace_weights(trace: Path) -> Path:
+    """The trace's own model file, else ``{config}_seeded[_kitti]`` beside it."""
+    from fourd_torch.parity import load_trace, trace_model
+
+    _, meta = load_trace(str(trace))
+    m = trace_model(meta)
+    if m and Path(m).exists():
+        return Path(m)
+    cfg, source = trace.stem.split("_")[:2]
+    return TRACES / (f"{cfg}_seeded_kitti.safetensors" if source == "kitti" else f"{cfg}_seeded.safetensors")
 
 
 @pytest.mark.skipif(not (TRACES / "READY").exists(), reason=f"no {TRACES}/READY")
 @pytest.mark.parametrize("trace", traces(), ids=lambda p: p.stem)
 def test_lidar_matches_fourd_trace(trace, capsys):
-    cfg_name = trace.stem.split("_")[0]
-    weights = TRACES / f"{cfg_name}_seeded.safetensors"
+    weights = trace_weights(trace)
     if not weights.exists():
         pytest.skip(f"no {weights}")
-    rows, orders = lidar_parity(str(trace), str(weights))
+    # Every step of the tiny traces; the embedded ones (32k-65k points, six
+    # cameras) only on step 0 unless FOURD_PARITY_FULL=1: step 1 adds the
+    # previous scan, which the tiny traces already cover.
+    full = os.environ.get("FOURD_PARITY_FULL") == "1" or trace.stem.startswith("tiny")
+    rows, orders = lidar_parity(str(trace), str(weights), max_steps=None if full else 1)
     bad = []
     for i, (r, o) in enumerate(zip(rows, orders)):
         with capsys.disabled():
