@@ -6,7 +6,10 @@
 
 pub use fourd_core as core;
 
+pub use config_json::config_json;
+
 pub mod compare;
+pub mod config_json;
 pub mod data;
 pub mod demo_cmd;
 pub mod eval;

@@ -23,11 +23,12 @@ pub fn init_model(cfg: &Config, seed: u64, out: &Path) -> Result<String, String>
     let map = fourd_quant::seeded_engine_model(cfg, seed).map_err(|e| e.to_string())?;
     fourd_quant::write_safetensors(&map, cfg, out).map_err(|e| e.to_string())?;
     Ok(format!(
-        "wrote {} ({} tensors, {} bytes of weights, config {}, seed {seed})",
+        "wrote {} ({} tensors, {} bytes of weights, config {}, {} classes, seed {seed})",
         out.display(),
         map.len(),
         map.total_bytes(),
-        cfg.name
+        cfg.name,
+        crate::config_json::class_set_name(cfg.classes)
     ))
 }
 

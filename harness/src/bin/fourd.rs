@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use fourd_harness::config_json::{class_set_by_name, run_config};
 use fourd_harness::demo_cmd::{run_demo, DemoArgs};
 use fourd_harness::eval_cmd::{run_eval, EvalArgs};
 use fourd_harness::firmware_cmd::{firmware_expect, FirmwareExpectArgs};
@@ -31,9 +32,25 @@ enum Command {
         /// Seed of the deterministic initialiser.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Class set of the class head: nuscenes (default) or
+        /// semantickitti.
+        #[arg(long, value_name = "SET")]
+        classes: Option<String>,
         /// Output file.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Print a config preset (paper, embedded, tiny); with --json in the
+    /// schema train/fourd_torch/config.py reads.
+    Config {
+        /// Config preset: paper, embedded, tiny.
+        name: String,
+        /// Class set: nuscenes (the presets' default) or semantickitti.
+        #[arg(long, value_name = "SET")]
+        classes: Option<String>,
+        /// Print JSON (the train/fourd_torch/configs/NAME.json schema).
+        #[arg(long)]
+        json: bool,
     },
     /// Calibrate a float model into the int8 model blob, with a report.
     Calibrate {
@@ -104,9 +121,23 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Demo(args) => run_demo(&args),
         Command::Golden(args) => run_golden(&args),
         Command::FirmwareExpect(args) => firmware_expect(&args),
-        Command::InitModel { config, seed, out } => {
-            init_model(&config_by_name(&config)?, seed, &out)
+        Command::InitModel {
+            config,
+            seed,
+            classes,
+            out,
+        } => {
+            let mut cfg = config_by_name(&config)?;
+            if let Some(set) = classes {
+                cfg = cfg.with_classes(class_set_by_name("--classes", &set)?);
+            }
+            init_model(&cfg, seed, &out)
         }
+        Command::Config {
+            name,
+            classes,
+            json,
+        } => run_config(&name, classes.as_deref(), json),
         Command::Calibrate {
             model,
             config,
