@@ -649,3 +649,49 @@ fn docs_tensor_table_is_current() {
          `FOURD_UPDATE_DOCS=1 cargo test --test float_model_io docs_tensor_table`"
     );
 }
+
+#[test]
+fn posenc_tensors_are_the_defaults_in_float_and_int8_models() {
+    use fourd_core::graph::panoptic_decoder::{POSENC_DEPTH, POSENC_FOURIER};
+    use fourd_core::kernels::posenc::posenc_default_params;
+    for cfg in [Config::tiny(), Config::embedded()] {
+        let r = cfg.d_model / 4;
+        let (mut b, mut f) = (vec![0.0f32; 3 * r], vec![0.0f32; r]);
+        posenc_default_params(cfg.d_model, &mut b, &mut f).unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // The same defaults for every seed (no randomness), in the
+        // loader's shapes.
+        for seed in [0, SEED] {
+            let map = seeded_engine_model(&cfg, seed).unwrap();
+            let fourier = map.get(POSENC_FOURIER).unwrap();
+            assert_eq!(fourier.shape(), [r, 3]);
+            assert_eq!(bits(fourier.as_f32().unwrap()), bits(&b), "{}", cfg.name);
+            let depth = map.get(POSENC_DEPTH).unwrap();
+            assert_eq!(depth.shape(), [r]);
+            assert_eq!(bits(depth.as_f32().unwrap()), bits(&f), "{}", cfg.name);
+        }
+        let wants = float_model_wants(&cfg).unwrap();
+        for name in [POSENC_FOURIER, POSENC_DEPTH] {
+            let w = wants.iter().find(|w| w.name == name).unwrap();
+            assert_eq!(w.dtype, DType::F32);
+        }
+    }
+    // The int8 model carries them as f32 copies (and so does its blob).
+    let cfg = Config::tiny();
+    let float = seeded_engine_model(&cfg, 1).unwrap();
+    let (int8, _) =
+        fourd_quant::quantise_engine_model(&cfg, &float, &fourd_quant::MinMax::default()).unwrap();
+    for name in [POSENC_FOURIER, POSENC_DEPTH] {
+        let (a, b) = (float.get(name).unwrap(), int8.get(name).unwrap());
+        assert_eq!(b.dtype(), DType::F32, "{name}");
+        assert_eq!((a.shape(), a.as_f32()), (b.shape(), b.as_f32()), "{name}");
+        // No learned activation parameters are made up for them.
+        assert!(int8.get(&format!("{name}.qparams")).is_none());
+    }
+    let blob = fourd_quant::write_blob(&cfg, fourd_core::model::Precision::Int8, &int8).unwrap();
+    let (_, _, back) = fourd_quant::read_blob(&blob).unwrap();
+    assert_eq!(
+        back.get(POSENC_FOURIER).unwrap().as_f32(),
+        int8.get(POSENC_FOURIER).unwrap().as_f32()
+    );
+}

@@ -31,9 +31,10 @@ use fourd_core::graph::panoptic_decoder::{
     load_panoptic_decoder, panoptic_decoder, panoptic_decoder_capacity_plan,
     panoptic_decoder_load_plan, panoptic_decoder_scratch_plan, DecoderCamera, DecoderStride,
     PanopticBackend, PanopticDecoderInputParams, PanopticDecoderInputs, PanopticDecoderOutputs,
-    PanopticDecoderWeights, BLOCK_STRIDES,
+    PanopticDecoderWeights, BLOCK_STRIDES, POSENC_DEPTH, POSENC_FOURIER,
 };
 use fourd_core::kernels::bilinear::MapGeometry;
+use fourd_core::kernels::posenc::posenc_default_params;
 use fourd_core::kernels::projection::PinholeCamera;
 use fourd_core::kernels::scatter_mean::VoxelPoints;
 use fourd_core::model::{
@@ -188,7 +189,17 @@ fn f32_model(wants: &[Want], seed: u64) -> MapSource {
         assert_eq!(w.dtype, DType::F32, "{}", w.name);
         let n: usize = w.shape.iter().product();
         let name = w.name.as_str();
-        let v: Vec<f32> = if name == "decoder.queries" {
+        let v: Vec<f32> = if name == POSENC_FOURIER || name == POSENC_DEPTH {
+            // The deterministic defaults (what the seeded model stores).
+            let r = cfg().d_model / 4;
+            let (mut b, mut f) = (vec![0.0; 3 * r], vec![0.0; r]);
+            posenc_default_params(4 * r, &mut b, &mut f).unwrap();
+            if name == POSENC_FOURIER {
+                b
+            } else {
+                f
+            }
+        } else if name == "decoder.queries" {
             rng.vec_f32(n, -1.5, 1.5)
         } else if name == "decoder.query_pos" {
             rng.vec_f32(n, -0.5, 0.5)
@@ -739,11 +750,15 @@ fn plans_are_exact() {
         let mut a = exact_arena(need);
         load(&mut a).unwrap();
         assert_eq!(a.used(), need, "int8 {int8}");
-        let mut a = exact_arena(need - 1);
-        assert!(
-            matches!(load(&mut a), Err(Error::ArenaTooSmall { .. })),
-            "int8 {int8}"
-        );
+        // The f32 decoder reads every tensor in place: no load bytes.
+        assert_eq!(need == 0, !int8, "int8 {int8}: {need} load bytes");
+        if need > 0 {
+            let mut a = exact_arena(need - 1);
+            assert!(
+                matches!(load(&mut a), Err(Error::ArenaTooSmall { .. })),
+                "int8 {int8}"
+            );
+        }
     }
     // Forward scratch: the exact plan runs (run() uses it), one byte less
     // fails, for 1 and 3 parts.
@@ -847,6 +862,64 @@ fn errors_capacity_shapes_missing_tensors() {
             got: 5
         }
     ));
+
+    // Positional-encoding frequencies: checked at load (finite, |v| <= 32
+    // cycles/m), in both precisions; the shape too.
+    let r = cfg().d_model / 4;
+    for (int8, name, bad) in [
+        (false, POSENC_FOURIER, vec![32.5; 3 * r]),
+        (false, POSENC_DEPTH, vec![f32::NAN; r]),
+        (true, POSENC_FOURIER, vec![f32::INFINITY; 3 * r]),
+        (true, POSENC_DEPTH, vec![-33.0; r]),
+        (false, POSENC_DEPTH, vec![0.5; r + 1]),
+    ] {
+        let mut src = if int8 {
+            md.i8_src.clone()
+        } else {
+            md.f32_src.clone()
+        };
+        let wrong_len = bad.len() != r && name == POSENC_DEPTH;
+        assert!(src.0.insert(name.into(), Tensor::F32(bad)).is_some());
+        let prec = if int8 {
+            Precision::Int8
+        } else {
+            Precision::F32
+        };
+        let m = leak(Model::new(cfg(), prec, leak(src)).unwrap());
+        let e = if int8 {
+            load_panoptic_decoder::<I8Backend>(m, &mut big_arena(), &md.input_q).map(|_| ())
+        } else {
+            load_panoptic_decoder::<F32Backend>(
+                m,
+                &mut big_arena(),
+                &PanopticDecoderInputParams::uniform(()),
+            )
+            .map(|_| ())
+        };
+        let (got, problem) = tensor_error(e);
+        assert_eq!(got, name);
+        if wrong_len {
+            assert!(
+                matches!(problem, TensorProblem::WrongLen { .. }),
+                "{problem:?}"
+            );
+        } else {
+            assert_eq!(problem, TensorProblem::BadValue, "{name} int8 {int8}");
+        }
+    }
+    // Any finite frequencies within the bound load and change the
+    // encodings (they are model parameters, not constants).
+    let mut src = md.f32_src.clone();
+    src.0
+        .insert(POSENC_DEPTH.into(), Tensor::F32(vec![32.0; r]));
+    let m = leak(Model::new(cfg(), Precision::F32, leak(src)).unwrap());
+    let w = load_panoptic_decoder::<F32Backend>(
+        m,
+        &mut big_arena(),
+        &PanopticDecoderInputParams::uniform(()),
+    )
+    .unwrap();
+    assert_eq!(w.posenc.dim(), cfg().d_model);
 
     // Projection capacity: 2 cameras project far more than 100 rows.
     let mut small = cfg();

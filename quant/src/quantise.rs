@@ -23,7 +23,9 @@
 //! - the mixed-precision marker `X.float` of a layer kept in f32: `[1.0]`
 //!   (the layer's f32 `X.weight` / `X.bias` are then copied like any other
 //!   f32 tensor);
-//! - any other f32 tensor (LayerNorm gamma / beta, alpha): copied;
+//! - any other f32 tensor (LayerNorm gamma / beta, alpha, the
+//!   positional-encoding frequencies `decoder.posenc.fourier` / `.depth`):
+//!   copied;
 //! - any other int8 tensor `X` (learned activation-like tensors such as
 //!   `decoder.queries`): quantised per tensor with `QuantParams::quantize`
 //!   under `X.qparams` = `from_range(min, max)` of the float tensor `X`.
@@ -34,6 +36,7 @@ use std::collections::hash_map::Entry;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use fourd_core::config::Config;
+use fourd_core::graph::panoptic_decoder::{POSENC_DEPTH, POSENC_FOURIER};
 use fourd_core::model::{DType, Model, Precision};
 use fourd_core::quant::QuantParams;
 
@@ -190,6 +193,8 @@ fn is_parameter(name: &str) -> bool {
     [".weight", ".bias", ".alpha", ".weight_scale", ".qparams"]
         .iter()
         .any(|s| name.ends_with(s))
+        || name == POSENC_FOURIER
+        || name == POSENC_DEPTH
 }
 
 struct Builder<'a> {

@@ -7,7 +7,8 @@
 //! # Names and layout
 //! Tensor names are the dotted PyTorch-style names the engine's loaders ask
 //! for (see [`fourd_core::model`]: `{layer}.weight`, `{layer}.bias`,
-//! `{layer}.alpha`, learned embeddings such as `decoder.queries`), and
+//! `{layer}.alpha`, learned embeddings such as `decoder.queries`, the
+//! positional-encoding frequencies `decoder.posenc.fourier` / `.depth`), and
 //! shapes are the loaders' row-major shapes (linear `[c_out, c_in]`,
 //! conv2d `[c_out, kh, kw, c_in]`, sparse conv `[c_out, k^3, c_in]`).
 //! Note that conv2d weights are channels-last, not PyTorch's `[c_out,
@@ -559,7 +560,9 @@ pub fn tensor_table_markdown(cfg: &Config) -> crate::Result<String> {
          (linear `[c_out, c_in]`, conv2d `[c_out, kh, kw, c_in]` channels-last, sparse conv \
          `[c_out, k^3, c_in]`, LayerNorm gamma `[C]`), `{{layer}}.bias` (`[c_out]`, LayerNorm \
          beta), `{{layer}}.alpha` (`[1]`, soft-mask weight), learned embeddings under their own \
-         names. All tensors are F32. A safetensors file written by `fourd_quant::write_safetensors` \
+         names, and the positional-encoding frequencies `decoder.posenc.fourier` (`[D/4, 3]`, \
+         row-major, cycles per metre) and `decoder.posenc.depth` (`[D/4]`, cycles per metre; \
+         both finite with |value| <= 32, kept in f32 in int8 models too). All tensors are F32. A safetensors file written by `fourd_quant::write_safetensors` \
          carries `__metadata__` `{FORMAT_KEY}` = `{FORMAT_FLOAT}` and `{CONFIG_KEY}` = `{}`.\n",
         cfg.name
     );

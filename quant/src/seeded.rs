@@ -20,10 +20,16 @@
 //! - `*.weight` of rank 1 (LayerNorm gamma): `1 + U(+-0.1)`;
 //! - `*.bias`: `U(+-0.1)`;
 //! - `*.alpha` (soft-mask weight): exactly 1.0;
+//! - the positional-encoding frequencies `decoder.posenc.fourier` `[D/4, 3]`
+//!   and `decoder.posenc.depth` `[D/4]`: the deterministic defaults of
+//!   [`posenc_default_params`] (no randomness; what the engine computed at
+//!   load before they became model tensors);
 //! - anything else (learned queries, embeddings): `U(+-sqrt(3))`, unit
 //!   variance.
 
 use fourd_core::config::Config;
+use fourd_core::graph::panoptic_decoder::{POSENC_DEPTH, POSENC_FOURIER};
+use fourd_core::kernels::posenc::posenc_default_params;
 use fourd_core::model::{DType, Model, Precision};
 
 use crate::error::{Error, Result};
@@ -94,6 +100,11 @@ pub enum InitRule {
     Bias,
     /// Exactly 1.
     Alpha,
+    /// The default Fourier matrix `B` (`R x 3`, `R` = rows) of
+    /// [`posenc_default_params`].
+    PosEncFourier,
+    /// The default depth frequencies `f` (`R`) of [`posenc_default_params`].
+    PosEncDepth,
     /// `U(+-sqrt(3))` (unit variance).
     Unit,
 }
@@ -101,7 +112,11 @@ pub enum InitRule {
 impl InitRule {
     /// The rule of tensor `name` with `shape`.
     pub fn for_tensor(name: &str, shape: &[usize]) -> Self {
-        if name.ends_with(".weight") {
+        if name == POSENC_FOURIER {
+            InitRule::PosEncFourier
+        } else if name == POSENC_DEPTH {
+            InitRule::PosEncDepth
+        } else if name.ends_with(".weight") {
             if shape.len() >= 2 {
                 let fan_in = shape[1..]
                     .iter()
@@ -121,9 +136,16 @@ impl InitRule {
         }
     }
 
-    /// `n` values of this rule from `rng`.
+    /// `n` values of this rule from `rng` (the posenc rules use no
+    /// randomness: `n` is `3 R` for the Fourier matrix, `R` for the depth
+    /// frequencies; an `n` that is no such size gives zeros).
     pub fn fill(self, rng: &mut SplitMix64, n: usize) -> Vec<f32> {
         let sqrt3 = 3.0f64.sqrt() as f32;
+        match self {
+            InitRule::PosEncFourier => return posenc_defaults(n / 3, true, n),
+            InitRule::PosEncDepth => return posenc_defaults(n, false, n),
+            _ => {}
+        }
         (0..n)
             .map(|_| match self {
                 InitRule::Weight { bound } => rng.symmetric() * bound,
@@ -131,8 +153,26 @@ impl InitRule {
                 InitRule::Bias => rng.symmetric() * BIAS_SPREAD,
                 InitRule::Alpha => 1.0,
                 InitRule::Unit => rng.symmetric() * sqrt3,
+                InitRule::PosEncFourier | InitRule::PosEncDepth => 0.0,
             })
             .collect()
+    }
+}
+
+/// [`posenc_default_params`] for `R = r` rows: `B` (`fourier`) or `f`,
+/// or `n` zeros when that is not `n` values long (or `4 r` is no valid
+/// dimension).
+fn posenc_defaults(r: usize, fourier: bool, n: usize) -> Vec<f32> {
+    let (mut b, mut f) = (vec![0.0f32; 3 * r], vec![0.0f32; r]);
+    let v = match posenc_default_params(4 * r, &mut b, &mut f) {
+        Ok(()) if fourier => b,
+        Ok(()) => f,
+        Err(_) => Vec::new(),
+    };
+    if v.len() == n {
+        v
+    } else {
+        vec![0.0; n]
     }
 }
 

@@ -209,8 +209,8 @@ pub struct Engine<'m, B: NetBackend> {
     arena: Arena<'m>,
 }
 
-/// Load bytes of the whole network for `cfg` (int8: multipliers; f32: 0
-/// beyond the positional-encoding tables).
+/// Load bytes of the whole network for `cfg` (int8: multipliers; f32:
+/// none, every tensor is read in place from the model).
 const fn load_plan(plan: ArenaPlan, cfg: &Config, int8: bool) -> ArenaPlan {
     let (w, h) = cameras::camera_size(cfg);
     let plan = image_load_plan(plan, cfg, h, w, int8);

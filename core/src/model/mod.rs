@@ -22,7 +22,9 @@
 //!   c_in]`, sparse conv `[c_out, k^3, c_in]`; LayerNorm gamma `[C]`;
 //! - `{layer}.bias`: `[c_out]` (LayerNorm beta `[C]`);
 //! - `{layer}.alpha`: `[1]`, the soft-mask weight of a masked attention;
-//! - learned embeddings under their own names (`decoder.queries`).
+//! - learned embeddings under their own names (`decoder.queries`);
+//! - the positional-encoding frequencies `decoder.posenc.fourier` `[D/4, 3]`
+//!   and `decoder.posenc.depth` `[D/4]` (cycles per metre).
 //!
 //! int8 models (`Precision::Int8`), for every layer with weights:
 //! - `{layer}.weight`: int8, same shape, symmetric per output channel in
@@ -30,8 +32,9 @@
 //! - `{layer}.bias`: i32 `[c_out]` at scale `s_in * s_w[c]`, with `s_in` the
 //!   scale of the layer's input tensor ([`TensorWant::input_scale`] says
 //!   which when the loader asks);
-//! - LayerNorm gamma / beta and attention alpha stay f32 (their integer
-//!   parameters are derived at load);
+//! - LayerNorm gamma / beta, attention alpha and the positional-encoding
+//!   frequencies stay f32 (their integer parameters, if any, are derived at
+//!   load);
 //! - `{tensor}.qparams`: f32 `[scale, zero_point]` for every named layer
 //!   output and every graph input (`input.points`, ...).
 //!

@@ -12,9 +12,31 @@ use crate::graph::heads::{
     mask_head_load_plan, mask_logits_i8_scratch_bytes, mask_pool_plan, HeadLoad,
 };
 use crate::graph::load::{linear_load_plan, Load};
-use crate::kernels::posenc::{posenc_default_params, PosEnc};
-use crate::model::Model;
+use crate::kernels::posenc::{PosEnc, POSENC_MAX_ABS_FREQ};
+use crate::model::{Model, TensorName, TensorProblem};
 use crate::quant::Activation;
+
+/// The Fourier matrix `B` of the positional encoding: f32 `[D/4, 3]`,
+/// row-major, cycles per metre (both precisions).
+pub const POSENC_FOURIER: &str = "decoder.posenc.fourier";
+/// The depth frequencies `f` of the positional encoding: f32 `[D/4]`,
+/// cycles per metre (both precisions).
+pub const POSENC_DEPTH: &str = "decoder.posenc.depth";
+
+/// The f32 tensor `name` of `shape`, every value finite with `|v| <=`
+/// [`POSENC_MAX_ABS_FREQ`]; otherwise `Tensor { name, BadValue }`.
+fn posenc_tensor<'m>(m: &Model<'m>, name: &str, shape: &[usize]) -> Result<&'m [f32]> {
+    let v = m.f32(name, shape)?;
+    if v.iter()
+        .any(|x| !(x.is_finite() && x.abs() <= POSENC_MAX_ABS_FREQ))
+    {
+        return Err(crate::Error::Tensor {
+            name: TensorName::new(name),
+            problem: TensorProblem::BadValue,
+        });
+    }
+    Ok(v)
+}
 
 const MASK_NAMES: [&str; 5] = [
     "decoder.head0.mask_logits",
@@ -113,7 +135,8 @@ pub struct PanopticDecoderWeights<'m, B: PanopticBackend> {
     pub classes1: usize,
     /// Capacities.
     pub limits: DecoderLimits,
-    /// Positional encoding (default frequencies, in the arena).
+    /// Positional encoding (`decoder.posenc.fourier` / `.depth`, borrowed
+    /// from the model).
     pub posenc: PosEnc<'m>,
     /// Learned queries `T x D`.
     pub queries: &'m [B::Elem],
@@ -197,13 +220,17 @@ fn load_stage<'m, B: PanopticBackend>(
 
 /// Loads the decoder of `m` (sizes from its config): every tensor through
 /// [`Model`] under the names of the module docs (the fusion blocks':
-/// [`crate::graph::decoder`]). `input` are the parameters of the inputs'
+/// [`crate::graph::decoder`]), first the positional-encoding frequencies
+/// [`POSENC_FOURIER`] and [`POSENC_DEPTH`] (f32 in both precisions,
+/// borrowed from the model). `input` are the parameters of the inputs'
 /// producers. Arena bytes (kept for `'m`): exactly
 /// [`panoptic_decoder_load_plan`].
 ///
 /// Errors: [`Error::Tensor`](crate::Error::Tensor) naming a missing or
-/// mis-shaped tensor (or bad `.qparams`), `ArenaTooSmall`, and the
-/// preparation errors of the layers (bad parameters).
+/// mis-shaped tensor (or bad `.qparams`, or a posenc frequency that is not
+/// finite or exceeds [`POSENC_MAX_ABS_FREQ`]: `BadValue`),
+/// `ArenaTooSmall`, and the preparation errors of the layers (bad
+/// parameters).
 pub fn load_panoptic_decoder<'m, B: PanopticBackend>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
@@ -213,9 +240,8 @@ pub fn load_panoptic_decoder<'m, B: PanopticBackend>(
     let (d, t) = (cfg.d_model, cfg.queries);
     let classes1 = cfg.classes.classes() + 1;
     let r = d / 4;
-    let bfreq = arena.alloc::<f32>(3 * r)?;
-    let ffreq = arena.alloc::<f32>(r)?;
-    posenc_default_params(d, bfreq, ffreq)?;
+    let bfreq = posenc_tensor(m, POSENC_FOURIER, &[r, 3])?;
+    let ffreq = posenc_tensor(m, POSENC_DEPTH, &[r])?;
     let posenc = PosEnc::new(d, bfreq, ffreq)?;
     let (queries, queries_params) = B::load_embedding(m, "decoder.queries", t, d)?;
     let (query_pos, query_pos_params) = B::load_embedding(m, "decoder.query_pos", t, d)?;
@@ -265,14 +291,13 @@ pub fn load_panoptic_decoder<'m, B: PanopticBackend>(
 }
 
 /// Appends the arena bytes [`load_panoptic_decoder`] keeps to `plan`,
-/// exactly, in its load order: the posenc frequencies (`3D/4 + D/4` f32,
-/// both backends); int8 only: per block the mask head (`T` Requants) and
-/// the fusion block ([`fusion_block_load_plan`]), the final mask head and
-/// the class head (a linear layer of `C + 1` outputs).
+/// exactly, in its load order (the posenc frequencies are read in place
+/// from the model, no arena); int8 only: per block the mask head (`T`
+/// Requants) and the fusion block ([`fusion_block_load_plan`]), the final
+/// mask head and the class head (a linear layer of `C + 1` outputs).
 pub const fn panoptic_decoder_load_plan(plan: ArenaPlan, cfg: &Config, int8: bool) -> ArenaPlan {
     let (d, t, ffn) = (cfg.d_model, cfg.queries, cfg.ffn);
-    let r = d / 4;
-    let mut p = plan.slice::<f32>(3 * r).slice::<f32>(r);
+    let mut p = plan;
     let mut b = 0;
     while b < 4 {
         p = mask_head_load_plan(p, t, int8);

@@ -36,10 +36,15 @@
 //!   queries entering the block), in its voxel cross-attention only, with
 //!   the learned `decoder.block{b}.xattn_voxel.attn.alpha`.
 //! - **Positional encodings** ([`crate::kernels::posenc`]): `D/2` Fourier
-//!   features of xyz and `D/2` of the depth, with the deterministic default
-//!   frequencies of [`posenc_default_params`](crate::kernels::posenc::posenc_default_params),
-//!   computed at load into the arena (not model tensors). int8: quantised
-//!   directly into `decoder.pos.s{s}.qparams`.
+//!   features of xyz and `D/2` of the depth, with the frequencies of the
+//!   model tensors [`POSENC_FOURIER`] (`decoder.posenc.fourier`, f32
+//!   `[D/4, 3]` row-major, cycles per metre) and [`POSENC_DEPTH`]
+//!   (`decoder.posenc.depth`, f32 `[D/4]`), f32 in float and int8 models
+//!   alike, read in place (checked at load: finite, `|v| <=`
+//!   [`POSENC_MAX_ABS_FREQ`](crate::kernels::posenc::POSENC_MAX_ABS_FREQ)).
+//!   The seeded model stores the deterministic defaults of
+//!   [`posenc_default_params`](crate::kernels::posenc::posenc_default_params).
+//!   int8: quantised directly into `decoder.pos.s{s}.qparams`.
 //! - **Image features**: for camera `k = 0..K` in order, for every voxel
 //!   centre (in voxel order) with a valid projection (`PinholeCamera::project`),
 //!   one row sampled from I4, and one from I8, at the projected pixel. Row
@@ -78,8 +83,8 @@
 //! network).
 //!
 //! # Memory
-//! Weights: [`panoptic_decoder_load_plan`] (the two posenc frequency
-//! arrays, both backends, plus the int8 multipliers). Forward:
+//! Weights: [`panoptic_decoder_load_plan`] (the int8 multipliers; the
+//! posenc frequencies and f32 weights are read in place). Forward:
 //! [`panoptic_decoder_scratch_plan`], one frame released on return. The
 //! mask logits of heads 0..3 are computed into the caller's mask-logits
 //! buffer (head 4 overwrites them), so no `N x T` scratch is needed.
@@ -116,7 +121,7 @@ pub use backend::{BilinearF32, PanopticBackend};
 pub use load::{
     load_panoptic_decoder, panoptic_decoder_capacity_plan, panoptic_decoder_load_plan,
     panoptic_decoder_scratch_plan, DecoderLimits, PanopticDecoderInputParams,
-    PanopticDecoderParams, PanopticDecoderWeights,
+    PanopticDecoderParams, PanopticDecoderWeights, POSENC_DEPTH, POSENC_FOURIER,
 };
 
 use crate::arena::Arena;
