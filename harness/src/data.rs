@@ -36,6 +36,21 @@ pub struct OwnedCamera {
     pub height: u32,
     /// RGB bytes, `height x width x 3`.
     pub rgb: Vec<u8>,
+    /// The decoded image before the resize to `width x height`, when the
+    /// reader was asked to keep it (`fourd trace`); `None` otherwise and
+    /// for rendered (simulated) cameras.
+    pub source: Option<SourceImage>,
+}
+
+/// A decoded camera image at its file's size.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SourceImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// RGB bytes, `height x width x 3`.
+    pub rgb: Vec<u8>,
 }
 
 fn parse_row(line: &str) -> Result<Vec<f64>, String> {
@@ -173,6 +188,17 @@ pub fn read_nuscenes_sample(
     width: u32,
     height: u32,
 ) -> Result<(OwnedScan, Vec<OwnedCamera>), String> {
+    read_nuscenes_sample_with(dir, width, height, false)
+}
+
+/// [`read_nuscenes_sample`], keeping each camera's decoded image before
+/// the resize in [`OwnedCamera::source`] when `keep_source`.
+pub fn read_nuscenes_sample_with(
+    dir: &Path,
+    width: u32,
+    height: u32,
+    keep_source: bool,
+) -> Result<(OwnedScan, Vec<OwnedCamera>), String> {
     // calib.json writes unknown box velocities as bare NaN (not JSON).
     let text = read_text(&dir.join("calib.json"))?.replace("NaN", "null");
     let calib: serde_json::Value =
@@ -209,8 +235,17 @@ pub fn read_nuscenes_sample(
             [0.0, 0.0, k[2][2] as f32],
         ];
         let file = c["image"].as_str().ok_or("calib.json: camera image")?;
-        let img = image::open(dir.join(file))
-            .map_err(|e| format!("{file}: {e}"))?
+        let decoded = image::open(dir.join(file))
+            .map_err(|e| format!("{}: {e}", dir.join(file).display()))?;
+        let source = keep_source.then(|| {
+            let rgb = decoded.to_rgb8();
+            SourceImage {
+                width: rgb.width(),
+                height: rgb.height(),
+                rgb: rgb.into_raw(),
+            }
+        });
+        let img = decoded
             .resize_exact(width, height, image::imageops::FilterType::Triangle)
             .to_rgb8();
         cams.push(OwnedCamera {
@@ -220,6 +255,7 @@ pub fn read_nuscenes_sample(
             width,
             height,
             rgb: img.into_raw(),
+            source,
         });
     }
     Ok((scan, cams))

@@ -23,3 +23,4 @@ pub mod quantise_cmd;
 pub mod render;
 pub mod sim;
 pub mod threads;
+pub mod trace;

@@ -13,6 +13,7 @@ use fourd_harness::metrics_cmd::{run_metrics, MetricsArgs};
 use fourd_harness::quantise_cmd::{
     calibrate, config_by_name, init_model, method_by_name, CalibrateArgs,
 };
+use fourd_harness::trace::{run_trace, TraceArgs};
 
 /// fourd: int8 4D-Former inference, calibration and evaluation.
 #[derive(Parser)]
@@ -112,6 +113,10 @@ enum Command {
     /// The checksum lines the Cortex-M4F smoke firmware must print for a
     /// blob (the smoke clips on the host int8 engine).
     FirmwareExpect(FirmwareExpectArgs),
+    /// Every named layer output of the f32 engine over K steps of one
+    /// source, with inputs and outputs, as safetensors (the reference
+    /// trace for train/fourd_torch; train/CONTRACT.md).
+    Trace(TraceArgs),
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -121,6 +126,7 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Demo(args) => run_demo(&args),
         Command::Golden(args) => run_golden(&args),
         Command::FirmwareExpect(args) => firmware_expect(&args),
+        Command::Trace(args) => run_trace(&args),
         Command::InitModel {
             config,
             seed,

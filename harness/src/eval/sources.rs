@@ -7,7 +7,7 @@ use std::path::Path;
 
 use fourd_core::config::ClassSet;
 
-use crate::data::{read_kitti_sequence, read_nuscenes_sample, OwnedCamera, OwnedScan};
+use crate::data::{read_kitti_sequence, read_nuscenes_sample_with, OwnedCamera, OwnedScan};
 use crate::labels::read_labels_expect;
 use crate::sim::{simulate, SimConfig};
 
@@ -154,6 +154,17 @@ pub fn read_nuscenes(
     image: (u32, u32),
     max_cameras: usize,
 ) -> Result<Sequence, String> {
+    read_nuscenes_with(dir, image, max_cameras, false)
+}
+
+/// [`read_nuscenes`], keeping each camera's decoded image before the resize
+/// ([`OwnedCamera::source`]) when `keep_sources` (`fourd trace`).
+pub fn read_nuscenes_with(
+    dir: &Path,
+    image: (u32, u32),
+    max_cameras: usize,
+    keep_sources: bool,
+) -> Result<Sequence, String> {
     if !dir.join("calib.json").is_file() {
         return Err(format!(
             "--nuscenes {}: not a nuScenes sample folder (it has no calib.json); give a folder \
@@ -161,7 +172,7 @@ pub fn read_nuscenes(
             dir.display()
         ));
     }
-    let (scan, mut cams) = read_nuscenes_sample(dir, image.0, image.1)?;
+    let (scan, mut cams) = read_nuscenes_sample_with(dir, image.0, image.1, keep_sources)?;
     // CAM_FRONT first (as the simulator's rig), the others in name order.
     cams.sort_by_key(|c| c.name != "CAM_FRONT");
     let mut notes = vec![

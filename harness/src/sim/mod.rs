@@ -245,6 +245,7 @@ impl Simulator {
                 width: w,
                 height: h,
                 rgb,
+                source: None,
             });
             pixel_labels.push(px);
         }

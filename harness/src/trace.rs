@@ -1,0 +1,593 @@
+//! `fourd trace`: every named layer output of fourd's f32 engine over `K`
+//! consecutive steps of one source, with the step inputs and outputs, as a
+//! safetensors file: the reference trace the PyTorch implementation
+//! (`train/fourd_torch`) is compared against layer by layer
+//! (`train/CONTRACT.md`, "fourd trace file").
+//!
+//! ```text
+//! fourd trace (--sim SEED | --semantickitti SEQ_DIR | --nuscenes DIR)
+//!     [--model FLOAT.safetensors | --seed S] [--config NAME] [--classes SET]
+//!     [--frames K] [--max-points N] [--cameras C] [--score-threshold X]
+//!     --out T.safetensors
+//! ```
+//!
+//! Sources are the ones `fourd eval` runs ([`crate::eval::sources`]): a
+//! simulated drive with the config's cameras (`--cameras` fewer), the
+//! first `K` frames of a SemanticKITTI sequence, or the nuScenes sample (one
+//! step; up to the config's cameras, `CAM_FRONT` first, each also kept as
+//! decoded before the resize). Every scan is thinned evenly to
+//! `--max-points` (default the config's capacity) with
+//! [`Sequence::thin_to`]. Clip `k` is (scan `k`, scan `k - 1`) with scan
+//! `k`'s cameras, built as `fourd calibrate` / eval / golden build them
+//! ([`CalibData::clips`]). The model is `--model` (float safetensors,
+//! checked against the network) or the seeded model of the config
+//! (`--seed`, default 0). The score threshold defaults to what eval uses
+//! for the seeded model, [`SEEDED_SCORE_THRESHOLD`] (0.05), with or without
+//! `--model` (traces are mostly of untrained models; pass 0.3 for a trained
+//! one); the value used is in the metadata.
+//!
+//! # The file
+//! `__metadata__`: `fourd.format` = [`TRACE_FORMAT`]; `fourd.config` = the
+//! config run, as [`crate::config_json`] writes it (with the score
+//! threshold used); `fourd.trace` = JSON `{"steps", "source", "model",
+//! "score_threshold", "cameras": [per step], "points": [[N_t, N_t-1] per
+//! step], "dropped": [[non-finite, out-of-range] of both scans per step],
+//! "notes": [...], "layers": [[tensor names in observed order] per step]}`.
+//! Each `layers` entry is the `{name}` of tensor `s{i}.layer.{name}`: the
+//! layer name, with `#1`, `#2`, ... appended when the same name is observed
+//! again in that step (image layers per camera, TAM layers per scored
+//! pair).
+//!
+//! Tensors, per step `i` (0-based):
+//! - `s{i}.current.points` F32 `[N, 4]` (x, y, z, intensity as given to
+//!   the engine), `s{i}.current.pose` F64 `[4, 4]` (sensor to world),
+//!   `s{i}.current.time` F64 `[1]` (seconds); `s{i}.previous.*` the same
+//!   for scan t-1 (absent on step 0, the first of the sequence);
+//! - per camera `c`: `s{i}.camera{c}.intrinsic` F32 `[3, 3]`,
+//!   `.lidar_to_camera` F32 `[4, 4]`, `.rgb` U8 `[H, W, 3]` (the engine's
+//!   input, after fourd's resize), `.source` U8 `[H0, W0, 3]` (the decoded
+//!   file before the resize; only for cameras read from files);
+//! - `s{i}.layer.{name}` F32, the observed `TensorView`'s shape;
+//! - `s{i}.out.class` I64 `[N_t + N_t-1]` (model class, -1 = void or
+//!   dropped), `s{i}.out.track_id` I64 (0 for stuff and void),
+//!   `s{i}.out.confidence` F32: per input point, scan t first.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use fourd_core::config::{ClassSet, Config};
+use fourd_core::engine::{Engine, StepOutput, DEFAULT_PARTS};
+use fourd_core::graph::backend::{F32Backend, Observer, TensorView};
+use fourd_core::model::{Model, Precision};
+use fourd_quant::TensorMap;
+use safetensors::tensor::Dtype;
+use serde::Serialize;
+
+use crate::config_json::{class_set_by_name, config_json};
+use crate::eval::sources::{read_nuscenes_with, read_semantickitti, simulate_sequence};
+use crate::eval::{Sequence, SEEDED_SCORE_THRESHOLD};
+use crate::quantise_cmd::{camera_inputs, config_by_name, CalibData};
+use crate::threads::StdThreads;
+
+/// `fourd.format` of a trace file.
+pub const TRACE_FORMAT: &str = "fourd-trace/1";
+/// Steps when `--frames` is not given (the nuScenes folder holds one).
+pub const DEFAULT_TRACE_FRAMES: usize = 2;
+
+/// Arguments of `fourd trace`.
+#[derive(clap::Args, Clone, Debug)]
+#[command(group(
+    clap::ArgGroup::new("source").required(true).args(["semantickitti", "nuscenes", "sim"])
+))]
+pub struct TraceArgs {
+    /// SemanticKITTI sequence folder (velodyne/, calib.txt, poses.txt,
+    /// times.txt).
+    #[arg(long, value_name = "SEQ_DIR")]
+    pub semantickitti: Option<PathBuf>,
+    /// nuScenes sample folder (calib.json, samples/): one step.
+    #[arg(long, value_name = "DIR")]
+    pub nuscenes: Option<PathBuf>,
+    /// A simulated drive from this seed (the config's cameras).
+    #[arg(long, value_name = "SEED")]
+    pub sim: Option<u64>,
+    /// Float model (safetensors). Default: the seeded model of --config
+    /// with --seed.
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
+    /// Seed of the seeded model (without --model).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Config preset: paper, embedded, tiny.
+    #[arg(long, default_value = "embedded")]
+    pub config: String,
+    /// Class set: nuscenes or semantickitti (default: semantickitti for
+    /// --semantickitti, else nuscenes).
+    #[arg(long, value_name = "SET")]
+    pub classes: Option<String>,
+    /// Steps (consecutive frames); default 2 (1 for --nuscenes).
+    #[arg(long, value_name = "K")]
+    pub frames: Option<usize>,
+    /// Thin every scan evenly to at most this many points (default: the
+    /// config's max_points).
+    #[arg(long, value_name = "N")]
+    pub max_points: Option<usize>,
+    /// Cameras (default: the config's most; --sim and --nuscenes only).
+    #[arg(long, value_name = "C")]
+    pub cameras: Option<usize>,
+    /// Panoptic score threshold (default 0.05, what eval uses for the
+    /// seeded model: an untrained model would predict void everywhere at
+    /// the configs' 0.3; give 0.3 for a trained model).
+    #[arg(long, value_name = "X")]
+    pub score_threshold: Option<f32>,
+    /// Output trace file (safetensors).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+impl TraceArgs {
+    /// The CLI defaults with output `out` and no source chosen yet.
+    pub fn new(out: PathBuf) -> Self {
+        TraceArgs {
+            semantickitti: None,
+            nuscenes: None,
+            sim: None,
+            model: None,
+            seed: 0,
+            config: "embedded".into(),
+            classes: None,
+            frames: None,
+            max_points: None,
+            cameras: None,
+            score_threshold: None,
+            out,
+        }
+    }
+}
+
+/// Everything a trace runs: the config (with the score threshold used),
+/// the float model and the sequence (thinned, `K` frames).
+pub struct TraceInputs {
+    /// The config the engine runs.
+    pub config: Config,
+    /// The float model.
+    pub model: TensorMap,
+    /// What the model is, for the metadata.
+    pub model_desc: String,
+    /// The frames, in order.
+    pub seq: Sequence,
+}
+
+/// Reads the config, the model and the sequence `args` name.
+pub fn trace_inputs(args: &TraceArgs) -> Result<TraceInputs, String> {
+    let picked = [
+        args.semantickitti.is_some(),
+        args.nuscenes.is_some(),
+        args.sim.is_some(),
+    ];
+    if picked.iter().filter(|&&x| x).count() != 1 {
+        return Err(
+            "give exactly one of --semantickitti SEQ_DIR, --nuscenes DIR, --sim SEED".into(),
+        );
+    }
+    let mut cfg = config_by_name(&args.config)?;
+    let classes = match &args.classes {
+        Some(name) => class_set_by_name("--classes", name)?,
+        None if args.semantickitti.is_some() => ClassSet::SemanticKitti,
+        None => ClassSet::NuScenes,
+    };
+    cfg = cfg.with_classes(classes);
+    let threshold = args.score_threshold.unwrap_or(SEEDED_SCORE_THRESHOLD);
+    if !(0.0..=1.0).contains(&threshold) {
+        return Err(format!("--score-threshold {threshold}: must be in [0, 1]"));
+    }
+    cfg.score_threshold = threshold;
+    let cap = cfg.capacities.max_points;
+    let max_points = args.max_points.unwrap_or(cap);
+    if max_points == 0 || max_points > cap {
+        return Err(format!(
+            "--max-points {max_points}: the {} config takes 1..={cap} points per scan",
+            cfg.name
+        ));
+    }
+    let frames = args.frames.unwrap_or(if args.nuscenes.is_some() {
+        1
+    } else {
+        DEFAULT_TRACE_FRAMES
+    });
+    if frames == 0 {
+        return Err("--frames 0: trace at least 1 step".into());
+    }
+    let max_cams = cfg.capacities.max_cameras;
+    if let Some(c) = args.cameras.filter(|&c| c > max_cams) {
+        return Err(format!(
+            "--cameras {c}: the {} config takes at most {max_cams}",
+            cfg.name
+        ));
+    }
+    let (w, h) = cfg.capacities.max_image;
+    let image = (w as u32, h as u32);
+    let mut seq = if let Some(dir) = &args.semantickitti {
+        if args.cameras.is_some_and(|c| c > 0) {
+            return Err(format!(
+                "--cameras with --semantickitti {}: SemanticKITTI has no camera data here",
+                dir.display()
+            ));
+        }
+        let seq = read_semantickitti(dir, Some(frames))?;
+        if seq.scans.len() < frames {
+            return Err(format!(
+                "--semantickitti {}: {} frames, fewer than --frames {frames}",
+                dir.display(),
+                seq.scans.len()
+            ));
+        }
+        seq
+    } else if let Some(dir) = &args.nuscenes {
+        if frames != 1 {
+            return Err(format!(
+                "--frames {frames} with --nuscenes {}: the folder holds one sample, give \
+                 --frames 1",
+                dir.display()
+            ));
+        }
+        read_nuscenes_with(dir, image, args.cameras.unwrap_or(max_cams), true)?
+    } else {
+        let seed = args.sim.unwrap_or(0);
+        simulate_sequence(seed, frames, args.cameras.unwrap_or(max_cams), image)
+            .map_err(|e| format!("--sim {seed}: {e}"))?
+    };
+    seq.thin_to(max_points);
+    seq.validate()?;
+    let (model, model_desc) = match &args.model {
+        Some(path) => (read_float_model(path, &cfg)?, path.display().to_string()),
+        None => (
+            fourd_quant::seeded_engine_model(&cfg, args.seed).map_err(|e| e.to_string())?,
+            format!(
+                "seeded float model (config {}, {} classes, seed {}, not trained)",
+                cfg.name,
+                crate::config_json::class_set_name(cfg.classes),
+                args.seed
+            ),
+        ),
+    };
+    Ok(TraceInputs {
+        config: cfg,
+        model,
+        model_desc,
+        seq,
+    })
+}
+
+/// The float model at `path`, checked against the network of `cfg`.
+fn read_float_model(path: &Path, cfg: &Config) -> Result<TensorMap, String> {
+    let (map, meta) = fourd_quant::read_safetensors_with_meta(path)
+        .map_err(|e| format!("--model {}: {e}", path.display()))?;
+    meta.check_config(cfg)
+        .map_err(|e| format!("--model {}: {e}", path.display()))?;
+    if let Err(problems) = fourd_quant::check_float_model(cfg, &map) {
+        let list: Vec<String> = problems.iter().take(8).map(|p| format!("  {p}")).collect();
+        let hint = if list.iter().any(|p| p.contains("class_logits")) {
+            " (a class head of another size: check --classes)"
+        } else {
+            ""
+        };
+        return Err(format!(
+            "--model {} does not match the {} network with {} classes ({} problems{hint}, first \
+             ones):\n{}",
+            path.display(),
+            cfg.name,
+            crate::config_json::class_set_name(cfg.classes),
+            problems.len(),
+            list.join("\n")
+        ));
+    }
+    Ok(map)
+}
+
+/// One tensor of a trace: safetensors dtype, shape, little-endian bytes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TraceTensor {
+    /// Element type.
+    pub dtype: Dtype,
+    /// Shape (row-major).
+    pub shape: Vec<usize>,
+    /// The data, little-endian.
+    pub data: Vec<u8>,
+}
+
+impl TraceTensor {
+    fn f32(shape: Vec<usize>, v: impl IntoIterator<Item = f32>) -> Self {
+        TraceTensor {
+            dtype: Dtype::F32,
+            shape,
+            data: v.into_iter().flat_map(f32::to_le_bytes).collect(),
+        }
+    }
+
+    fn f64(shape: Vec<usize>, v: impl IntoIterator<Item = f64>) -> Self {
+        TraceTensor {
+            dtype: Dtype::F64,
+            shape,
+            data: v.into_iter().flat_map(f64::to_le_bytes).collect(),
+        }
+    }
+
+    fn i64(shape: Vec<usize>, v: impl IntoIterator<Item = i64>) -> Self {
+        TraceTensor {
+            dtype: Dtype::I64,
+            shape,
+            data: v.into_iter().flat_map(i64::to_le_bytes).collect(),
+        }
+    }
+
+    fn u8(shape: Vec<usize>, v: &[u8]) -> Self {
+        TraceTensor {
+            dtype: Dtype::U8,
+            shape,
+            data: v.to_vec(),
+        }
+    }
+}
+
+/// A recorded trace: its tensors by name and its `__metadata__`.
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    /// Every tensor, by name.
+    pub tensors: BTreeMap<String, TraceTensor>,
+    /// `__metadata__` (`fourd.format`, `fourd.config`, `fourd.trace`).
+    pub metadata: BTreeMap<String, String>,
+    /// Per step, the `s{i}.layer.` names in observed order.
+    pub layers: Vec<Vec<String>>,
+}
+
+/// Copies every observed layer of one step as f32 with its shape.
+struct LayerCopier<'t> {
+    step: usize,
+    seen: HashMap<String, usize>,
+    names: Vec<String>,
+    tensors: &'t mut BTreeMap<String, TraceTensor>,
+    problem: Option<String>,
+}
+
+impl Observer for LayerCopier<'_> {
+    fn observe(&mut self, name: &str, t: TensorView<'_>) {
+        let n = self.seen.entry(name.to_string()).or_insert(0);
+        let key = if *n == 0 {
+            name.to_string()
+        } else {
+            format!("{name}#{n}")
+        };
+        *n += 1;
+        let shape = t.shape().to_vec();
+        let elems = shape.iter().product::<usize>();
+        if elems != t.len() && self.problem.is_none() {
+            self.problem = Some(format!(
+                "step {}: layer {key} has shape {shape:?} ({elems} elements) but {} values",
+                self.step,
+                t.len()
+            ));
+        }
+        let values = (0..t.len()).map(|i| t.real(i).unwrap_or(f32::NAN));
+        self.tensors.insert(
+            format!("s{}.layer.{key}", self.step),
+            TraceTensor::f32(shape, values),
+        );
+        self.names.push(key);
+    }
+}
+
+fn put_scan(
+    tensors: &mut BTreeMap<String, TraceTensor>,
+    prefix: &str,
+    s: &fourd_core::engine::Scan<'_>,
+) {
+    tensors.insert(
+        format!("{prefix}.points"),
+        TraceTensor::f32(vec![s.points.len(), 4], s.points.iter().flatten().copied()),
+    );
+    tensors.insert(
+        format!("{prefix}.pose"),
+        TraceTensor::f64(vec![4, 4], s.pose.iter().flatten().map(|&x| f64::from(x))),
+    );
+    tensors.insert(
+        format!("{prefix}.time"),
+        TraceTensor::f64(vec![1], [s.time]),
+    );
+}
+
+fn put_outputs(tensors: &mut BTreeMap<String, TraceTensor>, i: usize, o: &StepOutput<'_>) {
+    let n = o.class.len();
+    tensors.insert(
+        format!("s{i}.out.class"),
+        TraceTensor::i64(
+            vec![n],
+            o.class
+                .iter()
+                .map(|&c| if c == u16::MAX { -1 } else { i64::from(c) }),
+        ),
+    );
+    tensors.insert(
+        format!("s{i}.out.track_id"),
+        TraceTensor::i64(vec![n], o.track_id.iter().map(|&t| i64::from(t))),
+    );
+    tensors.insert(
+        format!("s{i}.out.confidence"),
+        TraceTensor::f32(vec![n], o.confidence.iter().copied()),
+    );
+}
+
+#[derive(Serialize)]
+struct TraceMeta<'a> {
+    steps: usize,
+    source: &'a str,
+    model: &'a str,
+    score_threshold: f32,
+    cameras: Vec<usize>,
+    points: Vec<[usize; 2]>,
+    dropped: Vec<[usize; 2]>,
+    notes: &'a [String],
+    layers: &'a [Vec<String>],
+}
+
+/// Runs the f32 engine over every frame of `inputs` (one sequence) and
+/// records the trace of the module docs.
+pub fn record_trace(inputs: &TraceInputs) -> Result<Trace, String> {
+    let cfg = inputs.config;
+    let seq = &inputs.seq;
+    let data = CalibData {
+        scans: seq.scans.clone(),
+        cameras: seq.cameras.clone(),
+    };
+    let cams: Vec<Vec<_>> = data.cameras.iter().map(|c| camera_inputs(c)).collect();
+    let clips = data.clips(&cams);
+    let model = Model::new(cfg, Precision::F32, &inputs.model).map_err(|e| e.to_string())?;
+    let mut buf = fourd_quant::engine_models::arena_buffer(Engine::<F32Backend>::arena_bytes(&cfg));
+    let mut engine = Engine::<F32Backend>::new(&model, &mut buf).map_err(|e| e.to_string())?;
+    let exec = StdThreads(DEFAULT_PARTS);
+    let mut trace = Trace::default();
+    let (mut n_cams, mut points, mut dropped) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, clip) in clips.iter().enumerate() {
+        put_scan(&mut trace.tensors, &format!("s{i}.current"), &clip.current);
+        if let Some(p) = &clip.previous {
+            put_scan(&mut trace.tensors, &format!("s{i}.previous"), p);
+        }
+        let owned = data.cameras.get(i).map(Vec::as_slice).unwrap_or(&[]);
+        for (c, cam) in owned.iter().enumerate() {
+            let p = format!("s{i}.camera{c}");
+            trace.tensors.insert(
+                format!("{p}.intrinsic"),
+                TraceTensor::f32(vec![3, 3], cam.intrinsic.iter().flatten().copied()),
+            );
+            trace.tensors.insert(
+                format!("{p}.lidar_to_camera"),
+                TraceTensor::f32(vec![4, 4], cam.lidar_to_camera.iter().flatten().copied()),
+            );
+            let (w, h) = (cam.width as usize, cam.height as usize);
+            trace
+                .tensors
+                .insert(format!("{p}.rgb"), TraceTensor::u8(vec![h, w, 3], &cam.rgb));
+            if let Some(src) = &cam.source {
+                let (w0, h0) = (src.width as usize, src.height as usize);
+                trace.tensors.insert(
+                    format!("{p}.source"),
+                    TraceTensor::u8(vec![h0, w0, 3], &src.rgb),
+                );
+            }
+        }
+        let mut obs = LayerCopier {
+            step: i,
+            seen: HashMap::new(),
+            names: Vec::new(),
+            tensors: &mut trace.tensors,
+            problem: None,
+        };
+        let out = engine
+            .step_observed(clip, &exec, &mut obs)
+            .map_err(|e| format!("{}: step {i}: {e}", seq.source))?;
+        if let Some(p) = obs.problem {
+            return Err(format!("{}: {p}", seq.source));
+        }
+        let names = std::mem::take(&mut obs.names);
+        put_outputs(&mut trace.tensors, i, &out);
+        let pc = out.points;
+        n_cams.push(clip.cameras.len());
+        points.push(pc.input);
+        dropped.push([
+            pc.non_finite[0] + pc.non_finite[1],
+            pc.out_of_range[0] + pc.out_of_range[1],
+        ]);
+        trace.layers.push(names);
+    }
+    let meta = TraceMeta {
+        steps: clips.len(),
+        source: &seq.source,
+        model: &inputs.model_desc,
+        score_threshold: cfg.score_threshold,
+        cameras: n_cams,
+        points,
+        dropped,
+        notes: &seq.notes,
+        layers: &trace.layers,
+    };
+    let meta = serde_json::to_string(&meta).map_err(|e| format!("trace metadata: {e}"))?;
+    trace
+        .metadata
+        .insert("fourd.format".into(), TRACE_FORMAT.into());
+    trace
+        .metadata
+        .insert("fourd.config".into(), config_json(&cfg)?);
+    trace.metadata.insert("fourd.trace".into(), meta);
+    Ok(trace)
+}
+
+/// Writes `trace` to `path` as safetensors. The `safetensors` crate
+/// writes a sibling temporary file and renames it over `path` (so an
+/// existing `path` is replaced whole or not at all); the result is made
+/// readable by everyone (0644 on unix: traces are for sharing; the crate's
+/// temporary file is 0600).
+pub fn write_trace(trace: &Trace, path: &Path) -> Result<(), String> {
+    let mut views = Vec::with_capacity(trace.tensors.len());
+    for (name, t) in &trace.tensors {
+        let v = safetensors::tensor::TensorView::new(t.dtype, t.shape.clone(), &t.data)
+            .map_err(|e| format!("trace tensor {name}: {e}"))?;
+        views.push((name.as_str(), v));
+    }
+    let meta: HashMap<String, String> = trace
+        .metadata
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    if path.file_name().is_none() {
+        return Err(format!("--out {}: not a file path", path.display()));
+    }
+    safetensors::tensor::serialize_to_file(views, Some(meta), path)
+        .map_err(|e| format!("writing {}: {e}", path.display()))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o644))
+            .map_err(|e| format!("{}: setting permissions: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// `fourd trace`: reads the inputs, records the trace, writes `--out`;
+/// returns the summary line.
+pub fn run_trace(args: &TraceArgs) -> Result<String, String> {
+    let inputs = trace_inputs(args)?;
+    let trace = record_trace(&inputs)?;
+    write_trace(&trace, &args.out)?;
+    let bytes = std::fs::metadata(&args.out).map_or(0, |m| m.len());
+    let layers: usize = trace.layers.iter().map(Vec::len).sum();
+    Ok(format!(
+        "wrote {} ({} steps, {} tensors of which {layers} layer outputs, {bytes} bytes); {}; \
+         model: {}; config {} ({} classes), score threshold {}{}",
+        args.out.display(),
+        trace.layers.len(),
+        trace.tensors.len(),
+        inputs.seq.source,
+        inputs.model_desc,
+        inputs.config.name,
+        crate::config_json::class_set_name(inputs.config.classes),
+        inputs.config.score_threshold,
+        if inputs.seq.notes.is_empty() {
+            String::new()
+        } else {
+            format!("; {}", inputs.seq.notes.join("; "))
+        }
+    ))
+}
+
+/// Parses `fourd trace`'s arguments (`argv` without the program and
+/// subcommand names), with clap's message on an error.
+pub fn parse_trace_args(argv: &[&str]) -> Result<TraceArgs, String> {
+    #[derive(clap::Parser)]
+    #[command(name = "fourd trace")]
+    struct P {
+        #[command(flatten)]
+        args: TraceArgs,
+    }
+    <P as clap::Parser>::try_parse_from(std::iter::once("fourd trace").chain(argv.iter().copied()))
+        .map(|p| p.args)
+        .map_err(|e| e.to_string())
+}
