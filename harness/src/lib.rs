@@ -6,7 +6,10 @@
 
 pub use fourd_core as core;
 
+pub use config_json::config_json;
+
 pub mod compare;
+pub mod config_json;
 pub mod data;
 pub mod demo_cmd;
 pub mod eval;
@@ -20,3 +23,4 @@ pub mod quantise_cmd;
 pub mod render;
 pub mod sim;
 pub mod threads;
+pub mod trace;

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use fourd_harness::config_json::{class_set_by_name, run_config};
 use fourd_harness::demo_cmd::{run_demo, DemoArgs};
 use fourd_harness::eval_cmd::{run_eval, EvalArgs};
 use fourd_harness::firmware_cmd::{firmware_expect, FirmwareExpectArgs};
@@ -12,6 +13,7 @@ use fourd_harness::metrics_cmd::{run_metrics, MetricsArgs};
 use fourd_harness::quantise_cmd::{
     calibrate, config_by_name, init_model, method_by_name, CalibrateArgs,
 };
+use fourd_harness::trace::{run_trace, TraceArgs};
 
 /// fourd: int8 4D-Former inference, calibration and evaluation.
 #[derive(Parser)]
@@ -31,9 +33,25 @@ enum Command {
         /// Seed of the deterministic initialiser.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Class set of the class head: nuscenes (default) or
+        /// semantickitti.
+        #[arg(long, value_name = "SET")]
+        classes: Option<String>,
         /// Output file.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Print a config preset (paper, embedded, tiny); with --json in the
+    /// schema train/fourd_torch/config.py reads.
+    Config {
+        /// Config preset: paper, embedded, tiny.
+        name: String,
+        /// Class set: nuscenes (the presets' default) or semantickitti.
+        #[arg(long, value_name = "SET")]
+        classes: Option<String>,
+        /// Print JSON (the train/fourd_torch/configs/NAME.json schema).
+        #[arg(long)]
+        json: bool,
     },
     /// Calibrate a float model into the int8 model blob, with a report.
     Calibrate {
@@ -95,6 +113,10 @@ enum Command {
     /// The checksum lines the Cortex-M4F smoke firmware must print for a
     /// blob (the smoke clips on the host int8 engine).
     FirmwareExpect(FirmwareExpectArgs),
+    /// Every named layer output of the f32 engine over K steps of one
+    /// source, with inputs and outputs, as safetensors (the reference
+    /// trace for train/fourd_torch; train/CONTRACT.md).
+    Trace(TraceArgs),
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -104,9 +126,24 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Demo(args) => run_demo(&args),
         Command::Golden(args) => run_golden(&args),
         Command::FirmwareExpect(args) => firmware_expect(&args),
-        Command::InitModel { config, seed, out } => {
-            init_model(&config_by_name(&config)?, seed, &out)
+        Command::Trace(args) => run_trace(&args),
+        Command::InitModel {
+            config,
+            seed,
+            classes,
+            out,
+        } => {
+            let mut cfg = config_by_name(&config)?;
+            if let Some(set) = classes {
+                cfg = cfg.with_classes(class_set_by_name("--classes", &set)?);
+            }
+            init_model(&cfg, seed, &out)
         }
+        Command::Config {
+            name,
+            classes,
+            json,
+        } => run_config(&name, classes.as_deref(), json),
         Command::Calibrate {
             model,
             config,
