@@ -70,7 +70,7 @@ fn tiny_sim_trace_round_trips() {
     ])
     .unwrap();
     let inputs = trace_inputs(&args).unwrap();
-    let trace = record_trace(&inputs).unwrap();
+    let trace = record_trace(&inputs, false).unwrap();
     write_trace(&trace, &out).unwrap();
     let bytes = std::fs::read(&out).unwrap();
     let _ = std::fs::remove_file(&out);
@@ -225,7 +225,7 @@ fn nuscenes_keeps_the_source_image() {
     let src = cam.source.as_ref().unwrap();
     assert!(src.width > 64 && src.height > 48);
     assert_eq!(src.rgb.len(), (src.width * src.height * 3) as usize);
-    let trace = record_trace(&inputs).unwrap();
+    let trace = record_trace(&inputs, false).unwrap();
     let t = &trace.tensors["s0.camera0.source"];
     assert_eq!(t.shape, [src.height as usize, src.width as usize, 3]);
     assert_eq!(trace.tensors["s0.camera0.rgb"].shape, [48, 64, 3]);
@@ -295,4 +295,31 @@ fn bad_arguments_name_the_problem() {
     // Exactly one source (clap's group).
     assert!(parse_trace_args(&["--out", o]).is_err());
     assert!(!out.exists());
+}
+
+/// `--inputs-only` writes the same step inputs as a full trace and nothing
+/// of the engine (the PyTorch golden writer's input source).
+#[test]
+fn inputs_only_trace_has_the_inputs_and_no_layers() {
+    let args = parse_trace_args(&[
+        "--config", "tiny", "--sim", "7", "--frames", "2", "--inputs-only", "--out", "unused",
+    ])
+    .unwrap();
+    assert!(args.inputs_only);
+    let inputs = trace_inputs(&args).unwrap();
+    let full = record_trace(&inputs, false).unwrap();
+    let only = record_trace(&inputs, true).unwrap();
+    assert!(only.layers.iter().all(Vec::is_empty));
+    assert!(only.tensors.keys().all(|k| !k.contains(".layer.") && !k.contains(".out.")));
+    let inputs_of = |t: &fourd_harness::trace::Trace| -> Vec<String> {
+        t.tensors
+            .keys()
+            .filter(|k| !k.contains(".layer.") && !k.contains(".out."))
+            .cloned()
+            .collect()
+    };
+    assert_eq!(inputs_of(&only), inputs_of(&full));
+    for k in inputs_of(&only) {
+        assert_eq!(only.tensors[&k].data, full.tensors[&k].data, "{k}");
+    }
 }

@@ -119,6 +119,10 @@ pub struct TraceArgs {
     /// the configs' 0.3; give 0.3 for a trained model).
     #[arg(long, value_name = "X")]
     pub score_threshold: Option<f32>,
+    /// Write only the step inputs (points, poses, times, cameras): no
+    /// engine run, no layers, no outputs (golden inputs for PyTorch).
+    #[arg(long)]
+    pub inputs_only: bool,
     /// Output trace file (safetensors).
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
@@ -139,6 +143,7 @@ impl TraceArgs {
             max_points: None,
             cameras: None,
             score_threshold: None,
+            inputs_only: false,
             out,
         }
     }
@@ -430,8 +435,9 @@ struct TraceMeta<'a> {
 }
 
 /// Runs the f32 engine over every frame of `inputs` (one sequence) and
-/// records the trace of the module docs.
-pub fn record_trace(inputs: &TraceInputs) -> Result<Trace, String> {
+/// records the trace of the module docs; with `inputs_only`, records the
+/// step inputs alone (no engine run: empty layer lists, no outputs).
+pub fn record_trace(inputs: &TraceInputs, inputs_only: bool) -> Result<Trace, String> {
     let cfg = inputs.config;
     let seq = &inputs.seq;
     let data = CalibData {
@@ -473,6 +479,16 @@ pub fn record_trace(inputs: &TraceInputs) -> Result<Trace, String> {
                     TraceTensor::u8(vec![h0, w0, 3], &src.rgb),
                 );
             }
+        }
+        if inputs_only {
+            n_cams.push(clip.cameras.len());
+            points.push([
+                clip.current.points.len(),
+                clip.previous.map_or(0, |p| p.points.len()),
+            ]);
+            dropped.push([0, 0]);
+            trace.layers.push(Vec::new());
+            continue;
         }
         let mut obs = LayerCopier {
             step: i,
@@ -555,7 +571,7 @@ pub fn write_trace(trace: &Trace, path: &Path) -> Result<(), String> {
 /// returns the summary line.
 pub fn run_trace(args: &TraceArgs) -> Result<String, String> {
     let inputs = trace_inputs(args)?;
-    let trace = record_trace(&inputs)?;
+    let trace = record_trace(&inputs, args.inputs_only)?;
     write_trace(&trace, &args.out)?;
     let bytes = std::fs::metadata(&args.out).map_or(0, |m| m.len());
     let layers: usize = trace.layers.iter().map(Vec::len).sum();

@@ -52,7 +52,7 @@ LAYER_BOUND = 1e-4
 # Trace sources: (fourd trace arguments, class set, score threshold).
 SOURCES = {
     "sim": (["--sim", "7", "--frames", "2", "--cameras", "1"], "nuscenes"),
-    "kitti": (["--semantickitti", "{data}/semantickitti/sequences/00", "--frames", "1"], "semantickitti"),
+    "kitti": (["--semantickitti", "{data}/semantickitti/sequences/00", "--frames", "2"], "semantickitti"),
     "nusc": (["--nuscenes", "{data}/nuscenes", "--frames", "1"], "nuscenes"),
 }
 # Points per scan for the parity runs (the test command's time): tiny takes
