@@ -7,6 +7,11 @@ model runs the same inputs and every layer is compared (relative RMS, the
 bound in ``fourd_torch.network_parity.LAYER_BOUND``), then the per-point classes
 and track ids (>= 99.9 % agreement, near-ties counted as agreeing, see
 ``whole_model_parity``).
+
+The embedded simulated drive is left to the golden check (`golden/sim`,
+fourd's f32 path against PyTorch's outputs on every `cargo test`) to keep
+the test command's time; `python -m fourd_torch.network_parity --config
+embedded --source sim` runs it here.
 """
 
 import pytest
@@ -17,7 +22,6 @@ CASES = [
     ("tiny", "sim"),
     ("tiny", "kitti"),
     ("tiny", "nusc"),
-    ("embedded", "sim"),
     ("embedded", "kitti"),
     ("embedded", "nusc"),
 ]
