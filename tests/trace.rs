@@ -74,6 +74,21 @@ fn tiny_sim_trace_round_trips() {
     write_trace(&trace, &out).unwrap();
     let bytes = std::fs::read(&out).unwrap();
     let _ = std::fs::remove_file(&out);
+    // Byte-stable: the metadata keys are written sorted (the crate's
+    // HashMap order would vary between writes).
+    for _ in 0..3 {
+        write_trace(&trace, &out).unwrap();
+        assert!(
+            std::fs::read(&out).unwrap() == bytes,
+            "trace bytes differ between writes"
+        );
+    }
+    let _ = std::fs::remove_file(&out);
+    let head = String::from_utf8_lossy(&bytes[8..200]).to_string();
+    assert!(
+        head.starts_with("{\"__metadata__\":{\"fourd.config\":"),
+        "{head}"
+    );
     let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();

@@ -542,11 +542,52 @@ pub fn write_trace(trace: &Trace, path: &Path) -> Result<(), String> {
     }
     safetensors::tensor::serialize_to_file(views, Some(meta), path)
         .map_err(|e| format!("writing {}: {e}", path.display()))?;
+    sort_metadata_in_place(path, &trace.metadata)?;
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o644))
             .map_err(|e| format!("{}: setting permissions: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Rewrites the `__metadata__` object of the safetensors file at `path`
+/// with its keys sorted, so equal traces are equal bytes (the crate takes
+/// metadata as a `HashMap` and writes it in that map's varying order).
+/// The sorted object has the same length (same keys and values, the same
+/// serde_json escaping), so only those header bytes change; if the
+/// header's object is not exactly `meta` in that form the file is left as
+/// the crate wrote it (valid, keys unsorted).
+fn sort_metadata_in_place(path: &Path, meta: &BTreeMap<String, String>) -> Result<(), String> {
+    use std::io::{Read, Seek, SeekFrom, Write};
+    let io = |e: std::io::Error| format!("{}: {e}", path.display());
+    let sorted = serde_json::to_string(meta).map_err(|e| format!("trace metadata: {e}"))?;
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(path)
+        .map_err(io)?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len).map_err(io)?;
+    let n = usize::try_from(u64::from_le_bytes(len)).map_err(|e| format!("{e}"))?;
+    let mut header = vec![0u8; n];
+    f.read_exact(&mut header).map_err(io)?;
+    let key = b"\"__metadata__\":";
+    let Some(at) = header
+        .windows(key.len())
+        .position(|w| w == key)
+        .map(|p| p + key.len())
+    else {
+        return Ok(());
+    };
+    let same = header
+        .get(at..at + sorted.len())
+        .and_then(|b| serde_json::from_slice::<BTreeMap<String, String>>(b).ok())
+        .is_some_and(|m| m == *meta);
+    if same {
+        f.seek(SeekFrom::Start(8 + at as u64)).map_err(io)?;
+        f.write_all(sorted.as_bytes()).map_err(io)?;
     }
     Ok(())
 }
