@@ -1,8 +1,10 @@
 //! fourd-harness: data readers, simulator, metrics, golden comparison and the
 //! `fourd` CLI: readers ([`data`]), the f32-vs-int8 lockstep comparison
-//! ([`compare`]) and `fourd init-model` / `fourd calibrate`
-//! ([`quantise_cmd`]). The simulator, metrics and `fourd demo` come with the
-//! harness issue.
+//! ([`compare`]), `fourd init-model` / `fourd calibrate`
+//! ([`quantise_cmd`]), the simulator ([`sim`]), metrics ([`metrics`]),
+//! `fourd eval` / `fourd demo` / `fourd golden`, `fourd config` (a preset
+//! as JSON, [`config_json`]) and `fourd trace` (reference traces of the f32
+//! engine for the PyTorch implementation, [`trace`]).
 
 pub use fourd_core as core;
 
