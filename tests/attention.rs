@@ -259,10 +259,12 @@ fn check_i8_case(seed: u64, self_attn: bool) -> Result<(), TestCaseError> {
 /// - each logit is off by `eta <= gamma_(d+4) * mag / sqrt(d)` (dot of d
 ///   terms, + alpha m, x 1/sqrt(d) which is itself rounded), so the softmax
 ///   of the f32 logits is within a factor `e^(2 eta_max)` of the exact one;
-/// - the f32 softmax adds a relative `a_j = u (|dl_j| + dl_max + 4) +
-///   gamma_nk` (tests/softmax.rs), so `|p~_j - p_j| <= p_j rho_j` with
-///   `rho_j = (e^(2 eta) - 1) + a_j + (e^(2 eta) - 1) a_j`;
-/// - P.V in index order adds `gamma_nk sum_j p~_j |v_jc|`;
+/// - the f32 softmax (f64 exp sum) adds a relative `a_j = u (|dl_j| +
+///   dl_max + 4) + gamma64_nk` (tests/softmax.rs; gamma64 with 2^-53), so
+///   `|p~_j - p_j| <= p_j rho_j` with `rho_j = (e^(2 eta) - 1) + a_j +
+///   (e^(2 eta) - 1) a_j`;
+/// - P.V: exact products summed in f64 in index order (`gamma64_nk sum_j
+///   p~_j |v_jc|`), rounded once to f32 (`u sum_j p~_j |v_jc|`);
 /// - x 1.001 covers dropped second-order terms and the f64 reference.
 fn check_f32_case(seed: u64) -> Result<(), TestCaseError> {
     let mut rng = Rng::new(seed);
@@ -308,6 +310,8 @@ fn check_f32_case(seed: u64) -> Result<(), TestCaseError> {
     );
     let u = 2f64.powi(-24);
     let gamma = |n: usize| n as f64 * u / (1.0 - n as f64 * u);
+    let w = 2f64.powi(-53);
+    let gamma64 = |n: usize| n as f64 * w / (1.0 - n as f64 * w);
     let sd = (d as f64).sqrt();
     for i in 0..tq {
         for h in 0..heads {
@@ -322,10 +326,10 @@ fn check_f32_case(seed: u64) -> Result<(), TestCaseError> {
             for c in h * d..(h + 1) * d {
                 let mut tol = 0.0;
                 for j in 0..nk {
-                    let a = u * (lmax - lg[j] + 2.0 * eta + dl_max + 4.0) + gamma(nk);
+                    let a = u * (lmax - lg[j] + 2.0 * eta + dl_max + 4.0) + gamma64(nk);
                     let rho = pert + a + pert * a;
                     let pv = r.p[base + j] * vr[j * dm + c].abs();
-                    tol += pv * rho + gamma(nk) * pv * (1.0 + rho);
+                    tol += pv * rho + (u + gamma64(nk)) * pv * (1.0 + rho);
                 }
                 let tol = 1.001 * tol + 1e-37;
                 let (got, want) = (out[i * dm + c] as f64, r.out[i * dm + c]);
@@ -753,6 +757,82 @@ fn many_keys_and_key_count_limit() {
             requested: big
         })
     );
+}
+
+/// Relative RMS error `sqrt(sum (got - want)^2 / sum want^2)`.
+fn rel_rms(got: &[f32], want: &[f64]) -> f64 {
+    let (mut e, mut n) = (0.0f64, 0.0f64);
+    for (&g, &w) in got.iter().zip(want) {
+        e += (g as f64 - w) * (g as f64 - w);
+        n += w * w;
+    }
+    (e / n).sqrt()
+}
+
+/// Largest relative RMS error of the f32 attention against f64 on the same
+/// f32 inputs over long key sets (voxel cross-attention at stride 1 has
+/// 10^4..10^5 keys).
+const F32_LONG_REL_RMS: f64 = 1e-6;
+
+#[test]
+fn f32_long_key_set_vs_f64() {
+    // Key counts of real strides (4k, a stride-1 set of 34.6k, a dense scan
+    // pair of 68.6k). Values with a per-column offset (as projected
+    // features have), logits spread over ~+-4 plus a mask term, so the
+    // softmax is far from uniform but no key dominates. The error of the
+    // two long sums (exp row sum, P.V) grows with the key count when they
+    // are f32 (measured with f32 sums: 1.24e-6, 4.19e-6 and 5.05e-6 here;
+    // on real decoder inputs 1.4e-6 / 4.6e-5 / 7.2e-5); in f64 what is left
+    // is the f32 rounding of the logits and probabilities, independent of
+    // the key count (measured 2.3e-8, 2.3e-8, 2.2e-8).
+    let (tq, dm, heads) = (4usize, 64usize, 4usize);
+    let mut errs = vec![];
+    for (nk, seed) in [(4_096usize, 11u64), (34_600, 12), (68_600, 13)] {
+        let mut rng = Rng::new(seed);
+        let q = rng.vec_f32(tq * dm, -1.0, 1.0);
+        let ke = rng.vec_f32(nk * dm, -1.0, 1.0);
+        let offs = rng.vec_f32(dm, -1.0, 1.0);
+        let mut v = rng.vec_f32(nk * dm, -1.0, 1.0);
+        for (i, x) in v.iter_mut().enumerate() {
+            *x += offs[i % dm];
+        }
+        let m = rng.vec_f32(tq * nk, -3.0, 3.0);
+        let cfg = AttentionConfig {
+            d_model: dm,
+            heads,
+            alpha: 0.7,
+        };
+        let x = AttentionInputs {
+            tq,
+            nk,
+            q: &q,
+            ke: &ke,
+            v: &v,
+            mask: Some(&m),
+        };
+        let mut out = vec![0f32; tq * dm];
+        run_f32(&Sequential(1), &cfg, &x, &mut out).unwrap();
+        let mut out3 = vec![0f32; tq * dm];
+        run_f32(&Sequential(3), &cfg, &x, &mut out3).unwrap();
+        let bits = |o: &[f32]| o.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+        assert_eq!(
+            bits(&out),
+            bits(&out3),
+            "nk {nk}: part count changed the output"
+        );
+        let f = |s: &[f32]| s.iter().map(|&a| a as f64).collect::<Vec<f64>>();
+        let mf = f(&m);
+        let r = reference(tq, nk, dm, heads, &f(&q), &f(&ke), &f(&v), Some(&mf), 0.7);
+        let err = rel_rms(&out, &r.out);
+        eprintln!("f32 attention, {nk} keys: relative RMS error vs f64 {err:.3e}");
+        errs.push((nk, err));
+    }
+    for (nk, err) in errs {
+        assert!(
+            err <= F32_LONG_REL_RMS,
+            "{nk} keys: relative RMS error {err:.3e} above {F32_LONG_REL_RMS:.0e}"
+        );
+    }
 }
 
 #[test]

@@ -195,7 +195,10 @@ fn check_sparse(seed: u64, n: usize, c_in: usize, c_out: usize, res: bool, act: 
     }
 }
 
-fn check_attention(seed: u64, tq: usize, nk: usize, heads: usize, masked: bool) {
+/// `fit_out`: output parameters fitted to the f32 output's range (scale
+/// `max |out| / 127`, zero point 0) instead of random ones, so the int8
+/// output resolves the f32 values to 1/127 of their range.
+fn check_attention(seed: u64, tq: usize, nk: usize, heads: usize, masked: bool, fit_out: bool) {
     let mut rng = Rng::new(seed);
     let dm = heads * (1 + (seed % 20) as usize);
     let cfg = AttentionConfig {
@@ -209,7 +212,7 @@ fn check_attention(seed: u64, tq: usize, nk: usize, heads: usize, masked: bool) 
         rng.vec_i8(nk * dm),
         rng.vec_i8(tq * nk),
     );
-    let quant_p = AttentionQuant {
+    let mut quant_p = AttentionQuant {
         q: params(&mut rng),
         ke: params(&mut rng),
         v: params(&mut rng),
@@ -235,6 +238,10 @@ fn check_attention(seed: u64, tq: usize, nk: usize, heads: usize, masked: bool) 
         &mut Arena::new(&mut buf),
     )
     .unwrap();
+    if fit_out {
+        let top = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+        quant_p.out = QuantParams::new(top.max(1e-30) / 127.0, 0).unwrap();
+    }
     let want = quant(quant_p.out, &want);
     let dq = AttentionDq::new(cfg, quant_p).unwrap();
     for parts in PARTS {
@@ -256,7 +263,14 @@ fn check_attention(seed: u64, tq: usize, nk: usize, heads: usize, masked: bool) 
             &mut Arena::new(&mut buf),
         )
         .unwrap();
-        assert_eq!(got, want, "parts {parts}");
+        let diff: Vec<usize> = (0..got.len()).filter(|&i| got[i] != want[i]).collect();
+        assert!(
+            diff.is_empty(),
+            "parts {parts}: {} of {} outputs differ, first at {:?}",
+            diff.len(),
+            got.len(),
+            diff.first().map(|&i| (i, got[i], want[i]))
+        );
     }
 }
 
@@ -285,7 +299,19 @@ proptest! {
     #[test]
     fn attention_dq_is_quantised_f32_reference(seed in any::<u64>(), tq in 0usize..12,
         nk in 0usize..40, heads in 1usize..4, masked in any::<bool>()) {
-        check_attention(seed, tq, nk, heads, masked);
+        check_attention(seed, tq, nk, heads, masked, false);
+    }
+}
+
+#[test]
+fn attention_dq_follows_the_f32_accumulation_over_long_key_sets() {
+    // Over 30k keys an f32 and an f64 accumulation of P.V (or of the
+    // softmax denominator) differ by ~1e-5 relative, enough to move some of
+    // these 2560 outputs across an int8 rounding boundary when the output
+    // scale fits the output range: the kept attention must sum exactly as
+    // attention_f32 does (f64) to stay bit-identical.
+    for seed in [19u64, 39] {
+        check_attention(seed, 32, 30_000, 4, true, true);
     }
 }
 

@@ -22,14 +22,15 @@ const Q15: f64 = 32768.0;
 
 /// f32 score relative error: exp rounding (2^-24 of the sum), the f32
 /// rounding of each `l - max` (`sum_j e_j |x_j| 2^-24 <= (C+1)/e 2^-24 <=
-/// (C+1) 2^-24`), the f32 sum of C+1 terms (C 2^-24), the division (2^-24):
-/// `(2C + 3) 2^-24` (first order; the 1e-12 slack covers second order).
+/// (C+1) 2^-24`), the f64 sum of C+1 terms (`C 2^-53`, inside the slack),
+/// the f64 division rounded once to f32 (2^-24): `(C + 3) 2^-24` (first
+/// order; the 1e-12 slack covers second order and the f64 sum).
 fn eps_score_f32(c: usize) -> f64 {
-    (2 * c + 3) as f64 * 2f64.powi(-24) + 1e-12
+    (c + 3) as f64 * 2f64.powi(-24) + 1e-12
 }
 /// f32 product relative error: score + sigmoid rounding + product rounding.
 fn eps_prod_f32(c: usize) -> f64 {
-    (2 * c + 5) as f64 * 2f64.powi(-24) + 1e-12
+    (c + 5) as f64 * 2f64.powi(-24) + 1e-12
 }
 /// int8 score error against f64 (units of 1): 1/2 LSB rounding + < 2^-6 LSB.
 const I8_SCORE_ERR: f64 = (0.5 + 1.0 / 64.0) / Q15;

@@ -240,10 +240,13 @@ proptest! {
 
     /// f32 against f64 on the same f32 inputs, relative to each probability:
     /// `x - max` rounds (relative u = 2^-24, so absolute u |d|), fmath::exp
-    /// rounds an accurate f64 once (<= 1.01 u), the index-order sum of n
-    /// positive terms is within gamma_n = n u / (1 - n u), the division adds
-    /// u: `|p~/p - 1| <= u (|d_j| + max_k |d_k| + 4) + gamma_n` (first order;
-    /// x 1.001 covers the dropped second-order terms and the f64 reference).
+    /// rounds an accurate f64 once (<= 1.01 u), the index-order f64 sum of
+    /// n positive terms is within gamma_n = n v / (1 - n v) (v = 2^-53) and
+    /// inherits at most `u (max_k |d_k| + 1.01)` from its terms, the f64
+    /// division rounded once to f32 adds u (+ v): `|p~/p - 1| <= u (|d_j| +
+    /// max_k |d_k| + 3.1) + gamma_n` (first order; x 1.001 covers the
+    /// dropped second-order terms and the f64 reference). An f32 sum would
+    /// need gamma_n with v = u instead.
     #[test]
     fn softmax_f32_vs_f64(seed in any::<u64>(), rows in 1usize..4, cols in 1usize..100) {
         let mut rng = Rng::new(seed);
@@ -252,7 +255,8 @@ proptest! {
         let mut out = vec![0f32; rows * cols];
         softmax_f32(&Sequential(1), &x, rows, cols, &mut out).unwrap();
         let u = 2f64.powi(-24);
-        let gamma = cols as f64 * u / (1.0 - cols as f64 * u);
+        let v = 2f64.powi(-53);
+        let gamma = cols as f64 * v / (1.0 - cols as f64 * v);
         for r in 0..rows {
             let xr: Vec<f64> = x[r * cols..(r + 1) * cols].iter().map(|&v| v as f64).collect();
             let m = xr.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
@@ -260,7 +264,7 @@ proptest! {
             let p = softmax_f64(&xr);
             for c in 0..cols {
                 let d = m - xr[c];
-                let tol = 1.001 * p[c] * (u * (d + dmax + 4.0) + gamma);
+                let tol = 1.001 * p[c] * (u * (d + dmax + 3.1) + gamma);
                 let got = out[r * cols + c] as f64;
                 prop_assert!((got - p[c]).abs() <= tol, "got {got} want {} tol {tol}", p[c]);
             }

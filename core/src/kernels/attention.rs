@@ -51,8 +51,16 @@
 //!
 //! # f32
 //! Same structure: `logit_j = (sum_c q_c ke_c + alpha m_j) * (1/sqrt(d))`
-//! (dot in index order, f32), [`softmax::softmax_row_f32`] in place, then
-//! `out_c = sum_j p_j v_jc` in index order. **NaN** propagates: NaN in a
+//! (dot in index order, f32), [`softmax::softmax_row_f32`] in place (its
+//! exp sum in f64), then `out_c = sum_j p_j v_jc` in index order with the
+//! exact products `p_j v_jc` accumulated in f64 and rounded once to f32.
+//! The two long sums (over `Nk` keys) are the ones whose f32 rounding
+//! grows with `Nk`: with f32 sums the output's relative RMS error against
+//! f64 was 1.2e-6 at 4k keys and 4.2e-6 at 34.6k on random inputs (1.4e-6
+//! and 4.6e-5 on real decoder inputs); with f64 sums it stays at the f32
+//! rounding of the logits and probabilities, 2.3e-8 at 4k to 68.6k keys
+//! (`tests/attention.rs`, `f32_long_key_set_vs_f64`). The f64 work is `Nk x D` additions per query,
+//! next to the `Nk x D` f32 multiply-adds of Q.K. **NaN** propagates: NaN in a
 //! query's head slice of Q, in any key's head slice of K+E, or in its M row
 //! makes that query's whole head slice of `out` NaN (the softmax row turns
 //! NaN); NaN in `V[j][c]` makes column `c` NaN for every query (`0 * NaN` is
@@ -425,14 +433,18 @@ pub fn attention_f32<E: Executor>(
                 let out_h = &mut out_row[c0..c0 + d];
                 for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
                     let cs = c0 + blk * PV_BLOCK;
-                    let mut acc = [0.0f32; PV_BLOCK];
+                    // p_j v_jc is exact in f64 (24 + 24 bits); the f64
+                    // sum in index order is rounded once to f32.
+                    let mut acc = [0.0f64; PV_BLOCK];
                     for (j, &pj) in p.scratch.iter().enumerate() {
                         let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
                         for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += pj * vv;
+                            *a += pj as f64 * vv as f64;
                         }
                     }
-                    ob.copy_from_slice(&acc[..ob.len()]);
+                    for (o, &a) in ob.iter_mut().zip(&acc) {
+                        *o = a as f32;
+                    }
                 }
             }
         }

@@ -5,8 +5,9 @@
 //!
 //! The order is [`attention_f32`](super::attention::attention_f32)'s: per
 //! query and head, `logit_j = (sum_c q_c ke_jc + alpha m_j) * (1/sqrt(d))`
-//! (dot in index order), [`softmax::softmax_row_f32`] in place, then
-//! `out_c = sum_j p_j v_jc` in index order, blocks of 16 columns. So the
+//! (dot in index order), [`softmax::softmax_row_f32`] in place (f64 exp
+//! sum), then `out_c = sum_j p_j v_jc` in index order, blocks of 16
+//! columns, accumulated in f64 and rounded once to f32. So the
 //! output equals `quantize(attention_f32(dequantize(..)))` bit for bit.
 //! Per part scratch: one row of `Nk` f32 logits, the same bytes as the
 //! int8 kernel's `Nk` i32 logits ([`attention_dq_scratch_bytes`] ==
@@ -133,15 +134,17 @@ pub fn attention_dq<E: Executor>(
                 let out_h = &mut out_row[c0..c0 + d];
                 for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
                     let cs = c0 + blk * PV_BLOCK;
-                    let mut acc = [0.0f32; PV_BLOCK];
+                    // As attention_f32: exact f32 x f32 products summed in
+                    // f64 in index order, rounded once to f32.
+                    let mut acc = [0.0f64; PV_BLOCK];
                     for (j, &pj) in p.scratch.iter().enumerate() {
                         let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
                         for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += pj * lookup(&tv, vv);
+                            *a += pj as f64 * lookup(&tv, vv) as f64;
                         }
                     }
                     for (o, &a) in ob.iter_mut().zip(&acc) {
-                        *o = qp.out.quantize(a);
+                        *o = qp.out.quantize(a as f32);
                     }
                 }
             }

@@ -31,10 +31,10 @@
 //! # f32
 //! `score = 1 / sum_j exp(l_j - max)` (the argmax class has `exp(0) = 1`):
 //! bit-identical to [`crate::kernels::softmax::softmax_row_f32`] at that
-//! class ([`fmath::exp`], f32 sum in index order). Product
+//! class ([`fmath::exp`], f64 sum in index order, one rounding). Product
 //! `score * fmath::sigmoid(m)` in f32. Relative errors against f64
-//! (derived in `tests/panoptic.rs`): score `(2C + 3) 2^-24`, product
-//! `(2C + 5) 2^-24`, so decisions agree with f64 except near-ties within
+//! (derived in `tests/panoptic.rs`): score `(C + 3) 2^-24`, product
+//! `(C + 5) 2^-24`, so decisions agree with f64 except near-ties within
 //! those relative margins.
 //! **NaN**: a class row containing NaN (or +inf, or only -inf: the softmax
 //! is NaN there) drops that query. A NaN mask logit gives a NaN product,
@@ -182,13 +182,14 @@ pub fn panoptic_queries_f32(
         if best >= classes {
             continue; // no-object (or an all -inf row, whose score is NaN)
         }
-        // As softmax_row_f32: f32 sum of exp(v - max) in index order; the
-        // best class's exp is exp(0) = 1. +inf in the row makes it NaN.
-        let mut sum = 0.0f32;
+        // As softmax_row_f32: f64 sum of the f32 exp(v - max) in index
+        // order; the best class's exp is exp(0) = 1, divided in f64 and
+        // rounded once. +inf in the row makes it NaN.
+        let mut sum = 0.0f64;
         for &v in row {
-            sum += fmath::exp(v - max);
+            sum += fmath::exp(v - max) as f64;
         }
-        let score = 1.0 / sum;
+        let score = (1.0 / sum) as f32;
         // NaN never passes.
         if score >= threshold {
             *qc = best as u16; // best < classes <= 255

@@ -1,8 +1,9 @@
 //! Row softmax, f32 and int8 (integer exp, integer reciprocal).
 //!
 //! # f32
-//! `y = exp(x - max) / sum(exp(x - max))` per row with [`fmath::exp`], the
-//! sum accumulated in f32 in index order, each value divided by the sum.
+//! `y = exp(x - max) / sum(exp(x - max))` per row with [`fmath::exp`] (f32
+//! exponentials), the sum accumulated in f64 in index order, each value
+//! divided by the sum in f64 and rounded once to f32.
 //! **NaN**: a row containing NaN yields NaN in every element of that row
 //! (the NaN's exponential poisons the sum). A row containing `+inf` also
 //! yields all NaN (`inf - inf`); `-inf` entries get probability 0 unless the
@@ -369,9 +370,10 @@ pub fn softmax_i8<E: Executor>(
     Ok(())
 }
 
-/// In-place f32 softmax of one row: subtract the row max, [`fmath::exp`],
-/// divide by the f32 sum (index order). NaN: see the module docs (a row with
-/// NaN becomes all NaN). An empty row is left as is.
+/// In-place f32 softmax of one row: subtract the row max, [`fmath::exp`]
+/// (f32 values), sum them in f64 in index order, then each value is
+/// `(e_j as f64 / sum) as f32` (one rounding). NaN: see the module docs (a
+/// row with NaN becomes all NaN). An empty row is left as is.
 pub fn softmax_row_f32(row: &mut [f32]) {
     let mut max = f32::NEG_INFINITY;
     for &v in row.iter() {
@@ -381,13 +383,16 @@ pub fn softmax_row_f32(row: &mut [f32]) {
             max = v;
         }
     }
-    let mut sum = 0.0f32;
+    // f64 sum: exact-order, and over the 10^4..10^5 keys of an attention
+    // row its error (<= n 2^-53 relative) stays far below one f32 ulp; an
+    // f32 sum drifts by ~1e-5 relative there.
+    let mut sum = 0.0f64;
     for v in row.iter_mut() {
         *v = fmath::exp(*v - max);
-        sum += *v;
+        sum += *v as f64;
     }
     for v in row.iter_mut() {
-        *v /= sum;
+        *v = (*v as f64 / sum) as f32;
     }
 }
 
