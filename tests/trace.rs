@@ -317,7 +317,15 @@ fn bad_arguments_name_the_problem() {
 #[test]
 fn inputs_only_trace_has_the_inputs_and_no_layers() {
     let args = parse_trace_args(&[
-        "--config", "tiny", "--sim", "7", "--frames", "2", "--inputs-only", "--out", "unused",
+        "--config",
+        "tiny",
+        "--sim",
+        "7",
+        "--frames",
+        "2",
+        "--inputs-only",
+        "--out",
+        "unused",
     ])
     .unwrap();
     assert!(args.inputs_only);
@@ -325,7 +333,10 @@ fn inputs_only_trace_has_the_inputs_and_no_layers() {
     let full = record_trace(&inputs, false).unwrap();
     let only = record_trace(&inputs, true).unwrap();
     assert!(only.layers.iter().all(Vec::is_empty));
-    assert!(only.tensors.keys().all(|k| !k.contains(".layer.") && !k.contains(".out.")));
+    assert!(only
+        .tensors
+        .keys()
+        .all(|k| !k.contains(".layer.") && !k.contains(".out.")));
     let inputs_of = |t: &fourd_harness::trace::Trace| -> Vec<String> {
         t.tensors
             .keys()
