@@ -3,7 +3,7 @@
 //! ([`compare`]), `fourd init-model` / `fourd calibrate`
 //! ([`quantise_cmd`]), the simulator ([`sim`]), metrics ([`metrics`]),
 //! `fourd eval` / `fourd demo` / `fourd golden`, `fourd config` (a preset
-//! as JSON, [`config_json`]) and `fourd trace` (reference traces of the f32
+//! as JSON, [`mod@config_json`]) and `fourd trace` (reference traces of the f32
 //! engine for the PyTorch implementation, [`trace`]).
 
 pub use fourd_core as core;

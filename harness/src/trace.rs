@@ -28,7 +28,7 @@
 //!
 //! # The file
 //! `__metadata__`: `fourd.format` = [`TRACE_FORMAT`]; `fourd.config` = the
-//! config run, as [`crate::config_json`] writes it (with the score
+//! config run, as [`crate::config_json()`] writes it (with the score
 //! threshold used); `fourd.trace` = JSON `{"steps", "source", "model",
 //! "score_threshold", "cameras": [per step], "points": [[N_t, N_t-1] per
 //! step], "dropped": [[non-finite, out-of-range] of both scans per step],
