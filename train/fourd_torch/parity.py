@@ -26,7 +26,7 @@ from typing import Iterable, Optional, Union
 import torch
 
 from .clip import Camera, Clip, Scan
-from .config import Capacities, Config
+from .config import Config
 
 Prefix = Union[str, tuple]
 
@@ -141,19 +141,7 @@ def config_from_json(d) -> Config:
     if isinstance(d, str):
         return Config.load(d)
     try:
-        keys = set(Config.__dataclass_fields__)
-        c = dict(d["capacities"])
-        caps = Capacities(
-            max_points=c["max_points"],
-            max_voxels=tuple(c["max_voxels"]),
-            max_cameras=c["max_cameras"],
-            max_image=tuple(c["max_image"]),
-            max_projections=c["max_projections"],
-            max_tracks=c["max_tracks"],
-        )
-        kw = {k: v for k, v in d.items() if k in keys and k != "capacities"}
-        kw["widths"] = tuple(kw["widths"])
-        return Config(capacities=caps, **kw)
+        return Config.from_dict({k: v for k, v in d.items() if k in Config.__dataclass_fields__})
     except (KeyError, TypeError):
         c = d.get("capacities", {})
         return SimpleNamespace(
