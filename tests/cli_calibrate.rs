@@ -105,7 +105,7 @@ fn init_model_then_calibrate_gives_a_loadable_blob_and_a_report() {
 fn bad_arguments_say_what_to_fix() {
     assert!(config_by_name("huge")
         .unwrap_err()
-        .contains("paper, embedded, tiny"));
+        .contains("paper, embedded, small, tiny"));
     assert!(method_by_name("kl", 99.0)
         .unwrap_err()
         .contains("minmax, percentile, entropy, mse"));

@@ -23,7 +23,7 @@ fn demo_with_small_settings_writes_the_report_folder() {
     let out = tmp("demo");
     let out_s = out.to_str().unwrap();
     let args = parse_demo_args(&[
-        "--config", "tiny", "--frames", "2", "--out", out_s, "--json",
+        "--seeded", "--config", "tiny", "--frames", "2", "--out", out_s, "--json",
     ])
     .unwrap();
     let printed = run_demo(&args).unwrap();
@@ -120,12 +120,21 @@ fn bad_input_says_what_to_fix() {
     let d = parse_demo_args(&["--frames", "0", "--out", o]).unwrap();
     let err = demo(&d, false).err().unwrap();
     assert!(err.contains("--frames 0"), "{err}");
-    let d = parse_demo_args(&["--config", "huge", "--out", o]).unwrap();
+    let d = parse_demo_args(&["--seeded", "--config", "huge", "--out", o]).unwrap();
     let err = demo(&d, false).err().unwrap();
     assert!(
         err.contains("unknown config") && err.contains("tiny"),
         "{err}"
     );
+    // --config picks the seeded model's preset; a trained model names its own.
+    let err = parse_demo_args(&["--config", "tiny", "--out", o]).unwrap_err();
+    assert!(err.contains("--seeded"), "{err}");
+    let err = parse_demo_args(&["--seeded", "--model", "m.safetensors"]).unwrap_err();
+    assert!(err.contains("cannot be used with"), "{err}");
+    let missing = out.join("no-such-model.safetensors");
+    let d = parse_demo_args(&["--model", missing.to_str().unwrap(), "--out", o]).unwrap();
+    let err = demo(&d, false).err().unwrap();
+    assert!(err.contains("no-such-model.safetensors"), "{err}");
     // Eval: clap's own messages name the missing argument.
     let err = parse_eval_args(&["--sim", "1"]).unwrap_err();
     assert!(err.contains("--out"), "{err}");
@@ -140,6 +149,11 @@ fn bad_input_says_what_to_fix() {
     assert!(err.contains("--frames 0"), "{err}");
     let err = e(&["--sim", "1", "--model", "m.fdm", "--out", o]);
     assert!(err.contains("--float"), "{err}");
+    let err = e(&["--sim", "1", "--association", "hungarian", "--out", o]);
+    assert!(
+        err.contains("--association hungarian") && err.contains("iou"),
+        "{err}"
+    );
     let err = e(&["--sim", "1", "--config", "nope", "--out", o]);
     assert!(err.contains("unknown config"), "{err}");
     // Folders that are not the dataset given.

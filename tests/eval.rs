@@ -34,6 +34,7 @@ fn run(seq: &Sequence, cfg: &Config) -> EvalRun {
             int8: &int8,
             model,
             threads: 2,
+            association: fourd_core::track::Association::Learned,
             progress: false,
         },
     )

@@ -56,7 +56,12 @@ fn keys_in_order(text: &str, indent: &str) -> Vec<String> {
 #[test]
 fn committed_configs_equal_the_presets() {
     let update = std::env::var("FOURD_UPDATE_DOCS").is_ok_and(|v| v == "1");
-    for cfg in [Config::tiny(), Config::embedded(), Config::paper()] {
+    for cfg in [
+        Config::tiny(),
+        Config::small(),
+        Config::embedded(),
+        Config::paper(),
+    ] {
         let want = config_json(&cfg).unwrap();
         let path = configs_dir().join(format!("{}.json", cfg.name));
         if update {

@@ -251,6 +251,35 @@ impl Config {
         }
     }
 
+    /// The trained model's preset (`models/small.safetensors`): D 32,
+    /// widths x0.25, 64 queries (simulated and real scans hold 40 and more
+    /// segments per clip, so `embedded`'s 32 cannot cover them), 4 heads,
+    /// FFN 128, ResNet-18 of stem width 16, 16384 points per scan, 1 to 6
+    /// cameras at 428 x 240, 256 tracks (4 x the queries, as the paper's
+    /// 100 / 400: a bank holds up to T_hist frames of tracklets). Small
+    /// enough to train on two CPU cores in 90 minutes and to ship (2.4 M
+    /// parameters).
+    pub const fn small() -> Self {
+        Config {
+            name: "small",
+            image_width: 16,
+            d_model: 32,
+            widths: scaled_widths(1, 4),
+            queries: 64,
+            heads: 4,
+            ffn: 128,
+            capacities: Capacities {
+                // A clip holds two scans: up to one stride-1 voxel per point.
+                max_voxels: [32_768, 16_384, 8_192, 4_096, 2_048],
+                max_projections: 32_768,
+                ..capacities(16_384, 6, (428, 240), 256)
+            },
+            // ResNet-18, nuScenes classes, T_hist 4, 0.1 m voxels, 80 m,
+            // thresholds 0.3 / 0.5: as every preset.
+            ..Self::embedded()
+        }
+    }
+
     /// The Cortex-M firmware smoke test: D 16, widths x0.125, 8 queries,
     /// 2 heads, FFN 32, one small camera (64 x 48) with a ResNet-18 of stem
     /// width 8, 4096 points per scan.
@@ -279,11 +308,12 @@ impl Config {
         }
     }
 
-    /// A preset by name (`paper`, `embedded`, `tiny`).
+    /// A preset by name (`paper`, `embedded`, `small`, `tiny`).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "embedded" => Some(Self::embedded()),
+            "small" => Some(Self::small()),
             "tiny" => Some(Self::tiny()),
             _ => None,
         }

@@ -8,6 +8,7 @@ use fourd_core::engine::{Clip, Engine, NetBackend, StepOutput};
 use fourd_core::exec::Sequential;
 use fourd_core::graph::backend::{F32Backend, I8Backend, Observer, TensorView};
 use fourd_core::model::{Model, Precision};
+use fourd_core::track::Association;
 use fourd_quant::TensorMap;
 
 /// Owned copy of one step's per-point outputs.
@@ -106,6 +107,7 @@ fn drive<B: NetBackend>(
     tensors: &TensorMap,
     clips: &[Clip<'_>],
     parts: usize,
+    association: Association,
     tx: std::sync::mpsc::SyncSender<Msg>,
 ) {
     let precision = if B::PRECISION == Precision::Int8 {
@@ -117,6 +119,7 @@ fn drive<B: NetBackend>(
         let model = Model::new(*cfg, precision, tensors)?;
         let mut buf = vec![0u8; Engine::<B>::arena_bytes_for(cfg, parts) + 64];
         let mut engine = Engine::<B>::with_parts(&model, &mut buf, parts)?;
+        engine.set_association(association);
         let exec = Sequential(parts);
         let mut obs = Forward { tx: tx.clone() };
         for clip in clips {
@@ -141,12 +144,25 @@ pub fn lockstep_tensors(
     clips: &[Clip<'_>],
     parts: usize,
 ) -> (Vec<Out>, Vec<Out>, Vec<Vec<LayerStat>>) {
+    lockstep_tensors_with(cfg, float, int8, clips, parts, Association::Learned)
+}
+
+/// [`lockstep_tensors`] with both engines associating tracklets by
+/// `association`.
+pub fn lockstep_tensors_with(
+    cfg: &Config,
+    float: &TensorMap,
+    int8: &TensorMap,
+    clips: &[Clip<'_>],
+    parts: usize,
+    association: Association,
+) -> (Vec<Out>, Vec<Out>, Vec<Vec<LayerStat>>) {
     let (tf, rf) = std::sync::mpsc::sync_channel::<Msg>(1);
     let (tq, rq) = std::sync::mpsc::sync_channel::<Msg>(1);
     let cfg = *cfg;
     std::thread::scope(|s| {
-        s.spawn(move || drive::<F32Backend>(&cfg, float, clips, parts, tf));
-        s.spawn(move || drive::<I8Backend>(&cfg, int8, clips, parts, tq));
+        s.spawn(move || drive::<F32Backend>(&cfg, float, clips, parts, association, tf));
+        s.spawn(move || drive::<I8Backend>(&cfg, int8, clips, parts, association, tq));
         let (mut fo, mut qo, mut stats) = (Vec::new(), Vec::new(), Vec::new());
         let mut step = Vec::new();
         while fo.len() < clips.len() {

@@ -1,34 +1,57 @@
-//! `fourd demo [--json] [--out DIR] [--frames N] [--seed S] [--config C]
-//! [--points N] [--threads N]`: the README's main command, needing no data
-//! and no model: a short simulated drive (one camera at the config's image
-//! size), the seeded float model, its int8 model calibrated on the drive
-//! (MSE ranges), both through [`crate::eval::run_pipeline`], the
-//! comparison table, and a report folder (`report.json` in the shape of
+//! `fourd demo [--json] [--out DIR] [--frames N] [--seed S] [--model FILE |
+//! --seeded [--config C]] [--calib-seed S] [--calib-frames N] [--points N]
+//! [--threads N]`: the README's main command, needing no data: a short
+//! simulated drive of held-out seed [`DEFAULT_SEED`] (one camera at the
+//! config's image size), the trained float model `models/small.safetensors`
+//! (or `--model`, or with `--seeded` the seeded untrained model of
+//! `--config`), its int8 model calibrated on another simulated drive (a
+//! training seed, MSE ranges), both through [`crate::eval::run_pipeline`],
+//! the comparison table, and a report folder (`report.json` in the shape of
 //! `fourd eval`'s, the int8 `NNNNNN.label` files, and the pictures from
 //! `crate::render` at the marked call site in [`demo`]).
 //!
-//! The defaults keep the whole demo around a minute on 2 cores (release;
-//! measured 59-70 s on this shared machine, 75-79 s of CPU time): the
-//! simulated HDL-32E sweeps (~34k points) are thinned evenly to
+//! The simulated HDL-32E sweeps (~32k points) are thinned evenly to
 //! [`DEFAULT_POINTS`] per scan, [`DEFAULT_FRAMES`] frames.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use fourd_core::config::ClassSet;
-use fourd_quant::RangeMethod;
+use fourd_core::config::{ClassSet, Config};
+use fourd_quant::{RangeMethod, TensorMap};
 
 use crate::eval::sources::simulate_sequence;
 use crate::eval::{
-    run_pipeline, seeded_config, seeded_models, write_outputs, EvalReport, EvalRun, PipelineArgs,
-    Sequence,
+    calibrated_int8, run_pipeline, seeded_config, seeded_models, write_outputs, EvalReport,
+    EvalRun, PipelineArgs, Sequence,
 };
 use crate::quantise_cmd::config_by_name;
 
 /// Frames of the default drive.
 pub const DEFAULT_FRAMES: usize = 3;
 /// Points per scan of the default drive (sweeps thinned evenly).
-pub const DEFAULT_POINTS: usize = 12288;
+pub const DEFAULT_POINTS: usize = 16384;
+/// Seed of the default drive: held out (the shipped model was trained on
+/// seeds 1 to 8 and calibrated on seed 1; see models/README.md).
+pub const DEFAULT_SEED: u64 = 1001;
+/// Seed of the calibration drive: one of the training drives.
+pub const DEFAULT_CALIB_SEED: u64 = 1;
+/// Frames of the calibration drive.
+pub const DEFAULT_CALIB_FRAMES: usize = 4;
+/// The shipped model, relative to the repository root.
+pub const SHIPPED_MODEL: &str = "models/small.safetensors";
+
+/// The shipped model: `models/small.safetensors` under the current
+/// directory if it is there, else under the repository this binary was
+/// built from.
+pub fn shipped_model_path() -> PathBuf {
+    let here = PathBuf::from(SHIPPED_MODEL);
+    if here.exists() {
+        return here;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(SHIPPED_MODEL)
+}
 
 /// Arguments of `fourd demo`.
 #[derive(clap::Args, Clone, Debug)]
@@ -42,12 +65,28 @@ pub struct DemoArgs {
     /// Frames of the simulated drive.
     #[arg(long, default_value_t = DEFAULT_FRAMES)]
     pub frames: usize,
-    /// Seed of the simulated drive (the model is always seed 0).
-    #[arg(long, default_value_t = 1)]
+    /// Seed of the simulated drive (default: a seed the shipped model never
+    /// saw).
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
-    /// Config preset: paper, embedded, tiny.
-    #[arg(long, default_value = "embedded")]
+    /// Float model (safetensors, `python -m fourd_torch.export`); its config
+    /// is the one its metadata names. Default: the shipped
+    /// models/small.safetensors.
+    #[arg(long, conflicts_with = "seeded")]
+    pub model: Option<PathBuf>,
+    /// Use the seeded, untrained model of --config instead of a trained one
+    /// (score threshold lowered so that not every point is void).
+    #[arg(long)]
+    pub seeded: bool,
+    /// Config preset of the seeded model: paper, embedded, small, tiny.
+    #[arg(long, requires = "seeded", default_value = "embedded")]
     pub config: String,
+    /// Seed of the simulated drive the int8 model is calibrated on.
+    #[arg(long, default_value_t = DEFAULT_CALIB_SEED)]
+    pub calib_seed: u64,
+    /// Frames of the calibration drive.
+    #[arg(long, default_value_t = DEFAULT_CALIB_FRAMES)]
+    pub calib_frames: usize,
     /// Points per scan: sweeps are thinned evenly to at most this many
     /// (and to the config's capacity).
     #[arg(long, default_value_t = DEFAULT_POINTS)]
@@ -64,12 +103,32 @@ impl Default for DemoArgs {
             json: false,
             out: PathBuf::from("out/demo"),
             frames: DEFAULT_FRAMES,
-            seed: 1,
+            seed: DEFAULT_SEED,
+            model: None,
+            seeded: false,
             config: "embedded".into(),
+            calib_seed: DEFAULT_CALIB_SEED,
+            calib_frames: DEFAULT_CALIB_FRAMES,
             points: DEFAULT_POINTS,
             threads: 2,
         }
     }
+}
+
+/// The float model of `path` and the preset its metadata names; errors
+/// name the file and what is wrong with it.
+pub fn read_float_model(path: &Path) -> Result<(Config, TensorMap), String> {
+    let (float, meta) = fourd_quant::read_safetensors_with_meta(path)
+        .map_err(|e| format!("--model {}: {e}", path.display()))?;
+    let name = meta.config.as_deref().ok_or_else(|| {
+        format!(
+            "--model {}: no fourd.config in the metadata (export it with python -m              fourd_torch.export)",
+            path.display()
+        )
+    })?;
+    let cfg = config_by_name(name).map_err(|e| format!("--model {}: {e}", path.display()))?;
+    crate::eval::check_float_network(&cfg, &float, &format!("--model {}", path.display()), "the")?;
+    Ok((cfg, float))
 }
 
 /// What the demo produced.
@@ -157,24 +216,61 @@ pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
     if args.points == 0 {
         return Err("--points 0: keep at least 1 point per scan".into());
     }
-    let (cfg, threshold_note) = seeded_config(&config_by_name(&args.config)?);
+    let (cfg, trained) = if args.seeded {
+        let (cfg, note) = seeded_config(&config_by_name(&args.config)?);
+        (cfg, Err(note))
+    } else {
+        let path = args.model.clone().unwrap_or_else(shipped_model_path);
+        let (cfg, float) = read_float_model(&path)?;
+        (cfg, Ok((path, float)))
+    };
     if cfg.classes != ClassSet::NuScenes {
         return Err(format!(
-            "--config {}: the simulator labels nuScenes classes",
-            args.config
+            "config {}: the simulator labels nuScenes classes",
+            cfg.name
         ));
+    }
+    if args.calib_frames == 0 {
+        return Err("--calib-frames 0: calibrate on at least 1 frame".into());
     }
     let (w, h) = cfg.capacities.max_image;
     let cams = cfg.capacities.max_cameras.min(1);
+    let points = args.points.min(cfg.capacities.max_points);
     let pb = crate::eval::bar(0, "simulating the drive", progress);
     let mut seq = simulate_sequence(args.seed, args.frames, cams, (w as u32, h as u32))?;
     pb.finish_and_clear();
-    seq.thin_to(args.points.min(cfg.capacities.max_points));
-    seq.notes.push(threshold_note);
+    seq.thin_to(points);
     let sim_s = start.elapsed().as_secs_f64();
     let t0 = Instant::now();
-    let (float, int8, model) =
-        seeded_models(&cfg, 0, &seq, RangeMethod::Mse, args.threads, progress)?;
+    let (float, int8, model) = match trained {
+        Err(note) => {
+            seq.notes.push(note);
+            seeded_models(&cfg, 0, &seq, RangeMethod::Mse, args.threads, progress)?
+        }
+        Ok((path, float)) => {
+            let mut calib = simulate_sequence(
+                args.calib_seed,
+                args.calib_frames,
+                cams,
+                (w as u32, h as u32),
+            )?;
+            calib.thin_to(points);
+            let (int8, how) = calibrated_int8(
+                &cfg,
+                &float,
+                &calib,
+                RangeMethod::Mse,
+                args.threads,
+                progress,
+            )?;
+            let what = format!(
+                "trained float model {}, int8 calibrated on simulated drive seed {} ({how})",
+                path.display(),
+                args.calib_seed
+            );
+            (float, int8, what)
+        }
+    };
     let calib_s = t0.elapsed().as_secs_f64();
     let mut run = run_pipeline(
         &seq,
@@ -184,13 +280,14 @@ pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
             int8: &int8,
             model,
             threads: args.threads,
+            association: fourd_core::track::Association::Learned,
             progress,
         },
     )?;
     run.report.stages.insert(0, ("simulate".into(), sim_s));
     run.report
         .stages
-        .insert(1, ("seeded model + calibration".into(), calib_s));
+        .insert(1, ("model + calibration".into(), calib_s));
     let wall_s = start.elapsed().as_secs_f64();
     let mut json = run.report.to_json();
     json["wall_s"] = serde_json::json!(wall_s);

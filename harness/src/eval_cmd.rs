@@ -53,7 +53,7 @@ pub struct EvalArgs {
     /// The float model (safetensors) the blob was calibrated from.
     #[arg(long, value_name = "FLOAT")]
     pub float: Option<PathBuf>,
-    /// Config preset (paper, embedded, tiny); default embedded, or the
+    /// Config preset (paper, embedded, small, tiny); default embedded, or the
     /// blob's with --model.
     #[arg(long)]
     pub config: Option<String>,
@@ -72,6 +72,10 @@ pub struct EvalArgs {
     /// percentile (99.99), entropy, mse.
     #[arg(long, default_value = "mse")]
     pub method: String,
+    /// Tracklet association: tam (the learned TAM) or iou (mask IoU on the
+    /// shared scan t-1, the paper's ablation baseline).
+    #[arg(long, default_value = "tam")]
+    pub association: String,
     /// Output folder: int8 NNNNNN.label files and report.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -94,6 +98,7 @@ impl EvalArgs {
             threads: 2,
             cameras: None,
             method: "mse".into(),
+            association: "tam".into(),
             out,
             json: false,
         }
@@ -125,16 +130,12 @@ fn read_models(blob: &Path, float: &Path) -> Result<(Config, TensorMap, TensorMa
             cfg.name
         )
     })?;
-    if let Err(problems) = fourd_quant::check_float_model(&cfg, &f) {
-        let list: Vec<String> = problems.iter().take(8).map(|p| format!("  {p}")).collect();
-        return Err(format!(
-            "--float {} does not match the blob's {} network ({} problems, first ones):\n{}",
-            float.display(),
-            cfg.name,
-            problems.len(),
-            list.join("\n")
-        ));
-    }
+    crate::eval::check_float_network(
+        &cfg,
+        &f,
+        &format!("--float {}", float.display()),
+        "the blob's",
+    )?;
     Ok((cfg, f, int8))
 }
 
@@ -178,6 +179,7 @@ pub fn eval(
         return Err("--frames 0: run at least 1 frame".into());
     }
     crate::eval::check_threads(args.threads)?;
+    let association = crate::eval::association_by_name(&args.association)?;
     let sources = [
         args.semantickitti.is_some(),
         args.nuscenes.is_some(),
@@ -264,6 +266,7 @@ pub fn eval(
             int8: &int8,
             model,
             threads: args.threads,
+            association,
             progress,
         },
     )?;

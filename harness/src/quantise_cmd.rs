@@ -15,7 +15,7 @@ use crate::data::{read_kitti_drive, read_nuscenes_sample, OwnedCamera, OwnedScan
 /// A config preset by name, or an error listing the names.
 pub fn config_by_name(name: &str) -> Result<Config, String> {
     Config::preset(name)
-        .ok_or_else(|| format!("unknown config {name:?}: use one of paper, embedded, tiny"))
+        .ok_or_else(|| format!("unknown config {name:?}: use one of paper, embedded, small, tiny"))
 }
 
 /// `fourd init-model`: writes the seeded float model of `cfg` to `out`.

@@ -99,7 +99,7 @@ pub struct TraceArgs {
     /// Seed of the seeded model (without --model).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Config preset: paper, embedded, tiny.
+    /// Config preset: paper, embedded, small, tiny.
     #[arg(long, default_value = "embedded")]
     pub config: String,
     /// Class set: nuscenes or semantickitti (default: semantickitti for

@@ -72,7 +72,7 @@ class Config:
 
     @staticmethod
     def load(name_or_path: str) -> "Config":
-        """A preset by name (``tiny``, ``embedded``, ``paper``) or a JSON file."""
+        """A preset by name (``tiny``, ``small``, ``embedded``, ``paper``) or a JSON file."""
         p = Path(name_or_path)
         if p.suffix == ".json" and p.exists():
             text = p.read_text()

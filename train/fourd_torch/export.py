@@ -87,7 +87,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fourd_torch.export", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--config", help="tiny, embedded, paper or a config JSON (needed for a bare state_dict)")
+    ap.add_argument("--config", help="tiny, small, embedded, paper or a config JSON (needed for a bare state_dict)")
     ap.add_argument("--classes", choices=["nuscenes", "semantickitti"])
     a = ap.parse_args(argv)
     try:

@@ -49,17 +49,28 @@ class Segments:
     valid: torch.Tensor  # [N] bool, points the mask losses see
 
 
-def segments(point_cls: torch.Tensor, point_inst: torch.Tensor, num_things: int) -> Segments:
-    """Thing instances first (ascending (class, id)), then stuff classes."""
+def segments(point_cls: torch.Tensor, point_inst: torch.Tensor, num_things: int, min_points: int = 1) -> Segments:
+    """Thing instances first (ascending (class, id)), then stuff classes.
+
+    Thing instances with fewer than ``min_points`` points are no target:
+    their points leave ``valid`` as unlabelled thing points do. Training
+    passes the evaluator's ``min_inst_points`` (nuScenes 15, SemanticKITTI
+    50), so the queries are not spent on segments PQ ignores."""
     thing = (point_cls >= 0) & (point_cls < num_things)
     valid = (point_cls >= 0) & ~(thing & (point_inst <= 0))
     cls, inst, masks = [], [], []
     if thing.any():
-        key = torch.unique(torch.stack([point_cls[thing & valid], point_inst[thing & valid]], 1), dim=0)
-        for c, i in key.tolist():
+        key, counts = torch.unique(
+            torch.stack([point_cls[thing & valid], point_inst[thing & valid]], 1), dim=0, return_counts=True
+        )
+        for (c, i), n in zip(key.tolist(), counts.tolist()):
+            m = (point_cls == c) & (point_inst == i)
+            if n < min_points:
+                valid = valid & ~m
+                continue
             cls.append(c)
             inst.append(i)
-            masks.append((point_cls == c) & (point_inst == i))
+            masks.append(m)
     for c in torch.unique(point_cls[valid & ~thing]).tolist():
         cls.append(c)
         inst.append(0)

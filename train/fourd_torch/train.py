@@ -43,6 +43,8 @@ from .model import FourDFormer
 from .tam_train import clip_tracklets, pair_rows
 
 PARTS = ("cls", "ce", "dice", "pf")
+#: The evaluators' ``min_inst_points`` (harness/src/metrics/classes.rs).
+MIN_INSTANCE_POINTS = {"nuscenes": 15, "semantickitti": 50}
 
 
 class Sampler:
@@ -85,9 +87,9 @@ class Sampler:
 class Stage1(nn.Module):
     """Mean Eq. 5 loss over a list of (clip, labels); the DDP unit."""
 
-    def __init__(self, model: FourDFormer):
+    def __init__(self, model: FourDFormer, min_points: int = 1):
         super().__init__()
-        self.model = model
+        self.model, self.min_points = model, min_points
 
     def forward(self, batch):
         cfg = self.model.cfg
@@ -95,7 +97,7 @@ class Stage1(nn.Module):
         for clip, lab in batch:
             out = train_forward(self.model, clip)
             src = out.prep.src
-            seg = segments(lab.cls[src], lab.inst[src], cfg.num_things)
+            seg = segments(lab.cls[src], lab.inst[src], cfg.num_things, self.min_points)
             loss, p = stage1_loss(out, seg, cfg.num_classes)
             total = total + loss / len(batch)
             for k in PARTS:
@@ -107,16 +109,16 @@ class Stage2(nn.Module):
     """TAM BCE over all tracklet pairs of a list of clip pairs; only the TAM
     has gradients."""
 
-    def __init__(self, model: FourDFormer):
+    def __init__(self, model: FourDFormer, min_points: int = 1):
         super().__init__()
-        self.model = model
+        self.model, self.min_points = model, min_points
 
     def _tracklets(self, clip, lab):
         cfg = self.model.cfg
         with torch.no_grad():
             out = train_forward(self.model, clip)
         src = out.prep.src
-        seg = segments(lab.cls[src], lab.inst[src], cfg.num_things)
+        seg = segments(lab.cls[src], lab.inst[src], cfg.num_things, self.min_points)
         return clip_tracklets(out, seg, cfg.num_things, cfg.score_threshold, clip.current.points.shape[0])
 
     def forward(self, batch):
@@ -173,7 +175,7 @@ def save(path: Path, model, opt, sched, step: int, args) -> None:
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m fourd_torch.train", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", default="tiny", help="tiny, embedded, paper or a config JSON")
+    ap.add_argument("--config", default="tiny", help="tiny, small, embedded, paper or a config JSON")
     ap.add_argument("--classes", choices=["nuscenes", "semantickitti"], help="default: the drives' class set")
     ap.add_argument("--data", nargs="+", required=True, help="drive directories (SemanticKITTI layout)")
     ap.add_argument("--out", required=True)
@@ -191,6 +193,14 @@ def parse_args(argv):
     ap.add_argument("--max-points", type=int, help="points per scan (default: the config's max_points)")
     ap.add_argument("--no-cameras", action="store_true", help="ignore the drives' images")
     ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--min-instance-points", type=int,
+                    help="thing instances with fewer points in a clip are no target "
+                    "(default: the evaluator's, nuScenes 15, SemanticKITTI 50)")
+    ap.add_argument("--decay-at", type=float, nargs="+", default=[0.375, 0.75],
+                    help="fractions of --steps where the learning rate drops x0.1 (paper: 30/80, 60/80)")
+    ap.add_argument("--bn", action="store_true",
+                    help="BatchNorm after the LiDAR and image convs / MLP layers (export folds it); "
+                    "needs at least 2 voxels at every stride")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2, help="torch threads per process")
     ap.add_argument("--no-progress", action="store_true")
@@ -216,14 +226,14 @@ def main(argv=None) -> int:
                 raise ValueError(f"{d.path}: class set {d.classes}, not {classes}")
         cfg = Config.load(a.config).with_classes(classes)
         torch.manual_seed(a.seed)
-        model = FourDFormer(cfg)
+        model = FourDFormer(cfg, bn=a.bn)
         if a.init:
             ck = torch.load(a.init, map_location="cpu", weights_only=True)
             model.load_state_dict(ck["state_dict"])
         groups = param_groups(model, a.stage, a.lr_lidar, a.lr)
         opt = torch.optim.AdamW(groups, weight_decay=a.weight_decay)
         warmup = a.warmup if a.warmup is not None else min(100, a.steps // 20)
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, a.steps, warmup))
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, a.steps, warmup, a.decay_at))
         start = 0
         last = out / "last.pt"
         if a.resume and last.exists():
@@ -234,7 +244,10 @@ def main(argv=None) -> int:
             start = int(ck["step"])
         if a.stage == 2:
             model.eval()
-        unit = Stage1(model) if a.stage == 1 else Stage2(model)
+        min_points = a.min_instance_points
+        if min_points is None:
+            min_points = MIN_INSTANCE_POINTS[classes]
+        unit = (Stage1 if a.stage == 1 else Stage2)(model, min_points)
         net = nn.parallel.DistributedDataParallel(unit, find_unused_parameters=True) if ddp else unit
         aug = NO_AUGMENT if a.no_augment else AugmentConfig()
         sampler = Sampler(drives, cfg, a.seed, aug, not a.no_cameras, a.max_points or cfg.capacities.max_points)

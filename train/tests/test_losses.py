@@ -50,6 +50,18 @@ def test_segments_things_by_instance_stuff_by_class():
     assert seg.valid.tolist() == [True] * 7 + [False, False]
 
 
+def test_segments_drop_instances_below_min_points_from_the_targets():
+    cls = torch.tensor([3, 3, 3, 6, 10, 10, 12, -1, 3])
+    inst = torch.tensor([5, 5, 7, 2, 0, 0, 0, 0, 0])
+    seg = segments(cls, inst, num_things=10, min_points=2)
+    # instances (3, 7) and (6, 2) have one point each: no segment, and
+    # their points leave the mask losses; stuff segments are never dropped
+    assert seg.cls.tolist() == [3, 10, 12]
+    assert seg.inst.tolist() == [5, 0, 0]
+    assert seg.valid.tolist() == [True, True, False, False, True, True, True, False, False]
+    assert segments(cls, inst, 10, min_points=1).cls.tolist() == [3, 3, 6, 10, 12]
+
+
 def test_head_losses_small_for_the_right_answer_and_weighted_no_object():
     cls = torch.tensor([3, 3, 11, 11, 11, 13])
     inst = torch.tensor([1, 1, 0, 0, 0, 0])

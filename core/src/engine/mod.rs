@@ -61,7 +61,7 @@ use crate::graph::tam::{load_tam, tam_load_plan, TamWeights};
 use crate::kernels::panoptic::{panoptic_instances, PanopticPoints, PANOPTIC_VOID};
 use crate::kernels::projection::PinholeCamera;
 use crate::model::{Model, Precision};
-use crate::track::{StepSummary, TrackBank, TrackView};
+use crate::track::{Association, StepSummary, TrackBank, TrackView};
 
 pub use cameras::{CameraParams, RGB_MEAN, RGB_STD};
 pub use clip::{CameraData, CameraInput, Clip, Scan};
@@ -203,6 +203,7 @@ pub struct Engine<'m, B: NetBackend> {
     /// That scan's input point count (`None`: no previous step).
     prev_len: Option<usize>,
     frame: u64,
+    association: Association,
     out_class: &'m mut [u16],
     out_id: &'m mut [u32],
     out_conf: &'m mut [f32],
@@ -365,6 +366,7 @@ impl<'m, B: NetBackend> Engine<'m, B> {
             prev_ids,
             prev_len: None,
             frame: 0,
+            association: Association::Learned,
             out_class,
             out_id,
             out_conf,
@@ -380,6 +382,17 @@ impl<'m, B: NetBackend> Engine<'m, B> {
             return Err(Error::ConfigMismatch { field });
         }
         Self::new(model, arena)
+    }
+
+    /// How tracklets are associated from the next step on (default
+    /// [`Association::Learned`], the TAM).
+    pub fn set_association(&mut self, association: Association) {
+        self.association = association;
+    }
+
+    /// The association mode.
+    pub fn association(&self) -> Association {
+        self.association
     }
 
     /// The engine's config (the model's).
@@ -657,6 +670,7 @@ impl<'m, B: NetBackend> Engine<'m, B> {
         let track_ids = f.alloc_fill::<u32>(t, 0)?;
         let summary = tracking::track_step(
             &cfg,
+            self.association,
             &mut self.bank,
             &self.net.tam,
             &tracking::TrackInputs {

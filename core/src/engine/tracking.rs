@@ -9,7 +9,7 @@ use crate::error::{check_len, Result};
 use crate::graph::backend::{Backend, Observer};
 use crate::graph::tam::{tam_score_observed, TamWeights};
 use crate::kernels::panoptic::{PANOPTIC_NO_QUERY, PANOPTIC_VOID};
-use crate::track::{StepSummary, TrackBank, TrackBankConfig, Tracklets, NO_TRACKLET};
+use crate::track::{Association, StepSummary, TrackBank, TrackBankConfig, Tracklets, NO_TRACKLET};
 
 /// The bank configuration of an engine.
 pub const fn bank_config(cfg: &Config) -> TrackBankConfig {
@@ -60,11 +60,14 @@ pub struct TrackInputs<'a> {
     pub shared_prev_ids: Option<&'a [u32]>,
 }
 
-/// Runs TAM and the bank; writes each query's track id into `track_ids`
-/// (`T`, 0 for queries that are no tracklet). Every scored pair's TAM
-/// layers go to `obs` (the same names once per pair).
+/// Runs TAM (or, with [`Association::MaskIou`], the mask IoU alone) and the
+/// bank; writes each query's track id into `track_ids` (`T`, 0 for queries
+/// that are no tracklet). Every scored pair's TAM layers go to `obs` (the
+/// same names once per pair; none in IoU mode).
+#[allow(clippy::too_many_arguments)]
 pub fn track_step<B: Backend, O: Observer>(
     cfg: &Config,
+    association: Association,
     bank: &mut TrackBank<'_>,
     tam: &TamWeights<'_, B>,
     x: &TrackInputs<'_>,
@@ -139,14 +142,26 @@ pub fn track_step<B: Backend, O: Observer>(
         }
     }
     let scores = f.alloc_fill::<f32>(cells, 0.0)?;
-    bank.score_pairs(
-        x.frame,
-        &tracklets,
-        Some(iou),
-        |row| tam_score_observed(tam, row, obs),
-        scores,
-        &mut f,
-    )?;
+    match association {
+        Association::Learned => bank.score_pairs(
+            x.frame,
+            &tracklets,
+            Some(iou),
+            |row| tam_score_observed(tam, row, obs),
+            scores,
+            &mut f,
+        )?,
+        Association::MaskIou => {
+            // score_pairs marks the pairs that may never match (NaN); the
+            // others take their IoU.
+            bank.score_pairs(x.frame, &tracklets, Some(iou), |_| Ok(0.0), scores, &mut f)?;
+            for (s, &v) in scores.iter_mut().zip(iou.iter()) {
+                if !s.is_nan() {
+                    *s = v;
+                }
+            }
+        }
+    }
     let ids = f.alloc_fill::<u32>(n_tracklets, 0)?;
     let summary = bank.step(x.frame, &tracklets, scores, ids, &mut f)?;
     for (q, id) in track_ids.iter_mut().enumerate() {

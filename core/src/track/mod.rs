@@ -25,6 +25,20 @@ pub mod encode;
 pub mod hungarian;
 pub mod iou;
 
+/// How a step's tracklets are scored against the bank's tracks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Association {
+    /// The learned TAM (paper §3.3): every live (track, tracklet) pair gets
+    /// the MLP's score.
+    #[default]
+    Learned,
+    /// The paper's ablation baseline (Tab. 6, "Mask IoU"): a pair's score
+    /// is its mask IoU on the shared scan t-1, so only tracks seen on the
+    /// previous frame can continue. Same threshold and assignment as the
+    /// TAM's.
+    MaskIou,
+}
+
 pub use bank::{StepSummary, TrackBank, TrackBankConfig, TrackView, Tracklets};
 pub use encode::{enc64_centroid, enc64_gap, pair_feature_len, pair_features, ENC_DIM};
 pub use hungarian::{assign_max, assign_max_by, assign_scratch_bytes, UNMATCHED};

@@ -28,7 +28,7 @@ struct Cli {
 enum Command {
     /// Write a seeded float model (safetensors) for a config.
     InitModel {
-        /// Config preset: paper, embedded, tiny.
+        /// Config preset: paper, embedded, small, tiny.
         #[arg(long, default_value = "embedded")]
         config: String,
         /// Seed of the deterministic initialiser.
@@ -42,10 +42,10 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Print a config preset (paper, embedded, tiny); with --json in the
+    /// Print a config preset (paper, embedded, small, tiny); with --json in the
     /// schema train/fourd_torch/config.py reads.
     Config {
-        /// Config preset: paper, embedded, tiny.
+        /// Config preset: paper, embedded, small, tiny.
         name: String,
         /// Class set: nuscenes (the presets' default) or semantickitti.
         #[arg(long, value_name = "SET")]

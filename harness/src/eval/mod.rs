@@ -42,6 +42,7 @@ pub mod sources;
 use std::path::{Path, PathBuf};
 
 use fourd_core::config::Config;
+use fourd_core::track::Association;
 use fourd_quant::{RangeMethod, TensorMap};
 
 pub use pipeline::{run_pipeline, to_labels, EvalRun, PipelineArgs};
@@ -50,6 +51,45 @@ pub use sources::Sequence;
 
 use crate::quantise_cmd::{camera_inputs, CalibData};
 use crate::threads::StdThreads;
+
+/// `Ok` when `float` holds exactly the tensors of `cfg`'s network, else
+/// "`what` does not match `whose` NAME network" with the first problems.
+pub fn check_float_network(
+    cfg: &Config,
+    float: &TensorMap,
+    what: &str,
+    whose: &str,
+) -> Result<(), String> {
+    fourd_quant::check_float_model(cfg, float).map_err(|problems| {
+        let list: Vec<String> = problems.iter().take(8).map(|p| format!("  {p}")).collect();
+        format!(
+            "{what} does not match {whose} {} network ({} problems, first ones):\n{}",
+            cfg.name,
+            problems.len(),
+            list.join("\n")
+        )
+    })
+}
+
+/// The CLI / report name of an association mode.
+pub fn association_name(a: Association) -> &'static str {
+    match a {
+        Association::Learned => "tam",
+        Association::MaskIou => "iou",
+    }
+}
+
+/// `--association tam|iou`.
+pub fn association_by_name(name: &str) -> Result<Association, String> {
+    match name {
+        "tam" => Ok(Association::Learned),
+        "iou" => Ok(Association::MaskIou),
+        _ => Err(format!(
+            "--association {name}: use tam (the learned TAM) or iou (mask IoU on the shared \
+             scan, the paper's ablation baseline)"
+        )),
+    }
+}
 
 /// `Ok` for a thread count the engines take (1..=`exec::MAX_PARTS`).
 pub fn check_threads(threads: usize) -> Result<(), String> {
@@ -117,6 +157,22 @@ pub fn seeded_models(
     progress: bool,
 ) -> Result<(TensorMap, TensorMap, String), String> {
     let float = fourd_quant::seeded_engine_model(cfg, seed).map_err(|e| e.to_string())?;
+    let (int8, how) = calibrated_int8(cfg, &float, seq, method, threads, progress)?;
+    let what =
+        format!("seeded float model (seed {seed}, not trained), int8 calibrated on the same {how}");
+    Ok((float, int8, what))
+}
+
+/// The int8 model of `float` calibrated on every frame of `seq` with
+/// `method`, and how (for the report: "N frames (Mse ranges, ...)").
+pub fn calibrated_int8(
+    cfg: &Config,
+    float: &TensorMap,
+    seq: &Sequence,
+    method: RangeMethod,
+    threads: usize,
+    progress: bool,
+) -> Result<(TensorMap, String), String> {
     let data = CalibData {
         scans: seq.scans.clone(),
         cameras: seq.cameras.clone(),
@@ -126,24 +182,22 @@ pub fn seeded_models(
     let pb = bar(0, "calibrating int8 (f32 engine over the frames)", progress);
     // The calibration engine is planned for DEFAULT_PARTS executor parts.
     let exec = StdThreads(threads.clamp(1, fourd_core::engine::DEFAULT_PARTS));
-    let (ranges, _warnings) =
-        fourd_quant::calibrate_engine_with(cfg, &float, &clips, &exec, method)
-            .map_err(|e| format!("calibrating on {}: {e}", seq.source))?;
+    let (ranges, _warnings) = fourd_quant::calibrate_engine_with(cfg, float, &clips, &exec, method)
+        .map_err(|e| format!("calibrating on {}: {e}", seq.source))?;
     let (int8, fallback) =
-        fourd_quant::quantise_engine_model(cfg, &float, &ranges).map_err(|e| e.to_string())?;
+        fourd_quant::quantise_engine_model(cfg, float, &ranges).map_err(|e| e.to_string())?;
     pb.finish_and_clear();
-    let mut what = format!(
-        "seeded float model (seed {seed}, not trained), int8 calibrated on the same {} frames \
-         ({method:?} ranges, per-tensor activations, per-channel weights)",
+    let mut how = format!(
+        "{} frames ({method:?} ranges, per-tensor activations, per-channel weights)",
         seq.scans.len()
     );
     if !fallback.is_empty() {
-        what += &format!(
+        how += &format!(
             "; {} tensors never reached by the frames got the fallback range",
             fallback.len()
         );
     }
-    Ok((float, int8, what))
+    Ok((int8, how))
 }
 
 /// Writes the int8 predictions as `dir/NNNNNN.label` and the report as

@@ -8,11 +8,12 @@ use fourd_core::engine::{Engine, NetBackend};
 use fourd_core::graph::backend::{F32Backend, I8Backend};
 use fourd_core::kernels::panoptic::PANOPTIC_VOID;
 use fourd_core::model::Model;
+use fourd_core::track::Association;
 use fourd_quant::TensorMap;
 
 use super::report::{EvalReport, FrameRow, LayerRow};
 use super::{bar, Sequence};
-use crate::compare::{lockstep_tensors, sqnr_from, LayerStat, Out};
+use crate::compare::{lockstep_tensors_with, sqnr_from, LayerStat, Out};
 use crate::metrics::{classes, Evaluator, MetricsReport};
 use crate::quantise_cmd::{camera_inputs, CalibData};
 use crate::threads::StdThreads;
@@ -66,6 +67,7 @@ fn timed<B: NetBackend>(
     tensors: &TensorMap,
     clips: &[fourd_core::engine::Clip<'_>],
     threads: usize,
+    association: Association,
     show: bool,
 ) -> Result<(Vec<Out>, Vec<f64>), String> {
     let what = if B::PRECISION == fourd_core::model::Precision::Int8 {
@@ -78,6 +80,7 @@ fn timed<B: NetBackend>(
     let mut buf =
         fourd_quant::engine_models::arena_buffer(Engine::<B>::arena_bytes_for(cfg, threads));
     let mut engine = Engine::<B>::with_parts(&model, &mut buf, threads).map_err(fail)?;
+    engine.set_association(association);
     let exec = StdThreads(threads);
     let pb = bar(clips.len(), &format!("{what} engine (timed)"), show);
     let (mut outs, mut ms) = (Vec::new(), Vec::new());
@@ -156,6 +159,8 @@ pub struct PipelineArgs<'a> {
     pub model: String,
     /// Threads (and executor parts), 1..=16.
     pub threads: usize,
+    /// How both engines associate tracklets (the TAM by default).
+    pub association: Association,
     /// Show progress bars.
     pub progress: bool,
 }
@@ -190,17 +195,20 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
 
     // Timed runs first: they return engine errors (the lockstep panics).
     let t0 = Instant::now();
-    let (fo, f_ms) = timed::<F32Backend>(&cfg, a.float, &clips, a.threads, a.progress)?;
+    let (fo, f_ms) =
+        timed::<F32Backend>(&cfg, a.float, &clips, a.threads, a.association, a.progress)?;
     stages.push(("f32 engine (timed)".to_string(), t0.elapsed().as_secs_f64()));
     let t0 = Instant::now();
-    let (qo, q_ms) = timed::<I8Backend>(&cfg, a.int8, &clips, a.threads, a.progress)?;
+    let (qo, q_ms) =
+        timed::<I8Backend>(&cfg, a.int8, &clips, a.threads, a.association, a.progress)?;
     stages.push((
         "int8 engine (timed)".to_string(),
         t0.elapsed().as_secs_f64(),
     ));
     let t0 = Instant::now();
     let spin = bar(0, "f32 and int8 in lockstep (per-layer error)", a.progress);
-    let (lf, lq, stats) = lockstep_tensors(&cfg, a.float, a.int8, &clips, a.threads);
+    let (lf, lq, stats) =
+        lockstep_tensors_with(&cfg, a.float, a.int8, &clips, a.threads, a.association);
     spin.finish_and_clear();
     stages.push((
         "lockstep comparison".to_string(),
@@ -278,6 +286,7 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         config: cfg,
         source: seq.source.clone(),
         model: a.model.clone(),
+        association: super::association_name(a.association),
         threads: a.threads,
         notes,
         frames,

@@ -47,6 +47,9 @@ pub struct EvalReport {
     pub source: String,
     /// Where the two models came from.
     pub model: String,
+    /// Tracklet association of both engines: "tam" or "iou" (see
+    /// [`crate::eval::association_name`]).
+    pub association: &'static str,
     /// Threads of the timed runs (`StdThreads`) and executor parts.
     pub threads: usize,
     /// Notes: thinning, missing ground truth, ...
@@ -174,6 +177,7 @@ impl EvalReport {
             },
             "source": self.source,
             "model": self.model,
+            "association": self.association,
             "threads": self.threads,
             "notes": self.notes,
             "frames": self.frames.len(),

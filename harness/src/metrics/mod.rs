@@ -23,6 +23,7 @@
 
 pub mod classes;
 pub mod frame;
+pub mod id_keeping;
 pub mod lstq;
 pub mod panoptic;
 pub mod pat;
@@ -32,6 +33,7 @@ pub mod tracking;
 use fourd_core::config::ClassSet;
 
 pub use classes::{dataset_by_name, dataset_name, default_min_points};
+pub use id_keeping::{id_keeping, IdKeeping};
 pub use report::{ClassMetrics, MetricsReport, METRIC_KEYS};
 
 use frame::FrameStats;
