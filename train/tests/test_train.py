@@ -97,6 +97,18 @@ def test_resume_is_bit_identical_and_exports(drive, tmp_path):
     assert (tmp_path / "m.safetensors").stat().st_size > 10_000
 
 
+def test_batch_norm_training_exports_folded(drive, tmp_path):
+    out = tmp_path / "bn"
+    _run(drive, out, "--steps", "2", "--bn", "--ckpt-every", "100")
+    sd = torch.load(out / "last.pt", weights_only=True)["state_dict"]
+    assert any(".bn.running_mean" in k for k in sd)
+    f = tmp_path / "bn.safetensors"
+    assert export.main([str(out / "last.pt"), "--out", str(f)]) == 0
+    from safetensors.torch import load_file
+
+    assert not any(".bn." in k for k in load_file(f))
+
+
 def test_stage2_trains_only_the_tam(drive, tmp_path):
     torch.manual_seed(2)
     init = tmp_path / "init.pt"
