@@ -77,16 +77,30 @@ def _iou(a: torch.Tensor, b: torch.Tensor) -> float:
     return inter / (a.numel() + b.numel() - inter)
 
 
-def pair_rows(early: ClipTracklets, late: ClipTracklets, gap: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(rows [na * nb, P], same-instance labels [na * nb]), early-major."""
+def shared_scan_iou(early: ClipTracklets, late: ClipTracklets) -> torch.Tensor:
+    """[na, nb] mask IoU on the shared scan of two consecutive clips (the
+    earlier clip's scan t is the later clip's scan t-1)."""
+    na, nb = early.inst.numel(), late.inst.numel()
+    iou = torch.zeros(na, nb)
+    for i in range(na):
+        for j in range(nb):
+            iou[i, j] = _iou(early.points_cur[i], late.points_prev[j])
+    return iou
+
+
+def pair_rows(
+    early: ClipTracklets, late: ClipTracklets, gap: int, iou: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(rows [na * nb, P], same-instance labels [na * nb]), early-major.
+    ``iou``: the ``shared_scan_iou`` when ``gap == 1`` (computed here when
+    not given); ignored otherwise (0, as the engine's)."""
     na, nb = early.inst.numel(), late.inst.numel()
     if na == 0 or nb == 0:
         return torch.zeros(0, 0), torch.zeros(0)
-    iou = torch.zeros(na, nb)
     if gap == 1:
-        for i in range(na):
-            for j in range(nb):
-                iou[i, j] = _iou(early.points_cur[i], late.points_prev[j])
+        iou = shared_scan_iou(early, late) if iou is None else iou
+    else:
+        iou = torch.zeros(na, nb)
     ca = early.centroids[:, None].expand(na, nb, 3)
     cb = late.centroids[None].expand(na, nb, 3)
     qa = early.queries[:, None].expand(na, nb, -1)

@@ -6,7 +6,9 @@
 
 Stage 1 trains everything but the TAM on single clips with the losses of
 Eq. 5; stage 2 trains only the TAM (the rest frozen, ``--init`` a stage-1
-checkpoint). AdamW with two groups (``--lr-lidar`` for the LiDAR
+checkpoint or the exported model) on tracklets cached once per clip
+(``tam_fit``), ``--batch`` clip pairs per step, validated on ``--val-data``
+at every checkpoint (``best.pt``: the lowest validation BCE). AdamW with two groups (``--lr-lidar`` for the LiDAR
 extractor, ``--lr`` for the rest), a linear warm-up and the paper's step
 decay (x0.1 at 30/80 and 60/80 of the steps). ``OUT`` gets
 ``ckpt_NNNNNN.pt`` every ``--ckpt-every`` steps and ``last.pt`` (loadable by
@@ -16,7 +18,8 @@ step's clips and augmentation are drawn from a generator seeded by
 ``(seed, step, rank, clip)``, nothing else is random.
 
 Under torchrun (``WORLD_SIZE`` > 1) it is PyTorch DDP: gloo on CPU, nccl
-with GPUs; each rank draws its own clips, gradients are averaged.
+with GPUs; each rank draws its own clips, gradients are averaged. Stage 2
+runs in one process.
 """
 
 from __future__ import annotations
@@ -34,13 +37,14 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from .augment import NO_AUGMENT, AugmentConfig, augment, cap_points
+from .augment import NO_AUGMENT, AugmentConfig, augment
 from .config import Config
 from .data import open_drive
 from .forward import train_forward
-from .losses import segments, stage1_loss, tam_loss
+from .losses import segments, stage1_loss
 from .model import FourDFormer
-from .tam_train import clip_tracklets, pair_rows
+from . import tam_fit
+from .weights import load_fourd
 
 PARTS = ("cls", "ce", "dice", "pf")
 #: The evaluators' ``min_inst_points`` (harness/src/metrics/classes.rs).
@@ -70,19 +74,6 @@ class Sampler:
         clip, lab = self._clip(d, i)
         return augment(clip, lab, self.max_points, self.aug, rng)
 
-    def stage2(self, step: int, rank: int, j: int):
-        """Two clips ``gap`` frames apart (gap 1..t_hist), capacity-capped
-        per frame; no augmentation (the TAM sees world centroids)."""
-        rng = self._rng(step, rank, j)
-        d = self.drives[int(rng.choice(len(self.drives), p=self.weights))]
-        if len(d) < 3:
-            raise ValueError(f"{d.path}: stage 2 needs drives of at least 3 frames")
-        gap = int(rng.integers(1, min(self.cfg.t_hist, len(d) - 2) + 1))
-        i = int(rng.integers(1, len(d) - gap))
-        a = cap_points(*self._clip(d, i), self.max_points, self.seed)
-        b = cap_points(*self._clip(d, i + gap), self.max_points, self.seed)
-        return a, b, gap
-
 
 class Stage1(nn.Module):
     """Mean Eq. 5 loss over a list of (clip, labels); the DDP unit."""
@@ -103,38 +94,6 @@ class Stage1(nn.Module):
             for k in PARTS:
                 parts[k] += p[k] / len(batch)
         return total, parts
-
-
-class Stage2(nn.Module):
-    """TAM BCE over all tracklet pairs of a list of clip pairs; only the TAM
-    has gradients."""
-
-    def __init__(self, model: FourDFormer, min_points: int = 1):
-        super().__init__()
-        self.model, self.min_points = model, min_points
-
-    def _tracklets(self, clip, lab):
-        cfg = self.model.cfg
-        with torch.no_grad():
-            out = train_forward(self.model, clip)
-        src = out.prep.src
-        seg = segments(lab.cls[src], lab.inst[src], cfg.num_things, self.min_points)
-        return clip_tracklets(out, seg, cfg.num_things, cfg.score_threshold, clip.current.points.shape[0])
-
-    def forward(self, batch):
-        rows, same = [], []
-        for (ca, la), (cb, lb), gap in batch:
-            r, s = pair_rows(self._tracklets(ca, la), self._tracklets(cb, lb), gap)
-            if r.numel():
-                rows.append(r)
-                same.append(s)
-        tam = self.model.tam
-        if not rows:
-            zero = sum(p.sum() for p in tam.parameters()) * 0.0
-            return zero, {"tam": 0.0, "pairs": 0, "pos": 0}
-        r, s = torch.cat(rows), torch.cat(same)
-        loss = tam_loss(tam(r), s)
-        return loss, {"tam": float(loss.detach()), "pairs": int(s.numel()), "pos": int(s.sum())}
 
 
 def lr_factor(step: int, steps: int, warmup: int, decay_at=(0.375, 0.75)) -> float:
@@ -159,8 +118,9 @@ def param_groups(model: FourDFormer, stage: int, lr_lidar: float, lr: float):
     return [{"params": lidar, "lr": lr_lidar, "name": "lidar"}, {"params": rest, "lr": lr, "name": "rest"}]
 
 
-def save(path: Path, model, opt, sched, step: int, args) -> None:
+def save(path: Path, model, opt, sched, step: int, args, **extra) -> None:
     ck = {
+        **extra,
         "config": asdict(model.cfg),
         "state_dict": model.state_dict(),
         "optimizer": opt.state_dict(),
@@ -180,10 +140,14 @@ def parse_args(argv):
     ap.add_argument("--data", nargs="+", required=True, help="drive directories (SemanticKITTI layout)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--stage", type=int, choices=[1, 2], default=1)
-    ap.add_argument("--init", help="start from this checkpoint's weights (stage 2: the stage-1 model)")
+    ap.add_argument("--init", help="start from this checkpoint's weights or a fourd float .safetensors "
+                    "(stage 2: the stage-1 model)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--batch", type=int, default=1, help="clips (stage 2: clip pairs) per step and rank")
+    ap.add_argument("--val-data", nargs="+", default=[],
+                    help="stage 2: drives scored at every checkpoint; best.pt keeps the lowest BCE")
+    ap.add_argument("--pair-frames", type=int, help="stage 2: cache the first N frames of each drive (default all)")
     ap.add_argument("--lr-lidar", type=float, default=3e-3)
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--weight-decay", type=float, default=0.05)
@@ -227,7 +191,11 @@ def main(argv=None) -> int:
         cfg = Config.load(a.config).with_classes(classes)
         torch.manual_seed(a.seed)
         model = FourDFormer(cfg, bn=a.bn)
-        if a.init:
+        if a.init and a.init.endswith(".safetensors"):
+            from safetensors.torch import load_file
+
+            load_fourd(model, load_file(a.init))  # folded: any BatchNorm becomes identity
+        elif a.init:
             ck = torch.load(a.init, map_location="cpu", weights_only=True)
             model.load_state_dict(ck["state_dict"])
         groups = param_groups(model, a.stage, a.lr_lidar, a.lr)
@@ -242,15 +210,20 @@ def main(argv=None) -> int:
             opt.load_state_dict(ck["optimizer"])
             sched.load_state_dict(ck["scheduler"])
             start = int(ck["step"])
-        if a.stage == 2:
-            model.eval()
         min_points = a.min_instance_points
         if min_points is None:
             min_points = MIN_INSTANCE_POINTS[classes]
-        unit = (Stage1 if a.stage == 1 else Stage2)(model, min_points)
+        max_points = a.max_points or cfg.capacities.max_points
+        if a.stage == 2:
+            if ddp:
+                raise ValueError("stage 2 runs in one process (its cost is one forward per clip, cached)")
+            model.eval()
+            _stage2(a, model, opt, sched, start, out, min_points, max_points)
+            return 0
+        unit = Stage1(model, min_points)
         net = nn.parallel.DistributedDataParallel(unit, find_unused_parameters=True) if ddp else unit
         aug = NO_AUGMENT if a.no_augment else AugmentConfig()
-        sampler = Sampler(drives, cfg, a.seed, aug, not a.no_cameras, a.max_points or cfg.capacities.max_points)
+        sampler = Sampler(drives, cfg, a.seed, aug, not a.no_cameras, max_points)
         _loop(a, net, model, opt, sched, sampler, start, rank, world, out)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -259,6 +232,25 @@ def main(argv=None) -> int:
         if ddp:
             dist.destroy_process_group()
     return 0
+
+
+def _stage2(a, model, opt, sched, start, out, min_points, max_points):
+    """Caches every drive's tracklets once (``tam_fit``), then fits the TAM."""
+    from tqdm import tqdm
+
+    def cache(paths):
+        out = []
+        for p in tqdm(paths, disable=a.no_progress, unit="drive", desc="tracklets"):
+            d = open_drive(str(Path(p).resolve()))
+            out.append(tam_fit.cache_drive(model, d, not a.no_cameras, max_points, a.seed, min_points, a.pair_frames))
+        return out
+
+    fingerprint = {"data": [str(Path(p).resolve()) for p in a.data], "val": [str(Path(p).resolve()) for p in a.val_data],
+                   "init": a.init, "max_points": max_points, "min_points": min_points, "seed": a.seed,
+                   "frames": a.pair_frames, "cameras": not a.no_cameras}
+    train_cache, val_cache = tam_fit.load_cache(out / "tracklets.pt", fingerprint,
+                                                lambda: (cache(a.data), cache(a.val_data)))
+    tam_fit.fit(a, model, opt, sched, train_cache, val_cache, start, out, save)
 
 
 def _loop(a, net, model, opt, sched, sampler, start, rank, world, out):
@@ -271,10 +263,7 @@ def _loop(a, net, model, opt, sched, sampler, start, rank, world, out):
     clips_done = 0
     for step in range(start, a.steps):
         t0 = time.time()
-        if a.stage == 1:
-            batch = [sampler.stage1(step, rank, j) for j in range(a.batch)]
-        else:
-            batch = [sampler.stage2(step, rank, j) for j in range(a.batch)]
+        batch = [sampler.stage1(step, rank, j) for j in range(a.batch)]
         loss, parts = net(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -283,7 +272,7 @@ def _loop(a, net, model, opt, sched, sampler, start, rank, world, out):
         opt.step()
         sched.step()
         dt = time.time() - t0
-        n_clips = a.batch * world * (2 if a.stage == 2 else 1)
+        n_clips = a.batch * world
         clips_done += n_clips
         rec = {"step": step + 1, "stage": a.stage, "loss": float(loss.detach()), **parts,
                "lr": [g["lr"] for g in opt.param_groups], "clips_per_s": n_clips / dt,

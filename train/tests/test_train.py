@@ -114,9 +114,13 @@ def test_stage2_trains_only_the_tam(drive, tmp_path):
     init = tmp_path / "init.pt"
     export.save_checkpoint(FourDFormer(Config.load("tiny")), init)
     s2 = tmp_path / "s2"
-    _run(drive, s2, "--stage", "2", "--init", str(init), "--steps", "1", "--max-points", "200")
+    _run(drive, s2, "--stage", "2", "--init", str(init), "--steps", "2", "--batch", "2", "--max-points", "200",
+         "--val-data", str(drive))
     log = _log(s2)
     assert all(r["pairs"] > 0 and 0 < r["pos"] < r["pairs"] for r in log)
+    # validation at the last step scores every pair of the validation drive
+    assert log[-1]["val_pairs"] > 0 and 0 <= log[-1]["val_recall"] <= 1
+    assert (s2 / "best.pt").exists() and (s2 / "tracklets.pt").exists()
     a = torch.load(init, weights_only=True)["state_dict"]
     b = torch.load(s2 / "last.pt", weights_only=True)["state_dict"]
     changed = {k for k in a if not torch.equal(a[k], b[k])}
