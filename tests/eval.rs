@@ -35,6 +35,7 @@ fn run(seq: &Sequence, cfg: &Config) -> EvalRun {
             model,
             threads: 2,
             association: fourd_core::track::Association::Learned,
+            per_layer: true,
             progress: false,
         },
     )
@@ -178,6 +179,19 @@ fn a_simulated_drive_gives_a_complete_consistent_deterministic_report() {
     let car = |m: &str| j["metrics"][m]["per_class"]["car"]["IoU"].as_f64().unwrap();
     let d = j["drop"]["per_class"]["car"]["IoU"].as_f64().unwrap();
     assert!(same(d, car("int8") - car("float")));
+    // Ids kept: the report's figure is the metric's on the same labels.
+    let gt = seq.gt.as_ref().unwrap();
+    for (m, labels) in [("float", &r.float_labels), ("int8", &r.int8_labels)] {
+        let k = fourd_harness::metrics::id_keeping(
+            cfg.classes,
+            gt,
+            labels,
+            fourd_harness::metrics::default_min_points(cfg.classes),
+        )
+        .unwrap();
+        assert_eq!(j["ids_kept"][m]["kept"], k.kept, "{m}");
+        assert_eq!(j["ids_kept"][m]["pairs"], k.pairs, "{m}");
+    }
     // Layers, latency, arena.
     let layers = j["layers"].as_array().unwrap();
     assert!(layers.len() > 100, "{} layers", layers.len());

@@ -1,18 +1,15 @@
 //! The shipped trained model (`models/small.safetensors`, see
 //! models/README.md) through `Engine::step`, f32 and int8, on a simulated
 //! drive of a seed it never saw in training or calibration: it segments
-//! (mIoU well above an untrained model's ~0), and with the mask-IoU
-//! association (the paper's ablation baseline) the engine keeps the id of
-//! matched instances from frame to frame. The learned TAM of this model
-//! does not yet (issue 12, item 5: it kept 0 of 26 on this drive, see
-//! models/README.md); its figure is printed, not asserted.
+//! (mIoU well above an untrained model's ~0), and its learned TAM keeps
+//! the id of matched instances from frame to frame (issue 12, item 5).
+//! The mask-IoU association (the paper's ablation baseline) runs too; its
+//! figures are printed for comparison, not asserted.
 
-use fourd_core::config::ClassSet;
 use fourd_core::track::Association;
 use fourd_harness::demo_cmd::{read_float_model, shipped_model_path};
 use fourd_harness::eval::sources::simulate_sequence;
 use fourd_harness::eval::{calibrated_int8, run_pipeline, PipelineArgs};
-use fourd_harness::metrics::{default_min_points, id_keeping};
 use fourd_quant::RangeMethod;
 
 /// Held-out drive (the model card's held-out seeds are 1001..=1003).
@@ -21,15 +18,15 @@ const FRAMES: usize = 8;
 /// Training drive used for calibration (as `fourd demo`).
 const CALIB_SEED: u64 = 1;
 
-/// The share of matched (instance, frame pair)s whose id the mask-IoU
-/// association keeps (models/README.md), f32 and int8: issue 12's 90 %.
+/// The share of matched (instance, frame pair)s whose id the learned TAM
+/// keeps (models/README.md), f32 and int8: issue 12's 90 %.
 const MIN_KEPT: f64 = 0.90;
 /// mIoU floor (percent) on this drive, f32 and int8 (the README's
 /// held-out table has the measured values).
 const MIN_MIOU: f64 = 30.0;
 
 #[test]
-fn shipped_model_segments_and_iou_association_keeps_ids_on_a_held_out_drive() {
+fn shipped_model_segments_and_its_tam_keeps_ids_on_a_held_out_drive() {
     let (cfg, float) = read_float_model(&shipped_model_path()).unwrap();
     assert_eq!(cfg.name, "small");
     let (w, h) = cfg.capacities.max_image;
@@ -38,8 +35,6 @@ fn shipped_model_segments_and_iou_association_keeps_ids_on_a_held_out_drive() {
     let (int8, _) = calibrated_int8(&cfg, &float, &calib, RangeMethod::Mse, 2, false).unwrap();
     let mut seq = simulate_sequence(SEED, FRAMES, 1, (w as u32, h as u32)).unwrap();
     seq.thin_to(cfg.capacities.max_points);
-    let gt = seq.gt.clone().unwrap();
-    let min_points = default_min_points(ClassSet::NuScenes);
     let mut kept = Vec::new();
     for association in [Association::Learned, Association::MaskIou] {
         let run = run_pipeline(
@@ -51,12 +46,15 @@ fn shipped_model_segments_and_iou_association_keeps_ids_on_a_held_out_drive() {
                 model: "models/small.safetensors".into(),
                 threads: 2,
                 association,
+                per_layer: false,
                 progress: false,
             },
         )
         .unwrap();
-        let f = id_keeping(ClassSet::NuScenes, &gt, &run.float_labels, min_points).unwrap();
-        let q = id_keeping(ClassSet::NuScenes, &gt, &run.int8_labels, min_points).unwrap();
+        let [f, q] = run
+            .report
+            .ids_kept
+            .expect("a simulated drive has ground truth");
         assert!(
             f.pairs >= 20,
             "{association:?}: too few matched pairs to judge: {f:?}"
@@ -69,12 +67,12 @@ fn shipped_model_segments_and_iou_association_keeps_ids_on_a_held_out_drive() {
         assert!(mf >= MIN_MIOU && mq >= MIN_MIOU, "mIoU f32 {mf} int8 {mq}");
         kept.push((f, q));
     }
-    let (f, q) = kept[1];
+    let (f, q) = kept[0];
     for (what, k) in [("f32", f), ("int8", q)] {
         let frac = k.fraction().unwrap();
         assert!(
             frac >= MIN_KEPT,
-            "{what} mask-IoU association kept {:.1} % of ids ({k:?})",
+            "{what} learned TAM kept {:.1} % of ids ({k:?})",
             100.0 * frac
         );
     }

@@ -281,6 +281,7 @@ pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
             model,
             threads: args.threads,
             association: fourd_core::track::Association::Learned,
+            per_layer: true,
             progress,
         },
     )?;

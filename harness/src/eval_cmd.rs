@@ -76,6 +76,10 @@ pub struct EvalArgs {
     /// shared scan t-1, the paper's ablation baseline).
     #[arg(long, default_value = "tam")]
     pub association: String,
+    /// Skip the lockstep run of both engines that gives the per-layer SQNR
+    /// (about half the time; metrics, latency and labels are unchanged).
+    #[arg(long)]
+    pub no_layers: bool,
     /// Output folder: int8 NNNNNN.label files and report.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -99,6 +103,7 @@ impl EvalArgs {
             cameras: None,
             method: "mse".into(),
             association: "tam".into(),
+            no_layers: false,
             out,
             json: false,
         }
@@ -267,6 +272,7 @@ pub fn eval(
             model,
             threads: args.threads,
             association,
+            per_layer: !args.no_layers,
             progress,
         },
     )?;

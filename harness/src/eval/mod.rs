@@ -30,7 +30,9 @@
 //! `metrics.int8` (both `null` without ground truth), `metrics.agreement`
 //! (each the 12 metric keys plus `per_class`, as
 //! [`crate::metrics::MetricsReport::to_json`]), `drop` (per key and
-//! `per_class`, `null` without ground truth), `layers` (`name`,
+//! `per_class`, `null` without ground truth), `ids_kept` (`float`, `int8`:
+//! `kept`, `pairs`, `fraction`, [`crate::metrics::id_keeping`]; `null`
+//! without ground truth), `layers` (`name`,
 //! `elements`, `sqnr_db`, `cosine`), `latency_ms.float` / `.int8`
 //! (`per_clip`, `mean`), `arena_bytes` (`float`, `int8`, `parts`),
 //! `repeat_identical`, `stages_s`.

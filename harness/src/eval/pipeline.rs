@@ -161,6 +161,10 @@ pub struct PipelineArgs<'a> {
     pub threads: usize,
     /// How both engines associate tracklets (the TAM by default).
     pub association: Association,
+    /// Run both engines again in lockstep for the per-layer error (and
+    /// check they repeat the timed runs' bits); `false` halves the time and
+    /// leaves `layers` empty and `repeat_identical` unchecked.
+    pub per_layer: bool,
     /// Show progress bars.
     pub progress: bool,
 }
@@ -205,21 +209,26 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         "int8 engine (timed)".to_string(),
         t0.elapsed().as_secs_f64(),
     ));
-    let t0 = Instant::now();
-    let spin = bar(0, "f32 and int8 in lockstep (per-layer error)", a.progress);
-    let (lf, lq, stats) =
-        lockstep_tensors_with(&cfg, a.float, a.int8, &clips, a.threads, a.association);
-    spin.finish_and_clear();
-    stages.push((
-        "lockstep comparison".to_string(),
-        t0.elapsed().as_secs_f64(),
-    ));
     let same = |x: &[Out], y: &[Out]| {
         x.iter()
             .zip(y)
             .all(|(a, b)| a.class == b.class && a.id == b.id)
     };
-    let repeat_identical = lf.len() == fo.len() && same(&lf, &fo) && same(&lq, &qo);
+    let (layers, repeat_identical) = if a.per_layer {
+        let t0 = Instant::now();
+        let spin = bar(0, "f32 and int8 in lockstep (per-layer error)", a.progress);
+        let (lf, lq, stats) =
+            lockstep_tensors_with(&cfg, a.float, a.int8, &clips, a.threads, a.association);
+        spin.finish_and_clear();
+        stages.push((
+            "lockstep comparison".to_string(),
+            t0.elapsed().as_secs_f64(),
+        ));
+        let repeat = lf.len() == fo.len() && same(&lf, &fo) && same(&lq, &qo);
+        (aggregate_layers(&stats), Some(repeat))
+    } else {
+        (Vec::new(), None)
+    };
 
     let t0 = Instant::now();
     let set = cfg.classes;
@@ -274,6 +283,16 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         }
         None => (None, None),
     };
+    let ids_kept = match &seq.gt {
+        Some(gt) if float.is_some() => {
+            let mp = crate::metrics::default_min_points(set);
+            Some([
+                crate::metrics::id_keeping(set, gt, &float_labels, mp)?,
+                crate::metrics::id_keeping(set, gt, &int8_labels, mp)?,
+            ])
+        }
+        _ => None,
+    };
     let agreement = evaluate_sequence(
         set,
         &float_labels,
@@ -293,7 +312,8 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         float,
         int8,
         agreement,
-        layers: aggregate_layers(&stats),
+        ids_kept,
+        layers,
         latency_float_ms: f_ms,
         latency_int8_ms: q_ms,
         arena_float: Engine::<F32Backend>::arena_bytes_for(&cfg, a.threads),

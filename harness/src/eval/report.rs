@@ -4,7 +4,7 @@
 use fourd_core::config::Config;
 use serde_json::{json, Map, Value};
 
-use crate::metrics::{dataset_name, MetricsReport, METRIC_KEYS};
+use crate::metrics::{dataset_name, IdKeeping, MetricsReport, METRIC_KEYS};
 
 /// One layer's int8-vs-float error over all clips (energies summed over
 /// the clips before the ratio, as `fourd calibrate` reports it).
@@ -62,6 +62,9 @@ pub struct EvalReport {
     pub int8: Option<MetricsReport>,
     /// Int8 predictions vs the float ones taken as ground truth.
     pub agreement: MetricsReport,
+    /// Ids kept from frame to frame (`[float, int8]`, [`crate::metrics::id_keeping`]
+    /// at the evaluator's minimum points); `None` without ground truth.
+    pub ids_kept: Option<[IdKeeping; 2]>,
     /// Per layer, in the order the engines produce them.
     pub layers: Vec<LayerRow>,
     /// Float step latency per clip, milliseconds.
@@ -73,8 +76,9 @@ pub struct EvalReport {
     /// Int8 engine arena bytes.
     pub arena_int8: usize,
     /// Whether the lockstep comparison's outputs equal the timed runs'
-    /// (the same engines on the same clips must give the same bits).
-    pub repeat_identical: bool,
+    /// (the same engines on the same clips must give the same bits);
+    /// `None` when no lockstep run was asked for.
+    pub repeat_identical: Option<bool>,
     /// Wall time of each stage, seconds, in order.
     pub stages: Vec<(String, f64)>,
 }
@@ -189,6 +193,12 @@ impl EvalReport {
                 "agreement": self.agreement.to_json(),
             },
             "drop": self.drop_json().unwrap_or(Value::Null),
+            "ids_kept": self.ids_kept.map_or(Value::Null, |k| {
+                let one = |k: IdKeeping| json!({
+                    "kept": k.kept, "pairs": k.pairs, "fraction": num(k.fraction().unwrap_or(f64::NAN)),
+                });
+                json!({"float": one(k[0]), "int8": one(k[1])})
+            }),
             "layers": layers,
             "layers_note": "int8 engine vs f32 engine on the same clips, error accumulated from \
                 the model input, energies summed over all clips; sqnr_db null: identical outputs \
@@ -267,12 +277,30 @@ impl EvalReport {
             );
         }
         s += "* thing class (tracked)\n";
+        if let Some(k) = self.ids_kept {
+            let one = |k: IdKeeping| {
+                let f = k
+                    .fraction()
+                    .map_or("-".to_string(), |f| format!("{:.1} %", 100.0 * f));
+                format!("{f} ({} of {})", k.kept, k.pairs)
+            };
+            s += &format!(
+                "\nids kept ({} association; matched instances, consecutive frames): f32 {}, int8 {}\n",
+                self.association,
+                one(k[0]),
+                one(k[1])
+            );
+        }
         let mut worst: Vec<&LayerRow> = self.layers.iter().collect();
         worst.sort_by(|a, b| a.sqnr_db.total_cmp(&b.sqnr_db));
-        s += &format!(
-            "\n{} layers compared; lowest SQNR (int8 vs f32, accumulated):\n",
-            self.layers.len()
-        );
+        if self.repeat_identical.is_none() {
+            s += "\nper-layer comparison not run (--no-layers)\n";
+        } else {
+            s += &format!(
+                "\n{} layers compared; lowest SQNR (int8 vs f32, accumulated):\n",
+                self.layers.len()
+            );
+        }
         for l in worst.iter().take(8) {
             s += &format!(
                 "  {:<48}{:>8.1} dB  cosine {:.4}\n",
@@ -290,7 +318,7 @@ impl EvalReport {
             self.arena_float as f64 / 1e6,
             self.arena_int8 as f64 / 1e6
         );
-        if !self.repeat_identical {
+        if self.repeat_identical == Some(false) {
             s += "WARNING: the lockstep run's outputs differ from the timed runs' (same engines, \
                   same clips): nondeterminism\n";
         }
