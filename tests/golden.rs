@@ -16,8 +16,8 @@ use fourd_core::kernels::panoptic::PANOPTIC_VOID;
 use fourd_harness::eval::to_labels;
 use fourd_harness::golden::{
     case_by_name, case_result, check, load_files, read_torch_json, read_torch_outputs, run_case,
-    update, write_torch_json, write_torch_outputs, CaseResult, FrameOut, LayerSummary,
-    TorchSummary, CASES, PARITY_REL, TORCH_UPDATE,
+    update, write_torch_json, write_torch_outputs, CaseResult, CaseWeights, FrameOut, GoldenCase,
+    LayerSummary, TorchSummary, CASES, PARITY_REL, TORCH_UPDATE,
 };
 use fourd_testkit::data::data_dir;
 use serde_json::{json, Value};
@@ -149,14 +149,17 @@ fn write_case(r: &CaseResult, dir: &Path) {
 fn case_table_matches_golden_py() {
     // train/fourd_torch/golden.py's CASES must describe the table's inputs:
     // each case's `Case(name, config, classes, [source...]` (whitespace
-    // ignored), with the default seed 0 and threshold 0.05.
+    // ignored) and, for a shipped model, `model="path"`; the default seed
+    // 0, and the seeded threshold 0.05 (a shipped model runs at its
+    // config's own, which golden.py reads from the config too).
     let py = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("train/fourd_torch/golden.py");
     let text: String = std::fs::read_to_string(&py)
         .unwrap()
         .chars()
         .filter(|c| !c.is_whitespace())
         .collect();
-    assert!(text.contains("seed:int=0") && text.contains("score_threshold:float=0.05"));
+    assert!(text.contains("seed:int=0") && text.contains("SEEDED_SCORE_THRESHOLD=0.05"));
+    assert!(text.contains("model:str|None=None"));
     assert_eq!(
         text.matches("Case(\"").count(),
         CASES.len(),
@@ -165,9 +168,22 @@ fn case_table_matches_golden_py() {
     );
     for c in &CASES {
         let t = TorchSummary::for_case(c, 0, Vec::new(), "");
-        assert_eq!((t.seed, t.score_threshold as f32), (0, 0.05));
+        let want_threshold = match c.weights {
+            CaseWeights::Seeded => 0.05,
+            CaseWeights::Shipped(_) => c.config.score_threshold,
+        };
+        assert_eq!(
+            (t.seed, t.score_threshold as f32),
+            (0, want_threshold),
+            "{}",
+            c.name
+        );
+        let model = match c.weights {
+            CaseWeights::Seeded => String::new(),
+            CaseWeights::Shipped(p) => format!(",model=\"{p}\""),
+        };
         let entry = format!(
-            "\"{0}\":Case(\"{0}\",\"{1}\",\"{2}\",{3:?}",
+            "\"{0}\":Case(\"{0}\",\"{1}\",\"{2}\",{3:?}{model}",
             t.case, t.config, t.classes, t.source
         )
         .replace(' ', "");
@@ -517,7 +533,7 @@ fn raw_safetensors(tensors: &[(&str, &str, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
 
 /// Runs `case`, checks it against the committed files, then shows that a
 /// tampered copy of each file fails the check, naming what was changed.
-fn committed_case(case: &str, exact_int8: bool) {
+fn committed_case(case: &str, exact_int8: bool) -> CaseResult {
     let t0 = std::time::Instant::now();
     let r = run_case(case, &data_dir(), 2).unwrap();
     println!(
@@ -569,7 +585,16 @@ fn committed_case(case: &str, exact_int8: bool) {
     // 5. A missing golden folder says how to make one.
     let e = check(&r, &tmp.join("nowhere"), false).unwrap_err();
     assert!(e.contains(TORCH_UPDATE), "{e}");
+    // 6. torch.json of another model.
+    copy_case(case, &tmp);
+    edit_torch_json(&tmp, case, |t| t.model = "models/other.safetensors".into());
+    let e = check(&r, &tmp, exact_int8).unwrap_err();
+    assert!(
+        e.contains("torch.json: model models/other.safetensors"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&tmp).ok();
+    r
 }
 
 #[test]
@@ -585,4 +610,87 @@ fn tiny_sim_matches_golden_and_tampering_fails() {
 #[test]
 fn kitti_matches_golden_and_tampering_fails() {
     committed_case("kitti", false);
+}
+
+/// The trained case: fourd matches PyTorch on the shipped model, and that
+/// model's predictions are a trained model's (several classes, mIoU well
+/// above an untrained model's ~0), so its labels and metrics carry signal.
+#[test]
+fn trained_sim_matches_golden_and_tampering_fails() {
+    let spec = case_by_name("trained_sim").unwrap();
+    assert!(matches!(spec.weights, CaseWeights::Shipped(_)));
+    assert_eq!(
+        spec.engine_config().score_threshold,
+        spec.config.score_threshold
+    );
+    let r = committed_case("trained_sim", true);
+    let torch = read_torch_outputs(&golden_dir().join("trained_sim/torch.safetensors")).unwrap();
+    let mut classes: Vec<u16> = torch
+        .iter()
+        .flat_map(|f| f.class.iter().copied())
+        .filter(|&c| c != PANOPTIC_VOID)
+        .collect();
+    classes.sort_unstable();
+    classes.dedup();
+    assert!(
+        classes.len() >= 5,
+        "PyTorch predicts only classes {classes:?}"
+    );
+    let g: Value = serde_json::from_str(
+        &std::fs::read_to_string(golden_dir().join("trained_sim/golden.json")).unwrap(),
+    )
+    .unwrap();
+    let miou = g["metrics_torch"]["mIoU"].as_f64().unwrap();
+    assert!(miou > 0.2, "metrics_torch mIoU {miou}");
+    let f32_miou = r.float_metrics.as_ref().unwrap().to_json()["mIoU"]
+        .as_f64()
+        .unwrap();
+    assert!(f32_miou > 0.2, "fourd f32 mIoU {f32_miou}");
+    // The exemption hides nothing but its own keys' int8 drops: with it
+    // removed, the check passes or names only those.
+    let mut strict = r.clone();
+    strict.spec = Box::leak(Box::new(GoldenCase {
+        int8_drop_exempt: &[],
+        ..*spec
+    }));
+    if let Err(e) = check(&strict, &golden_dir(), true) {
+        let problems: Vec<&str> = e.lines().skip(1).map(str::trim).collect();
+        assert!(!problems.is_empty(), "{e}");
+        for l in problems {
+            assert!(
+                spec.int8_drop_exempt
+                    .iter()
+                    .any(|k| l.starts_with(&format!("int8 {k} ")) && l.contains("below f32")),
+                "{e}"
+            );
+        }
+    }
+}
+
+#[test]
+fn shipped_model_of_another_config_is_refused() {
+    static WRONG: GoldenCase = GoldenCase {
+        name: "wrong",
+        config: fourd_core::config::Config::tiny().with_classes(ClassSet::NuScenes),
+        weights: CaseWeights::Shipped("models/small.safetensors"),
+        source: fourd_harness::golden::CaseSource::Sim {
+            seed: 1,
+            frames: 1,
+            cameras: 1,
+        },
+        max_points: 1024,
+        int8_drop_exempt: &[],
+    };
+    let e = WRONG.float_model().unwrap_err();
+    assert!(
+        e.contains("a small model, the case's config is tiny"),
+        "{e}"
+    );
+    let e = GoldenCase {
+        weights: CaseWeights::Shipped("models/missing.safetensors"),
+        ..WRONG
+    }
+    .float_model()
+    .unwrap_err();
+    assert!(e.contains("models/missing.safetensors"), "{e}");
 }

@@ -44,13 +44,18 @@ pub const SHIPPED_MODEL: &str = "models/small.safetensors";
 /// directory if it is there, else under the repository this binary was
 /// built from.
 pub fn shipped_model_path() -> PathBuf {
-    let here = PathBuf::from(SHIPPED_MODEL);
+    repo_file(SHIPPED_MODEL)
+}
+
+/// The file `rel` (a path relative to the repository root): under the
+/// current directory if it is there, else under the repository this binary
+/// was built from.
+pub fn repo_file(rel: &str) -> PathBuf {
+    let here = PathBuf::from(rel);
     if here.exists() {
         return here;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join(SHIPPED_MODEL)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
 }
 
 /// Arguments of `fourd demo`.

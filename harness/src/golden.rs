@@ -7,10 +7,13 @@
 //! # Cases
 //! [`CASES`], the one case table (`train/fourd_torch/golden.py`'s `CASES`
 //! must describe the same inputs; the check compares the `source`, config,
-//! classes, seed and score threshold recorded in `torch.json` with it). Each
-//! case is the seeded model of its config (seed [`MODEL_SEED`], score
-//! threshold [`crate::eval::SEEDED_SCORE_THRESHOLD`]) with its int8 model
-//! calibrated on the same frames (MSE ranges):
+//! classes, model, seed and score threshold recorded in `torch.json` with
+//! it). A case's float weights ([`CaseWeights`]) are the seeded, untrained
+//! model of its config (seed [`MODEL_SEED`], score threshold
+//! [`crate::eval::SEEDED_SCORE_THRESHOLD`]), or a trained model committed to
+//! the repository (run at its config's own score threshold; the file's
+//! config must be the case's); either way its int8 model is calibrated on
+//! the same frames (MSE ranges):
 //! - `sim`: `embedded`, the simulated drive of seed 7, 2 frames, 1 camera
 //!   at the config's image size, scans thinned to 12288 points (nuScenes
 //!   classes);
@@ -18,11 +21,22 @@
 //!   `<data>/semantickitti/sequences/00`, thinned evenly to 32768 points
 //!   per scan;
 //! - `tiny_sim`: `tiny`, the seed-7 drive, 2 frames, 1 camera, thinned to
-//!   4096 points (nuScenes classes).
+//!   4096 points (nuScenes classes);
+//! - `trained_sim`: the shipped trained model `models/small.safetensors`
+//!   (`small`, nuScenes classes, score threshold 0.3), the simulated drive
+//!   of held-out seed 1001, 3 frames, 1 camera at the config's image size,
+//!   scans thinned to 16384 points (the config's max_points; the scans have
+//!   fewer). The only case with real metrics vs ground truth, so the only
+//!   one whose labels, metrics and int8 drop carry signal; its TQ and PAT
+//!   drops are not bounded ([`GoldenCase::int8_drop_exempt`]: the shipped
+//!   TAM does not associate, and one single-frame track moves TQ by more
+//!   than the budget).
 //!
 //! # Files of `golden/<case>/`
 //! - `torch.json` (written by `python -m fourd_torch.golden --update`):
-//!   what was run and PyTorch's per-layer f32 summaries over the frames
+//!   what was run (`model`: `seeded` or the model file's repository-relative
+//!   path; `seed`: [`MODEL_SEED`], recorded and unused for a model file) and
+//!   PyTorch's per-layer f32 summaries over the frames
 //!   (`elements`, `mean`, `rms`, `min`, `max`; a name recorded several times
 //!   per step is one summary), in first-seen order ([`TorchSummary`]);
 //! - `torch.safetensors` (the same writer): per frame `i`,
@@ -50,8 +64,10 @@
 //! - `metrics_torch` is not what `torch.safetensors` gives (stale or
 //!   edited `golden.json`);
 //! - the int8 path loses more than [`MAX_INT8_DROP`] of any metric vs
-//!   ground truth relative to f32, or its agreement with f32 (PQ, mIoU,
-//!   LSTQ) falls more than [`MAX_AGREEMENT_FALL`] below `golden.json`'s;
+//!   ground truth relative to f32 (but the case's
+//!   [`GoldenCase::int8_drop_exempt`] keys, whose drops are printed), or
+//!   its agreement with f32 (PQ, mIoU, LSTQ) falls more than
+//!   [`MAX_AGREEMENT_FALL`] below `golden.json`'s;
 //! - an int8 metric differs from `golden.json`'s: at all (beyond
 //!   [`RECOMPUTE_TOLERANCE`]) when the int8 labels are identical (same
 //!   checksum: the same labels give the same metrics), else by more than
@@ -72,7 +88,7 @@ use serde_json::{json, Value};
 
 use crate::eval::pipeline::{evaluate_sequence, to_labels};
 use crate::eval::sources::{read_semantickitti, simulate_sequence};
-use crate::eval::{seeded_config, seeded_models, Sequence, SEEDED_SCORE_THRESHOLD};
+use crate::eval::{calibrated_int8, seeded_config, Sequence};
 use crate::metrics::MetricsReport;
 use crate::quantise_cmd::{camera_inputs, CalibData};
 use crate::threads::StdThreads;
@@ -113,6 +129,31 @@ pub const KEYS: [&str; 12] = crate::metrics::METRIC_KEYS;
 pub const MODEL_SEED: u64 = 0;
 /// The command that writes `torch.json` / `torch.safetensors`.
 pub const TORCH_UPDATE: &str = "python -m fourd_torch.golden --update";
+/// `torch.json`'s `model` for a [`CaseWeights::Seeded`] case.
+pub const SEEDED_MODEL: &str = "seeded";
+
+/// Where a case's float weights come from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CaseWeights {
+    /// The seeded, untrained model of the case's config (seed
+    /// [`MODEL_SEED`]), run at [`crate::eval::SEEDED_SCORE_THRESHOLD`].
+    Seeded,
+    /// A float model committed to the repository (this path, relative to
+    /// the repository root; its metadata must name the case's config), run
+    /// at the config's own score threshold.
+    Shipped(&'static str),
+}
+
+impl CaseWeights {
+    /// What `torch.json`'s `model` says: [`SEEDED_MODEL`] or the
+    /// repository-relative path.
+    pub fn model_name(&self) -> &'static str {
+        match self {
+            CaseWeights::Seeded => SEEDED_MODEL,
+            CaseWeights::Shipped(p) => p,
+        }
+    }
+}
 
 /// Where a case's scans come from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -141,45 +182,77 @@ pub enum CaseSource {
 pub struct GoldenCase {
     /// The case (its folder under `golden/`).
     pub name: &'static str,
-    /// The config preset with the case's class set (the score threshold is
-    /// set to [`SEEDED_SCORE_THRESHOLD`] when run: [`GoldenCase::engine_config`]).
+    /// The config preset with the case's class set (for a seeded model the
+    /// score threshold is set to [`crate::eval::SEEDED_SCORE_THRESHOLD`] when run:
+    /// [`GoldenCase::engine_config`]).
     pub config: Config,
+    /// The float weights.
+    pub weights: CaseWeights,
     /// The scans.
     pub source: CaseSource,
     /// Every scan is thinned evenly to at most this many points.
     pub max_points: usize,
+    /// Metric keys whose int8-minus-f32 loss is not bounded by
+    /// [`MAX_INT8_DROP`] for this case (still reported, and still compared
+    /// with `golden.json`'s int8 metrics); empty for most cases.
+    pub int8_drop_exempt: &'static [&'static str],
 }
 
 /// The golden cases: the one case table.
-pub static CASES: [GoldenCase; 3] = [
+pub static CASES: [GoldenCase; 4] = [
     GoldenCase {
         name: "sim",
         config: Config::embedded().with_classes(ClassSet::NuScenes),
+        weights: CaseWeights::Seeded,
         source: CaseSource::Sim {
             seed: 7,
             frames: 2,
             cameras: 1,
         },
         max_points: 12288,
+        int8_drop_exempt: &[],
     },
     GoldenCase {
         name: "kitti",
         config: Config::embedded().with_classes(ClassSet::SemanticKitti),
+        weights: CaseWeights::Seeded,
         source: CaseSource::SemanticKitti {
             sequence: "00",
             frames: 3,
         },
         max_points: 32768,
+        int8_drop_exempt: &[],
     },
     GoldenCase {
         name: "tiny_sim",
         config: Config::tiny().with_classes(ClassSet::NuScenes),
+        weights: CaseWeights::Seeded,
         source: CaseSource::Sim {
             seed: 7,
             frames: 2,
             cameras: 1,
         },
         max_points: 4096,
+        int8_drop_exempt: &[],
+    },
+    GoldenCase {
+        name: "trained_sim",
+        config: Config::small().with_classes(ClassSet::NuScenes),
+        weights: CaseWeights::Shipped(crate::demo_cmd::SHIPPED_MODEL),
+        source: CaseSource::Sim {
+            seed: 1001,
+            frames: 3,
+            cameras: 1,
+        },
+        max_points: 16384,
+        // The shipped TAM does not associate (models/README.md): no track id
+        // is kept from frame to frame, so TQ here is only the devkit's
+        // credit for single-frame matches. Of the 12 ground-truth tracks,
+        // one (16 points, in frame 2 only) matches a 19-point stuff segment
+        // at IoU 0.52 in f32 and 0.50 (not > 0.5) in int8: TQ sqrt(1/2) / 12
+        // = 0.059 -> 0, PAT 0.100 -> 0. One track is more than the budget;
+        // drop this once a retrained TAM associates.
+        int8_drop_exempt: &["TQ", "PAT"],
     },
 ];
 
@@ -207,9 +280,48 @@ pub fn class_set_name(set: ClassSet) -> &'static str {
 }
 
 impl GoldenCase {
-    /// The config the engines run (the seeded score threshold).
+    /// The config the engines run: the seeded score threshold for a seeded
+    /// model, the config's own for a shipped one.
     pub fn engine_config(&self) -> Config {
-        seeded_config(&self.config).0
+        match self.weights {
+            CaseWeights::Seeded => seeded_config(&self.config).0,
+            CaseWeights::Shipped(_) => self.config,
+        }
+    }
+
+    /// The case's float model and what it is (for the run's `source`): the
+    /// seeded model, or the shipped file, whose config must be the case's.
+    pub fn float_model(&self) -> Result<(TensorMap, String), String> {
+        match self.weights {
+            CaseWeights::Seeded => {
+                let float = fourd_quant::seeded_engine_model(&self.engine_config(), MODEL_SEED)
+                    .map_err(|e| e.to_string())?;
+                Ok((
+                    float,
+                    format!("seeded float model (seed {MODEL_SEED}, not trained)"),
+                ))
+            }
+            CaseWeights::Shipped(rel) => {
+                let path = crate::demo_cmd::repo_file(rel);
+                let (cfg, float) = crate::demo_cmd::read_float_model(&path)?;
+                let differs = if cfg.name != self.config.name {
+                    Some("the config preset")
+                } else {
+                    self.config.first_difference(&cfg)
+                };
+                if let Some(what) = differs {
+                    return Err(format!(
+                        "golden case {}: {} is a {} model, the case's config is {} ({what} \
+                         differs)",
+                        self.name,
+                        path.display(),
+                        cfg.name,
+                        self.config.name
+                    ));
+                }
+                Ok((float, format!("float model {rel}")))
+            }
+        }
     }
 
     /// The case's inputs as `fourd trace` arguments, `{data}` standing for
@@ -430,8 +542,9 @@ pub fn run_golden_case(
 ) -> Result<CaseResult, String> {
     let cfg = spec.engine_config();
     let seq = spec.sequence(data)?;
-    let (float, int8, model) =
-        seeded_models(&cfg, MODEL_SEED, &seq, RangeMethod::Mse, threads, false)?;
+    let (float, what) = spec.float_model()?;
+    let (int8, how) = calibrated_int8(&cfg, &float, &seq, RangeMethod::Mse, threads, false)?;
+    let model = format!("{what}, int8 calibrated on the same {how}");
     let calib = CalibData {
         scans: seq.scans.clone(),
         cameras: seq.cameras.clone(),
@@ -512,7 +625,11 @@ pub struct TorchSummary {
     pub config: String,
     /// Class set name (`nuscenes`, `semantickitti`).
     pub classes: String,
-    /// Seed of the seeded model.
+    /// The float model: [`SEEDED_MODEL`] or a repository-relative path
+    /// ([`CaseWeights::model_name`]).
+    pub model: String,
+    /// Seed of the seeded model ([`MODEL_SEED`]; recorded, and unused, for
+    /// a shipped model too).
     pub seed: u64,
     /// Panoptic score threshold.
     pub score_threshold: f64,
@@ -622,8 +739,9 @@ impl TorchSummary {
             case: spec.name.to_string(),
             config: spec.config.name.to_string(),
             classes: class_set_name(spec.config.classes).to_string(),
+            model: spec.weights.model_name().to_string(),
             seed: MODEL_SEED,
-            score_threshold: f64::from(SEEDED_SCORE_THRESHOLD),
+            score_threshold: f64::from(spec.engine_config().score_threshold),
             source: spec.trace_args(),
             frames,
             producer: producer.to_string(),
@@ -635,7 +753,7 @@ impl TorchSummary {
     pub fn to_json(&self) -> Value {
         json!({
             "case": self.case, "config": self.config, "classes": self.classes,
-            "seed": self.seed, "score_threshold": self.score_threshold,
+            "model": self.model, "seed": self.seed, "score_threshold": self.score_threshold,
             "source": self.source, "frames": self.frames, "producer": self.producer,
             "layers": self.layers.iter().map(LayerSummary::to_json).collect::<Vec<_>>(),
         })
@@ -682,6 +800,7 @@ impl TorchSummary {
             case: str_field(&v, "case", what)?,
             config: str_field(&v, "config", what)?,
             classes: str_field(&v, "classes", what)?,
+            model: str_field(&v, "model", what)?,
             seed: u64_field(&v, "seed", what)?,
             score_threshold: f64_field(&v, "score_threshold", what)?,
             source,
@@ -938,6 +1057,7 @@ pub fn compare_torch(r: &CaseResult, f: &GoldenFiles) -> Parity {
         ("case", t.case.clone(), want.case.clone()),
         ("config", t.config.clone(), want.config.clone()),
         ("classes", t.classes.clone(), want.classes.clone()),
+        ("model", t.model.clone(), want.model.clone()),
         ("seed", t.seed.to_string(), want.seed.to_string()),
         (
             "source",
@@ -1150,10 +1270,11 @@ impl Parity {
     }
 }
 
-fn tolerances() -> Value {
+fn tolerances(spec: &GoldenCase) -> Value {
     json!({
         "parity_rel": PARITY_REL, "labels": LABEL_TOLERANCE,
         "metric_vs_torch": METRIC_TOLERANCE, "max_int8_drop": MAX_INT8_DROP,
+        "int8_drop_exempt": spec.int8_drop_exempt,
         "max_agreement_fall": MAX_AGREEMENT_FALL,
         "int8_metric_moved": MAX_INT8_DROP, "recompute": RECOMPUTE_TOLERANCE,
     })
@@ -1172,7 +1293,7 @@ fn golden_json(r: &CaseResult, torch_metrics: Option<&MetricsReport>) -> Value {
         "metrics_int8": m(r.int8_metrics.as_ref()),
         "agreement": r.agreement.to_json(),
         "metrics_torch": m(torch_metrics),
-        "tolerances": tolerances(),
+        "tolerances": tolerances(r.spec),
     })
 }
 
@@ -1278,15 +1399,22 @@ pub fn check_files(r: &CaseResult, f: &GoldenFiles, exact_int8: bool) -> Result<
         }
     }
     // int8 drops vs f32 (vs ground truth).
+    let mut unbounded = Vec::new();
     if let (Some(fm), Some(qm)) = (&r.float_metrics, &r.int8_metrics) {
         let (fm, qm) = (fm.to_json(), qm.to_json());
         for k in KEYS {
             if let (Some(a), Some(b)) = (metric(&fm, k), metric(&qm, k)) {
-                if b - a < -MAX_INT8_DROP {
-                    drift.push(format!(
-                        "int8 {k} {b:.4} is {:.4} below f32 {a:.4} (bound {MAX_INT8_DROP})",
-                        a - b
-                    ));
+                if b - a >= -MAX_INT8_DROP {
+                    continue;
+                }
+                let line = format!(
+                    "int8 {k} {b:.4} is {:.4} below f32 {a:.4} (bound {MAX_INT8_DROP})",
+                    a - b
+                );
+                if r.spec.int8_drop_exempt.contains(&k) {
+                    unbounded.push(line);
+                } else {
+                    drift.push(line);
                 }
             }
         }
@@ -1344,7 +1472,7 @@ pub fn check_files(r: &CaseResult, f: &GoldenFiles, exact_int8: bool) -> Result<
         ));
     }
     if drift.is_empty() {
-        Ok(format!(
+        let mut line = format!(
             "golden {}: ok ({} frames, {}; int8 checksum {sum} {})",
             r.spec.name,
             r.float_out.len(),
@@ -1354,7 +1482,11 @@ pub fn check_files(r: &CaseResult, f: &GoldenFiles, exact_int8: bool) -> Result<
             } else {
                 "differs (allowed without --exact-int8)"
             }
-        ))
+        );
+        if !unbounded.is_empty() {
+            line += &format!("; not bounded for this case: {}", unbounded.join("; "));
+        }
+        Ok(line)
     } else {
         Err(format!(
             "golden {} DRIFTED ({} problems; if intended, regenerate: `{TORCH_UPDATE}` for the \
@@ -1383,7 +1515,7 @@ pub struct GoldenArgs {
     /// The shared data folder (SemanticKITTI frames).
     #[arg(long, default_value = "../shared/data")]
     pub data: PathBuf,
-    /// Only this case (sim, kitti, tiny_sim); default all.
+    /// Only this case (sim, kitti, tiny_sim, trained_sim); default all.
     #[arg(long)]
     pub case: Option<String>,
     /// Executor threads (1 or 2).

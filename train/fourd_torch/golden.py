@@ -4,10 +4,13 @@
     python -m fourd_torch.golden --update | --check [--cases a,b] [--golden DIR] [--data DIR]
 
 Each case is fourd's seeded model (``fourd init-model``, weights bit-exact
-from fourd's SplitMix64 initialiser, so nothing large is committed) on inputs
-that ``fourd trace --inputs-only`` regenerates from ``../shared/data`` or a
-simulator seed (the same case definitions as ``fourd golden``:
-harness/src/golden.rs). This package runs them and writes, per case:
+from fourd's SplitMix64 initialiser, so nothing large is committed, run at
+score threshold 0.05) or, for a case with ``model``, a float model committed
+to the repository (``models/small.safetensors``, run at its config's own
+score threshold), on inputs that ``fourd trace --inputs-only`` regenerates
+from ``../shared/data`` or a simulator seed (the same case definitions as
+``fourd golden``: harness/src/golden.rs). This package runs them and writes,
+per case:
 
 - ``torch.json``: per-layer summaries over the case's frames (elements, mean,
   RMS, min, max, in f64; a name recorded several times per step, the TAM
@@ -34,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from .config import Config
@@ -43,14 +47,27 @@ from .record import Recorder
 from .weights import load_fourd
 
 
+# The score threshold of the seeded (untrained) model: at the configs' 0.3 it
+# would predict void almost everywhere (fourd's SEEDED_SCORE_THRESHOLD).
+SEEDED_SCORE_THRESHOLD = 0.05
+
+
 @dataclass(frozen=True)
 class Case:
     name: str
     config: str
     classes: str
     source: list  # fourd trace source arguments
+    # A float model (fourd safetensors) relative to the repository root; None:
+    # the seeded model of `config` with `seed`.
+    model: str | None = None
+    # Seed of the seeded model (recorded, and unused, with `model`).
     seed: int = 0
-    score_threshold: float = 0.05
+
+    @property
+    def score_threshold(self) -> float:
+        """The seeded threshold for the seeded model, the config's own for a trained one."""
+        return Config.load(self.config).score_threshold if self.model else SEEDED_SCORE_THRESHOLD
 
 
 # The cases of harness/src/golden.rs (kept in step by tests/golden.rs on the
@@ -64,6 +81,13 @@ CASES = {
         ["--semantickitti", "{data}/semantickitti/sequences/00", "--frames", "3", "--max-points", "32768"],
     ),
     "tiny_sim": Case("tiny_sim", "tiny", "nuscenes", ["--sim", "7", "--frames", "2", "--cameras", "1", "--max-points", "4096"]),
+    "trained_sim": Case(
+        "trained_sim",
+        "small",
+        "nuscenes",
+        ["--sim", "1001", "--frames", "3", "--cameras", "1", "--max-points", "16384"],
+        model="models/small.safetensors",
+    ),
 }
 
 # Largest change of a layer statistic between the committed file and a
@@ -103,6 +127,21 @@ def seeded_weights(case: Case, out: Path) -> None:
     run_fourd("init-model", "--config", case.config, "--classes", case.classes, "--seed", str(case.seed), "--out", str(out))
 
 
+def case_weights(case: Case, work: Path) -> dict:
+    """The case's fourd float tensors: the committed model file (its metadata
+    must name the case's config), or the seeded model from ``fourd init-model``."""
+    if case.model is None:
+        out = work / f"{case.name}.weights.safetensors"
+        seeded_weights(case, out)
+        return load_file(str(out))
+    path = repo_root() / case.model
+    with safe_open(str(path), framework="pt") as f:
+        named = (f.metadata() or {}).get("fourd.config")
+    if named != case.config:
+        raise ValueError(f"{path}: a {named!r} model (fourd.config), the case's config is {case.config!r}")
+    return load_file(str(path))
+
+
 def case_inputs(case: Case, out: Path, data: Path) -> None:
     src = [a.replace("{data}", str(data)) for a in case.source]
     run_fourd(
@@ -134,12 +173,12 @@ def summarise(steps: list[dict]) -> list[dict]:
 
 def run_case(case: Case, data: Path, work: Path):
     """(summary json, per-frame outputs) of one case."""
-    weights, inputs = work / f"{case.name}.weights.safetensors", work / f"{case.name}.inputs.safetensors"
-    seeded_weights(case, weights)
+    inputs = work / f"{case.name}.inputs.safetensors"
+    weights = case_weights(case, work)
     case_inputs(case, inputs, data)
     cfg = Config.load(case.config).with_classes(case.classes)
     model = FourDFormer(cfg).eval()
-    load_fourd(model, load_file(str(weights)))
+    load_fourd(model, weights)
     tensors, meta = load_trace(str(inputs))
     steps, frames = [], {}
     for i in range(trace_steps(meta, tensors)):
@@ -154,6 +193,7 @@ def run_case(case: Case, data: Path, work: Path):
         "case": case.name,
         "config": case.config,
         "classes": case.classes,
+        "model": case.model or "seeded",
         "seed": case.seed,
         "score_threshold": case.score_threshold,
         "source": case.source,

@@ -8,7 +8,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from fourd_torch.golden import CASES, compare, repo_root, run_case
+from fourd_torch.config import Config
+from fourd_torch.golden import CASES, Case, case_weights, compare, repo_root, run_case
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +51,21 @@ def test_tampered_labels_are_named(reruns):
     cls[:n] = torch.where(cls[:n] == 3, torch.full_like(cls[:n], 4), torch.full_like(cls[:n], 3))
     errs = compare("tiny_sim", want, got, bad, got_out)
     assert any("frame1.class" in e for e in errs), errs
+
+
+def test_trained_case_is_the_shipped_model(reruns):
+    # The trained case runs the committed model at its config's own score
+    # threshold, and predicts like a trained model: several classes.
+    want, want_out, got, got_out = reruns["trained_sim"]
+    assert got["model"] == want["model"] == "models/small.safetensors"
+    assert got["score_threshold"] == Config.load("small").score_threshold == 0.3
+    assert all(reruns[c][2]["model"] == "seeded" for c in CASES if c != "trained_sim")
+    cls = torch.cat([v.to(torch.int64) for k, v in want_out.items() if k.endswith(".class")])
+    classes = torch.unique(cls[cls >= 0])
+    assert classes.numel() >= 5, classes.tolist()
+
+
+def test_model_of_another_config_is_refused(tmp_path):
+    case = Case("wrong", "tiny", "nuscenes", [], model="models/small.safetensors")
+    with pytest.raises(ValueError, match="'small' model"):
+        case_weights(case, tmp_path)
