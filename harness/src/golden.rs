@@ -28,9 +28,9 @@
 //!   scans thinned to 16384 points (the config's max_points; the scans have
 //!   fewer). The only case with real metrics vs ground truth, so the only
 //!   one whose labels, metrics and int8 drop carry signal; its TQ and PAT
-//!   drops are not bounded ([`GoldenCase::int8_drop_exempt`]: the shipped
-//!   TAM does not associate, and one single-frame track moves TQ by more
-//!   than the budget).
+//!   drops are not bounded ([`GoldenCase::int8_drop_exempt`]: with 12
+//!   tracks over 3 frames one differently associated track moves TQ by
+//!   more than the budget).
 //!
 //! # Files of `golden/<case>/`
 //! - `torch.json` (written by `python -m fourd_torch.golden --update`):
@@ -245,13 +245,11 @@ pub static CASES: [GoldenCase; 4] = [
             cameras: 1,
         },
         max_points: 16384,
-        // The shipped TAM does not associate (models/README.md): no track id
-        // is kept from frame to frame, so TQ here is only the devkit's
-        // credit for single-frame matches. Of the 12 ground-truth tracks,
-        // one (16 points, in frame 2 only) matches a 19-point stuff segment
-        // at IoU 0.52 in f32 and 0.50 (not > 0.5) in int8: TQ sqrt(1/2) / 12
-        // = 0.059 -> 0, PAT 0.100 -> 0. One track is more than the budget;
-        // drop this once a retrained TAM associates.
+        // 12 ground-truth tracks over 3 frames: one track associated
+        // differently moves TQ by about 1/12, more than the budget, and PAT
+        // follows TQ (measured: TQ 0.333 -> 0.240, PAT 0.329 -> 0.268). The
+        // int8 cost of tracking is measured on 20-frame held-out drives
+        // (models/README.md), not here.
         int8_drop_exempt: &["TQ", "PAT"],
     },
 ];
