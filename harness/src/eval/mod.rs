@@ -31,7 +31,7 @@
 //! (each the 12 metric keys plus `per_class`, as
 //! [`crate::metrics::MetricsReport::to_json`]), `drop` (per key and
 //! `per_class`, `null` without ground truth), `ids_kept` (`float`, `int8`:
-//! `kept`, `pairs`, `fraction`, [`crate::metrics::id_keeping`]; `null`
+//! `kept`, `pairs`, `fraction`, [`crate::metrics::id_keeping()`]; `null`
 //! without ground truth), `layers` (`name`,
 //! `elements`, `sqnr_db`, `cosine`), `latency_ms.float` / `.int8`
 //! (`per_clip`, `mean`), `arena_bytes` (`float`, `int8`, `parts`),

@@ -62,7 +62,7 @@ pub struct EvalReport {
     pub int8: Option<MetricsReport>,
     /// Int8 predictions vs the float ones taken as ground truth.
     pub agreement: MetricsReport,
-    /// Ids kept from frame to frame (`[float, int8]`, [`crate::metrics::id_keeping`]
+    /// Ids kept from frame to frame (`[float, int8]`, [`crate::metrics::id_keeping()`]
     /// at the evaluator's minimum points); `None` without ground truth.
     pub ids_kept: Option<[IdKeeping; 2]>,
     /// Per layer, in the order the engines produce them.
