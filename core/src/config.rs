@@ -269,8 +269,14 @@ impl Config {
             heads: 4,
             ffn: 128,
             capacities: Capacities {
-                // A clip holds two scans: up to one stride-1 voxel per point.
-                max_voxels: [32_768, 16_384, 8_192, 4_096, 2_048],
+                // A clip holds two scans (32,768 points): at most one voxel
+                // per point at strides 1 and 2, half as many from stride 4
+                // on. A real KITTI clip thinned to 16,384 points per scan
+                // needs about 16.4 k / 9.5 k / 4.7 k / 2.1 k voxels at
+                // strides 2 / 4 / 8 / 16 (1.33 x one scan's 12.3 k / 7.1 k /
+                // 3.5 k / 1.6 k): the first sizing, [32 768, 16 384, 8 192,
+                // 4 096, 2 048], overflowed at stride 2 by one voxel.
+                max_voxels: [32_768, 32_768, 16_384, 8_192, 4_096],
                 max_projections: 32_768,
                 ..capacities(16_384, 6, (428, 240), 256)
             },
