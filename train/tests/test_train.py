@@ -127,6 +127,21 @@ def test_stage2_trains_only_the_tam(drive, tmp_path):
     assert changed and all(k.startswith("tam.") for k in changed)
 
 
+def test_stage2_cache_is_reused_only_when_its_inputs_match(drive, tmp_path):
+    torch.manual_seed(3)
+    init = tmp_path / "init.pt"
+    export.save_checkpoint(FourDFormer(Config.load("tiny")), init)
+    s2 = tmp_path / "s2"
+    args = ("--stage", "2", "--init", str(init), "--steps", "1", "--max-points", "200")
+    _run(drive, s2, *args)
+    cache = s2 / "tracklets.pt"
+    first = cache.stat().st_mtime_ns
+    _run(drive, s2, *args[:-2], "--steps", "2", "--resume", "--max-points", "200")
+    assert cache.stat().st_mtime_ns == first  # same data, init and capacities: reused
+    _run(drive, s2, *args[:-1], "150")
+    assert cache.stat().st_mtime_ns != first  # other capacities: rebuilt
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
