@@ -140,10 +140,9 @@ def fit(a, model, opt, sched, train_cache, val_cache, start: int, out: Path, sav
                 rec.update(v)
                 save(out / f"ckpt_{step + 1:06d}.pt", model, opt, sched, step + 1, a)
                 save(out / "last.pt", model, opt, sched, step + 1, a)
-                score = v.get("val_tam", float(step))  # no validation: the latest is the best
-                if score < best or not v:
-                    best = score
-                    save(best_path, model, opt, sched, step + 1, a, val_tam=score)
+                if not v or v["val_tam"] < best:  # without validation the latest is the best
+                    best = v.get("val_tam", float("inf"))
+                    save(best_path, model, opt, sched, step + 1, a, val_tam=best)
             log.write(json.dumps(rec) + "\n")
             log.flush()
             show = {"tam": f"{rec['tam']:.3g}"}

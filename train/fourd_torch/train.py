@@ -8,9 +8,9 @@ Stage 1 trains everything but the TAM on single clips with the losses of
 Eq. 5; stage 2 trains only the TAM (the rest frozen, ``--init`` a stage-1
 checkpoint or the exported model) on tracklets cached once per clip
 (``tam_fit``), ``--batch`` clip pairs per step, validated on ``--val-data``
-at every checkpoint (``best.pt``: the lowest validation BCE). AdamW with two groups (``--lr-lidar`` for the LiDAR
-extractor, ``--lr`` for the rest), a linear warm-up and the paper's step
-decay (x0.1 at 30/80 and 60/80 of the steps). ``OUT`` gets
+at every checkpoint (``best.pt``: the lowest validation BCE). AdamW with
+two groups (``--lr-lidar`` for the LiDAR extractor, ``--lr`` for the
+rest), a linear warm-up and the paper's step decay (x0.1 at 30/80 and 60/80 of the steps). ``OUT`` gets
 ``ckpt_NNNNNN.pt`` every ``--ckpt-every`` steps and ``last.pt`` (loadable by
 ``python -m fourd_torch.export``), and ``log.jsonl`` (one JSON object per
 step). ``--resume`` continues from ``OUT/last.pt`` bit-identically: every
@@ -218,7 +218,7 @@ def main(argv=None) -> int:
             if ddp:
                 raise ValueError("stage 2 runs in one process (its cost is one forward per clip, cached)")
             model.eval()
-            _stage2(a, model, opt, sched, start, out, min_points, max_points)
+            _stage2(a, model, opt, sched, start, out, min_points, max_points, drives)
             return 0
         unit = Stage1(model, min_points)
         net = nn.parallel.DistributedDataParallel(unit, find_unused_parameters=True) if ddp else unit
@@ -234,22 +234,21 @@ def main(argv=None) -> int:
     return 0
 
 
-def _stage2(a, model, opt, sched, start, out, min_points, max_points):
+def _stage2(a, model, opt, sched, start, out, min_points, max_points, drives):
     """Caches every drive's tracklets once (``tam_fit``), then fits the TAM."""
     from tqdm import tqdm
 
-    def cache(paths):
-        out = []
-        for p in tqdm(paths, disable=a.no_progress, unit="drive", desc="tracklets"):
-            d = open_drive(str(Path(p).resolve()))
-            out.append(tam_fit.cache_drive(model, d, not a.no_cameras, max_points, a.seed, min_points, a.pair_frames))
-        return out
+    def cache(ds):
+        bar = tqdm(ds, disable=a.no_progress, unit="drive", desc="tracklets")
+        return [tam_fit.cache_drive(model, d, not a.no_cameras, max_points, a.seed, min_points, a.pair_frames)
+                for d in bar]
 
     fingerprint = {"data": [str(Path(p).resolve()) for p in a.data], "val": [str(Path(p).resolve()) for p in a.val_data],
                    "init": a.init, "max_points": max_points, "min_points": min_points, "seed": a.seed,
                    "frames": a.pair_frames, "cameras": not a.no_cameras}
+    val_drives = [open_drive(str(Path(p).resolve())) for p in a.val_data]
     train_cache, val_cache = tam_fit.load_cache(out / "tracklets.pt", fingerprint,
-                                                lambda: (cache(a.data), cache(a.val_data)))
+                                                lambda: (cache(drives), cache(val_drives)))
     tam_fit.fit(a, model, opt, sched, train_cache, val_cache, start, out, save)
 
 
