@@ -273,6 +273,34 @@ fn perfect_prediction_scores_one_on_every_present_class() {
     assert_close!(r.miou, 2.0 / 16.0);
 }
 
+#[test]
+fn kitti_ground_truth_mapped_to_nuscenes_averages_over_the_reachable_classes() {
+    use fourd_harness::metrics::classes::{map_labels, reachable};
+    let kitti = ClassSet::SemanticKitti;
+    let gt: Vec<Vec<u32>> = kitti_frames()
+        .iter()
+        .map(|g| map_labels(kitti, NU, g, "gt").unwrap())
+        .collect();
+    let reach = reachable(kitti, NU).unwrap();
+    let mut ev = Evaluator::with_default_min_points(NU).evaluate_only(&reach);
+    for g in &gt {
+        ev.add_frame(g, g).unwrap();
+    }
+    let r = ev.report();
+    // A perfect prediction scores 1 on the classes these frames hold and
+    // 0 on the reachable classes they lack; the four unreachable ones do
+    // not count.
+    let present = r.per_class.iter().filter(|c| c.tp > 0).count();
+    assert!(present >= 5, "{present} classes present");
+    assert_close!(r.miou, present as f64 / reach.len() as f64);
+    assert_close!(r.pq, present as f64 / reach.len() as f64);
+    let all = evaluate(NU, None, gt.iter().map(|g| (g, g))).unwrap();
+    assert_close!(all.miou, present as f64 / 16.0);
+    // Evaluators averaging over different classes do not merge.
+    let mut plain = Evaluator::with_default_min_points(NU);
+    assert!(plain.merge(&ev).is_err());
+}
+
 fn kitti_frames() -> Vec<Vec<u32>> {
     (0..3)
         .map(|i| {

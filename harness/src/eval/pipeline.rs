@@ -135,7 +135,21 @@ pub fn evaluate_sequence(
     gt_name: &str,
     pred_name: &str,
 ) -> Result<MetricsReport, String> {
-    let mut ev = Evaluator::with_default_min_points(set);
+    let all: Vec<u16> = (1..=set.classes() as u16).collect();
+    evaluate_sequence_over(set, &all, gt, pred, gt_name, pred_name)
+}
+
+/// [`evaluate_sequence`] with the class means over class ids `evaluated`
+/// only ([`Evaluator::evaluate_only`]).
+pub fn evaluate_sequence_over(
+    set: ClassSet,
+    evaluated: &[u16],
+    gt: &[Vec<u32>],
+    pred: &[Vec<u32>],
+    gt_name: &str,
+    pred_name: &str,
+) -> Result<MetricsReport, String> {
+    let mut ev = Evaluator::with_default_min_points(set).evaluate_only(evaluated);
     for (k, (g, p)) in gt.iter().zip(pred).enumerate() {
         ev.add_frame_named(
             g,
@@ -255,36 +269,68 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         float_labels.push(fl);
         int8_labels.push(ql);
     }
-    let (float, int8) = match &seq.gt {
-        Some(gt) if seq.set == set => (
-            Some(evaluate_sequence(
+    // Ground truth of another dataset is mapped into the model's classes
+    // where fourd has a map (SemanticKITTI -> nuScenes); the means then run
+    // over the classes the map reaches.
+    let gt = match (&seq.gt, classes::reachable(seq.set, set)) {
+        (Some(gt), Some(reach)) => {
+            let mapped = gt
+                .iter()
+                .enumerate()
+                .map(|(k, g)| {
+                    classes::map_labels(seq.set, set, g, &format!("ground truth frame {k}"))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            if seq.set != set {
+                let names: Vec<_> = (1..=set.classes() as u16)
+                    .filter(|c| !reach.contains(c))
+                    .map(|c| classes::class_name(set, c))
+                    .collect();
+                notes.push(format!(
+                    "{} ground truth mapped to {} classes (docs/harness.md); means over the {} \
+                     classes the map reaches, without {}",
+                    classes::dataset_name(seq.set),
+                    classes::dataset_name(set),
+                    reach.len(),
+                    names.join(", ")
+                ));
+            }
+            Some((mapped, reach))
+        }
+        (Some(_), None) => {
+            notes.push(format!(
+                "the model predicts {} classes but the ground truth is {}, and fourd has no map \
+                 between them: no metrics vs ground truth (only int8-vs-float agreement)",
+                classes::dataset_name(set),
+                classes::dataset_name(seq.set)
+            ));
+            None
+        }
+        (None, _) => None,
+    };
+    let (float, int8) = match &gt {
+        Some((gt, reach)) => (
+            Some(evaluate_sequence_over(
                 set,
+                reach,
                 gt,
                 &float_labels,
                 "ground truth",
                 "f32 prediction",
             )?),
-            Some(evaluate_sequence(
+            Some(evaluate_sequence_over(
                 set,
+                reach,
                 gt,
                 &int8_labels,
                 "ground truth",
                 "int8 prediction",
             )?),
         ),
-        Some(_) => {
-            notes.push(format!(
-                "the model predicts {} classes but the ground truth is {}: no metrics vs ground \
-                 truth (only int8-vs-float agreement)",
-                classes::dataset_name(set),
-                classes::dataset_name(seq.set)
-            ));
-            (None, None)
-        }
         None => (None, None),
     };
-    let ids_kept = match &seq.gt {
-        Some(gt) if float.is_some() => {
+    let ids_kept = match &gt {
+        Some((gt, _)) => {
             let mp = crate::metrics::default_min_points(set);
             Some([
                 crate::metrics::id_keeping(set, gt, &float_labels, mp)?,

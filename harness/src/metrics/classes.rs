@@ -29,6 +29,121 @@
 
 use fourd_core::config::ClassSet;
 
+/// SemanticKITTI raw id -> nuScenes panoptic class id (0: not evaluated),
+/// for scoring a nuScenes-class model on SemanticKITTI ground truth. Our
+/// choice, by the two datasets' class definitions: a class maps where the
+/// nuScenes definition contains it (KITTI's road, parking and lane marking
+/// are nuScenes driveable surface; building, fence, other-structure, pole
+/// and traffic sign are nuScenes manmade; trunk is vegetation; a bicyclist
+/// or motorcyclist is inside its cycle's nuScenes box, so it takes the
+/// cycle's class). KITTI's on-rails, other-vehicle (a mix of trailers,
+/// vans and trams) and other-object have no one nuScenes class and become
+/// ignore. nuScenes barrier, construction vehicle, traffic cone and
+/// trailer have no KITTI class: no ground-truth point carries them.
+const KITTI_TO_NUSCENES: [(u16, u16); 34] = [
+    (0, 0),
+    (1, 0),
+    (10, 4),
+    (11, 2),
+    (13, 3),
+    (15, 6),
+    (16, 0),
+    (18, 10),
+    (20, 0),
+    (30, 7),
+    (31, 2),
+    (32, 6),
+    (40, 11),
+    (44, 11),
+    (48, 13),
+    (49, 12),
+    (50, 15),
+    (51, 15),
+    (52, 15),
+    (60, 11),
+    (70, 16),
+    (71, 16),
+    (72, 14),
+    (80, 15),
+    (81, 15),
+    (99, 0),
+    (252, 4),
+    (253, 2),
+    (254, 7),
+    (255, 6),
+    (256, 0),
+    (257, 3),
+    (258, 10),
+    (259, 0),
+];
+
+/// The table mapping `from`'s file semantic values to `to`'s class ids,
+/// where fourd has one (SemanticKITTI -> nuScenes).
+fn cross_map(from: ClassSet, to: ClassSet) -> Option<&'static [(u16, u16)]> {
+    match (from, to) {
+        (ClassSet::SemanticKitti, ClassSet::NuScenes) => Some(&KITTI_TO_NUSCENES),
+        _ => None,
+    }
+}
+
+/// The class ids of `to` that labels of `from` can carry through
+/// [`map_labels`] (`to`'s every class when `from == to`); `None` when fourd
+/// has no map between them.
+pub fn reachable(from: ClassSet, to: ClassSet) -> Option<Vec<u16>> {
+    if from == to {
+        return Some((1..=to.classes() as u16).collect());
+    }
+    let mut ids: Vec<u16> = cross_map(from, to)?
+        .iter()
+        .map(|&(_, c)| c)
+        .filter(|&c| c != 0)
+        .collect();
+    ids.sort_unstable();
+    ids.dedup();
+    Some(ids)
+}
+
+/// Packed labels of `from` rewritten as labels of `to` (class by
+/// [`reachable`]'s map, instance kept for things, 0 for stuff and ignore);
+/// `what` names the labels in errors. Errors when fourd has no map or a
+/// value is not one of `from`'s.
+pub fn map_labels(
+    from: ClassSet,
+    to: ClassSet,
+    labels: &[u32],
+    what: &str,
+) -> Result<Vec<u32>, String> {
+    if from == to {
+        return Ok(labels.to_vec());
+    }
+    let map = cross_map(from, to).ok_or_else(|| {
+        format!(
+            "{what}: no class map from {} to {}",
+            dataset_name(from),
+            dataset_name(to)
+        )
+    })?;
+    labels
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| {
+            let s = crate::labels::semantic(l);
+            let &(_, c) = map.iter().find(|(raw, _)| *raw == s).ok_or_else(|| {
+                format!(
+                    "{what}: point {i} has semantic id {s}, not one of {}'s",
+                    dataset_name(from)
+                )
+            })?;
+            let inst = if is_thing(to, c) {
+                crate::labels::instance(l)
+            } else {
+                0
+            };
+            file_label(to, c, inst).ok_or_else(|| format!("{what}: class {c} has no file value"))
+        })
+        .collect()
+}
+
 /// SemanticKITTI `learning_map` (raw id, learning id).
 const KITTI_LEARNING_MAP: [(u16, u16); 34] = [
     (0, 0),
@@ -191,4 +306,43 @@ pub fn decode(set: ClassSet, labels: &[u32], what: &str) -> Result<Vec<(u16, u64
             Ok((c, segment_id(c, inst)))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::labels::pack;
+
+    const K: ClassSet = ClassSet::SemanticKitti;
+    const N: ClassSet = ClassSet::NuScenes;
+
+    #[test]
+    fn every_raw_kitti_id_has_a_nuscenes_class() {
+        let raw = |t: &[(u16, u16)]| t.iter().map(|&(r, _)| r).collect::<Vec<_>>();
+        assert_eq!(raw(&KITTI_TO_NUSCENES), raw(&KITTI_LEARNING_MAP));
+    }
+
+    #[test]
+    fn kitti_labels_become_nuscenes_labels() {
+        let kitti = [pack(10, 7), pack(252, 7), pack(40, 3), pack(20, 9), pack(71, 2)];
+        let nu = map_labels(K, N, &kitti, "t").unwrap();
+        // car keeps its instance (static and moving alike); road is stuff
+        // (instance 0); other-vehicle is ignore; trunk is vegetation.
+        assert_eq!(nu, [pack(4, 7), pack(4, 7), pack(11, 0), pack(0, 0), pack(16, 0)]);
+        let err = map_labels(K, N, &[pack(10, 1), pack(12, 0)], "gt.label").unwrap_err();
+        assert!(err.contains("gt.label: point 1 has semantic id 12"), "{err}");
+        assert!(map_labels(N, K, &[pack(4, 0)], "x").unwrap_err().contains("no class map"));
+    }
+
+    #[test]
+    fn four_nuscenes_classes_are_out_of_kittis_reach() {
+        let ids = reachable(K, N).unwrap();
+        assert_eq!(ids.len(), 12);
+        for name in ["barrier", "construction_vehicle", "traffic_cone", "trailer"] {
+            let id = (1..=16u16).find(|&c| class_name(N, c) == name).unwrap();
+            assert!(!ids.contains(&id), "{name}");
+        }
+        assert_eq!(reachable(N, N).unwrap().len(), 16);
+        assert!(reachable(N, K).is_none());
+    }
 }

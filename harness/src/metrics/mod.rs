@@ -79,6 +79,15 @@ impl Evaluator {
         Self::new(set, default_min_points(set))
     }
 
+    /// Restricts the class means (PQ, SQ, RQ, PQ-dagger, mIoU and so
+    /// S_cls, LSTQ and PAT) to class ids `ids`: for ground truth mapped from
+    /// another dataset, the classes its map reaches
+    /// ([`classes::reachable`]).
+    pub fn evaluate_only(mut self, ids: &[u16]) -> Self {
+        self.panoptic.evaluate_only(ids);
+        self
+    }
+
     /// The class set.
     pub fn class_set(&self) -> ClassSet {
         self.set
@@ -136,6 +145,11 @@ impl Evaluator {
     /// Adds the results of `other` (another shard). Both sides' open
     /// sequences end. Errors when the class sets or minimum points differ.
     pub fn merge(&mut self, other: &Evaluator) -> Result<(), String> {
+        let same_means = (0..=self.set.classes())
+            .all(|c| self.panoptic.is_evaluated(c) == other.panoptic.is_evaluated(c));
+        if !same_means {
+            return Err("cannot merge evaluators that average over different classes".into());
+        }
         if other.set != self.set || other.min_points != self.min_points {
             return Err(format!(
                 "cannot merge {} / min points {} into {} / min points {}",

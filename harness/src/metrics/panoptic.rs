@@ -18,7 +18,11 @@
 //!
 //! Means run over every class `1..=C` (only ignore is excluded), absent
 //! classes counting 0, as the devkit's `include` mean does. PQ-dagger is
-//! the mean of thing PQs and stuff IoUs over all classes.
+//! the mean of thing PQs and stuff IoUs over all classes. When the ground
+//! truth comes from another dataset's labels mapped into `set`
+//! ([`super::classes::map_labels`]), the means run over the classes the map
+//! reaches ([`PanopticAcc::evaluate_only`]): a class no ground-truth point
+//! can carry would count 0 whatever the model does.
 //!
 //! Merging adds counts; no sequence state.
 
@@ -43,6 +47,8 @@ pub struct PanopticAcc {
     fp: Vec<u64>,
     fn_: Vec<u64>,
     iou: Vec<Fixed>,
+    /// Whether class id `c` enters the means (`evaluated[0]`, ignore, never).
+    evaluated: Vec<bool>,
 }
 
 /// Per-class panoptic results.
@@ -78,7 +84,21 @@ impl PanopticAcc {
             fp: vec![0; n],
             fn_: vec![0; n],
             iou: vec![Fixed::default(); n],
+            evaluated: (0..n).map(|c| c != 0).collect(),
         }
+    }
+
+    /// Restricts the means to class ids `ids` (ids outside `1..=C` are
+    /// ignored); per-class results stay available for every class.
+    pub fn evaluate_only(&mut self, ids: &[u16]) {
+        for (c, e) in self.evaluated.iter_mut().enumerate() {
+            *e = c != 0 && ids.contains(&(c as u16));
+        }
+    }
+
+    /// Whether class id `c` enters the means.
+    pub fn is_evaluated(&self, c: usize) -> bool {
+        self.evaluated.get(c).copied().unwrap_or(false)
     }
 
     /// Adds one frame.
@@ -151,10 +171,12 @@ impl PanopticAcc {
         }
     }
 
-    /// Mean over classes `1..=C` of `f(class)`.
+    /// Mean of `f(class)` over the evaluated classes (all of `1..=C` unless
+    /// [`PanopticAcc::evaluate_only`] said otherwise).
     fn mean(&self, f: impl Fn(usize, &PanopticClass) -> f64) -> f64 {
-        let c = self.set.classes();
-        (1..=c).map(|i| f(i, &self.class(i))).sum::<f64>() / c as f64
+        let ids = (1..=self.set.classes()).filter(|&i| self.evaluated[i]);
+        let (sum, n) = ids.fold((0.0, 0usize), |(s, n), i| (s + f(i, &self.class(i)), n + 1));
+        ratio(sum, n as f64)
     }
 
     /// Mean PQ.
