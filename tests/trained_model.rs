@@ -4,13 +4,16 @@
 //! (mIoU well above an untrained model's ~0), and its learned TAM keeps
 //! the id of matched instances from frame to frame (issue 12, item 5).
 //! The mask-IoU association (the paper's ablation baseline) is compared
-//! with it in models/README.md (`fourd eval --association iou`).
+//! with it in models/README.md (`fourd eval --association iou`). On the
+//! real KITTI frames, scored through the SemanticKITTI -> nuScenes class
+//! map, it gives the figures the model card states (the domain gap).
 
 use fourd_core::track::Association;
 use fourd_harness::demo_cmd::{read_float_model, shipped_model_path};
-use fourd_harness::eval::sources::{simulate_sequence, Sequence};
+use fourd_harness::eval::sources::{read_semantickitti, simulate_sequence, Sequence};
 use fourd_harness::eval::{calibrated_int8, run_pipeline, PipelineArgs};
 use fourd_quant::RangeMethod;
+use fourd_testkit::data::data_dir;
 
 /// Held-out drive (the model card's held-out seeds are 1001..=1003),
 /// simulated as long as the card's held-out files (the simulated street
@@ -56,20 +59,17 @@ fn shipped_model_segments_and_its_tam_keeps_ids_on_a_held_out_drive() {
     let seq = simulate_sequence(SEED, DRIVE_FRAMES, 1, image).unwrap();
     let mut seq = first_frames(seq, FRAMES);
     seq.thin_to(cfg.capacities.max_points);
-    let run = run_pipeline(
-        &seq,
-        &PipelineArgs {
-            config: cfg,
-            float: &float,
-            int8: &int8,
-            model: "models/small.safetensors".into(),
-            threads: 2,
-            association: Association::Learned,
-            per_layer: false,
-            progress: false,
-        },
-    )
-    .unwrap();
+    let args = PipelineArgs {
+        config: cfg,
+        float: &float,
+        int8: &int8,
+        model: "models/small.safetensors".into(),
+        threads: 2,
+        association: Association::Learned,
+        per_layer: false,
+        progress: false,
+    };
+    let run = run_pipeline(&seq, &args).unwrap();
     let [f, q] = run
         .report
         .ids_kept
@@ -92,4 +92,33 @@ fn shipped_model_segments_and_its_tam_keeps_ids_on_a_held_out_drive() {
             100.0 * frac
         );
     }
+
+    // The real KITTI frames: float metrics as models/README.md states them
+    // (f32 does not depend on the calibration).
+    let mut kitti =
+        read_semantickitti(&data_dir().join("semantickitti/sequences/00"), None).unwrap();
+    kitti.thin_to(cfg.capacities.max_points);
+    let run = run_pipeline(&kitti, &args).unwrap();
+    let note = run
+        .report
+        .notes
+        .iter()
+        .find(|n| n.contains("mapped to nuscenes"));
+    assert!(
+        note.is_some_and(|n| n.contains("over the 12 classes")),
+        "{:?}",
+        run.report.notes
+    );
+    let f = run.report.float.as_ref().expect("KITTI labels are mapped");
+    let (pq, miou) = (100.0 * f.pq, 100.0 * f.miou);
+    eprintln!("KITTI float PQ {pq:.2} mIoU {miou:.2}");
+    assert!((pq - CARD_KITTI_PQ).abs() < 0.01, "KITTI float PQ {pq}");
+    assert!(
+        (miou - CARD_KITTI_MIOU).abs() < 0.01,
+        "KITTI float mIoU {miou}"
+    );
 }
+
+/// models/README.md's float PQ and mIoU on the three real KITTI frames.
+const CARD_KITTI_PQ: f64 = 4.44;
+const CARD_KITTI_MIOU: f64 = 9.71;

@@ -324,14 +324,28 @@ mod tests {
 
     #[test]
     fn kitti_labels_become_nuscenes_labels() {
-        let kitti = [pack(10, 7), pack(252, 7), pack(40, 3), pack(20, 9), pack(71, 2)];
+        let kitti = [
+            pack(10, 7),
+            pack(252, 7),
+            pack(40, 3),
+            pack(20, 9),
+            pack(71, 2),
+        ];
         let nu = map_labels(K, N, &kitti, "t").unwrap();
         // car keeps its instance (static and moving alike); road is stuff
         // (instance 0); other-vehicle is ignore; trunk is vegetation.
-        assert_eq!(nu, [pack(4, 7), pack(4, 7), pack(11, 0), pack(0, 0), pack(16, 0)]);
+        assert_eq!(
+            nu,
+            [pack(4, 7), pack(4, 7), pack(11, 0), pack(0, 0), pack(16, 0)]
+        );
         let err = map_labels(K, N, &[pack(10, 1), pack(12, 0)], "gt.label").unwrap_err();
-        assert!(err.contains("gt.label: point 1 has semantic id 12"), "{err}");
-        assert!(map_labels(N, K, &[pack(4, 0)], "x").unwrap_err().contains("no class map"));
+        assert!(
+            err.contains("gt.label: point 1 has semantic id 12"),
+            "{err}"
+        );
+        assert!(map_labels(N, K, &[pack(4, 0)], "x")
+            .unwrap_err()
+            .contains("no class map"));
     }
 
     #[test]
