@@ -127,7 +127,8 @@ pub fn read_float_model(path: &Path) -> Result<(Config, TensorMap), String> {
         .map_err(|e| format!("--model {}: {e}", path.display()))?;
     let name = meta.config.as_deref().ok_or_else(|| {
         format!(
-            "--model {}: no fourd.config in the metadata (export it with python -m              fourd_torch.export)",
+            "--model {}: no fourd.config in the metadata (export it with python -m \
+             fourd_torch.export)",
             path.display()
         )
     })?;
