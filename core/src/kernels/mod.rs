@@ -16,6 +16,7 @@ pub mod bilinear;
 pub mod concat;
 pub mod conv2d;
 pub mod conv2d_dq;
+pub mod dot;
 pub mod dq;
 pub mod epilogue;
 pub mod layer_norm;

@@ -1,0 +1,196 @@
+//! The element policies of the dot-product ops (linear, conv2d, sparse
+//! conv): one loop skeleton per op, written once over [`DotPolicy`], runs
+//! every precision.
+//!
+//! A skeleton owns the loop nest and the order of operations (which taps,
+//! which channels, where the bias enters); a policy owns what one element
+//! is and how an output channel's accumulator starts, grows and finishes:
+//! - [`F32Dot`]: the f32 reference. `f32` inputs, weights and accumulator,
+//!   the bias, residual and activation in f32.
+//! - [`I8Dot`]: int8. `i8 x i8 -> i32` products, the folded bias
+//!   (`bias - zp_in * sum w`, at load) and the [`EpilogueI8`] output stage.
+//!   Integer addition is exact within the bounds each op checks at load, so
+//!   the skeleton's order does not change an int8 result.
+//! - [`DqDot`]: a layer kept in f32 inside an int8 model (`--keep-float`):
+//!   int8 inputs dequantised through a 256-entry table as they are read,
+//!   f32 weights, the f32 policy's math, one quantisation of the output
+//!   (see [`crate::kernels::dq`]). Its f32 operations are [`F32Dot`]'s in
+//!   the same order, so it is bit-identical to
+//!   `quantize(f32 op(dequantize(x)))`.
+//!
+//! [`DotPolicy::dot`] is the inner product of one contiguous run of input
+//! channels against one weight row; it is the micro-kernel an ISA layer
+//! replaces (keeping f32's sequential order, or any order for exact i32).
+
+use crate::kernels::dq::{dequant_table, lookup, DqIo};
+use crate::kernels::epilogue::EpilogueI8;
+use crate::quant::Activation;
+
+/// What one precision does inside a dot-product op. See the module docs.
+pub trait DotPolicy {
+    /// An input (and residual) element.
+    type In: Copy;
+    /// A weight element.
+    type Weight: Copy;
+    /// The accumulator.
+    type Acc: Copy;
+    /// An output element.
+    type Out: Copy;
+
+    /// The empty sum.
+    fn zero(&self) -> Self::Acc;
+    /// `acc + x * w`, in this precision's arithmetic.
+    fn mac(&self, acc: Self::Acc, x: Self::In, w: Self::Weight) -> Self::Acc;
+    /// `acc + sum_i x[i] * w[i]`, `i` ascending (the shorter slice bounds it).
+    #[inline(always)]
+    fn dot(&self, acc: Self::Acc, x: &[Self::In], w: &[Self::Weight]) -> Self::Acc {
+        x.iter().zip(w).fold(acc, |a, (&x, &w)| self.mac(a, x, w))
+    }
+    /// `a + b`.
+    fn add(&self, a: Self::Acc, b: Self::Acc) -> Self::Acc;
+    /// Output channel `o`'s bias as an accumulator value, if the layer has one.
+    fn bias(&self, o: usize) -> Option<Self::Acc>;
+    /// Output channel `o` from its accumulator and the residual element.
+    fn finish(&self, o: usize, acc: Self::Acc, residual: Option<Self::In>) -> Self::Out;
+}
+
+/// The f32 reference: `act(acc [+ residual])`.
+#[derive(Clone, Copy, Debug)]
+pub struct F32Dot<'a> {
+    /// Bias per output channel, if any.
+    pub bias: Option<&'a [f32]>,
+    /// Activation.
+    pub act: Activation,
+}
+
+impl DotPolicy for F32Dot<'_> {
+    type In = f32;
+    type Weight = f32;
+    type Acc = f32;
+    type Out = f32;
+    #[inline(always)]
+    fn zero(&self) -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    fn mac(&self, acc: f32, x: f32, w: f32) -> f32 {
+        acc + x * w
+    }
+    #[inline(always)]
+    fn add(&self, a: f32, b: f32) -> f32 {
+        a + b
+    }
+    #[inline(always)]
+    fn bias(&self, o: usize) -> Option<f32> {
+        self.bias.map(|b| b.get(o).copied().unwrap_or(0.0))
+    }
+    #[inline(always)]
+    fn finish(&self, _o: usize, acc: f32, residual: Option<f32>) -> f32 {
+        let acc = match residual {
+            Some(r) => acc + r,
+            None => acc,
+        };
+        self.act.eval(acc)
+    }
+}
+
+/// int8: i32 accumulators at `s_in * s_w[o]`, the folded bias, the
+/// [`EpilogueI8`] output stage.
+#[derive(Clone, Copy, Debug)]
+pub struct I8Dot<'a> {
+    /// Folded bias per output channel (`c_out` entries).
+    pub bias: &'a [i32],
+    /// Requantisation, residual and activation.
+    pub epilogue: EpilogueI8<'a>,
+}
+
+impl DotPolicy for I8Dot<'_> {
+    type In = i8;
+    type Weight = i8;
+    type Acc = i32;
+    type Out = i8;
+    #[inline(always)]
+    fn zero(&self) -> i32 {
+        0
+    }
+    // Overflow: each op bounds `c_in * K * 128 * 127 + |bias'|` below 2^31
+    // at load, so no partial sum wraps.
+    #[inline(always)]
+    fn mac(&self, acc: i32, x: i8, w: i8) -> i32 {
+        acc + x as i32 * w as i32
+    }
+    #[inline(always)]
+    fn dot(&self, acc: i32, x: &[i8], w: &[i8]) -> i32 {
+        acc + x
+            .iter()
+            .zip(w)
+            .map(|(&x, &w)| x as i32 * w as i32)
+            .sum::<i32>()
+    }
+    #[inline(always)]
+    fn add(&self, a: i32, b: i32) -> i32 {
+        a + b
+    }
+    #[inline(always)]
+    fn bias(&self, o: usize) -> Option<i32> {
+        Some(self.bias.get(o).copied().unwrap_or(0))
+    }
+    #[inline(always)]
+    fn finish(&self, o: usize, acc: i32, residual: Option<i8>) -> i8 {
+        self.epilogue.apply(o, acc, residual)
+    }
+}
+
+/// A float layer inside an int8 model: [`F32Dot`]'s math on dequantised
+/// inputs, the output quantised once.
+#[derive(Clone, Copy, Debug)]
+pub struct DqDot<'a> {
+    /// The float layer's bias and activation.
+    pub f32: F32Dot<'a>,
+    /// Input / residual / output parameters.
+    pub io: DqIo,
+    /// `dequantize(q)` for every input `q` (built per call: 1 KiB).
+    pub table: [f32; 256],
+}
+
+impl<'a> DqDot<'a> {
+    /// The policy for one call: builds the input's dequantisation table.
+    pub fn new(f32: F32Dot<'a>, io: DqIo) -> Self {
+        DqDot {
+            f32,
+            io,
+            table: dequant_table(io.input),
+        }
+    }
+}
+
+impl DotPolicy for DqDot<'_> {
+    type In = i8;
+    type Weight = f32;
+    type Acc = f32;
+    type Out = i8;
+    #[inline(always)]
+    fn zero(&self) -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    fn mac(&self, acc: f32, x: i8, w: f32) -> f32 {
+        acc + lookup(&self.table, x) * w
+    }
+    #[inline(always)]
+    fn add(&self, a: f32, b: f32) -> f32 {
+        a + b
+    }
+    #[inline(always)]
+    fn bias(&self, o: usize) -> Option<f32> {
+        self.f32.bias(o)
+    }
+    #[inline(always)]
+    fn finish(&self, o: usize, acc: f32, residual: Option<i8>) -> i8 {
+        let r = match (residual, self.io.residual) {
+            (Some(r), Some(rp)) => Some(rp.dequantize(r)),
+            _ => None,
+        };
+        self.io.output.quantize(self.f32.finish(o, acc, r))
+    }
+}
