@@ -19,6 +19,11 @@
 //! operation); `F64_EVAL` covers it.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+#[macro_use]
+#[path = "support/asserts.rs"]
+mod asserts;
+use asserts::bits;
+
 use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::Sequential;
 use fourd_core::kernels::conv2d::{
@@ -444,7 +449,7 @@ fn conv2d_partition_invariant() {
                 let mut o = vec![0f32; d.output_len];
                 conv.run(&Sequential(n), &x, with_res.then_some(r.as_slice()), &mut o)
                     .unwrap();
-                o.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                bits(&o)
             };
             let base = run(1);
             for n in PARTS {
@@ -469,7 +474,7 @@ fn pool_and_upsample_partition_invariant() {
     let pf = |n: usize| {
         let mut o = vec![0f32; olen];
         max_pool2d_f32(&Sequential(n), &s, &xf, &mut o).unwrap();
-        o.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        bits(&o)
     };
     let u = Upsample2xShape { h: 13, w: 9, c: 4 };
     let (fine, coarse) = u.lens().unwrap();
@@ -489,7 +494,7 @@ fn pool_and_upsample_partition_invariant() {
     let uf = |n: usize| {
         let mut o = vec![0f32; fine];
         upsample2x_add_f32(&Sequential(n), &u, &cf, &lf, &mut o).unwrap();
-        o.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        bits(&o)
     };
     for n in PARTS {
         assert_eq!(pq(n), pq(1), "pool i8 parts {n}");
@@ -573,28 +578,10 @@ fn prepare_wb<'s>(
 fn conv2d_shape_errors() {
     let inv = |s: Conv2dShape| s.validate().unwrap_err();
     let e = inv(Conv2dShape { stride: 0, ..S33 });
-    assert!(
-        matches!(
-            e,
-            Error::InvalidParameter {
-                what: "conv2d.stride",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, InvalidParameter, "conv2d.stride");
     for k in [0, 2, 4] {
         let e = inv(Conv2dShape { k, ..S33 });
-        assert!(
-            matches!(
-                e,
-                Error::InvalidParameter {
-                    what: "conv2d.k",
-                    ..
-                }
-            ),
-            "{e:?}"
-        );
+        assert_err!(e, InvalidParameter, "conv2d.k");
     }
     // 7x7 without padding on a 5x4 image: kernel larger than the padded input.
     let e = inv(Conv2dShape {
@@ -602,32 +589,14 @@ fn conv2d_shape_errors() {
         pad: 0,
         ..S33
     });
-    assert!(
-        matches!(
-            e,
-            Error::InvalidParameter {
-                what: "conv2d.k",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, InvalidParameter, "conv2d.k");
     // ... but pad 1 is enough along h (5 + 2 = 7) and not along w (4 + 2 = 6).
     let e = inv(Conv2dShape {
         k: 7,
         pad: 1,
         ..S33
     });
-    assert!(
-        matches!(
-            e,
-            Error::InvalidParameter {
-                what: "conv2d.k",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, InvalidParameter, "conv2d.k");
     assert!(Conv2dShape {
         k: 7,
         pad: 2,
@@ -695,13 +664,7 @@ fn conv2d_f32_length_errors() {
     let e = conv
         .run(&Sequential(1), &x[1..], None, &mut out)
         .unwrap_err();
-    assert!(matches!(
-        e,
-        Error::ShapeMismatch {
-            what: "conv2d.input",
-            ..
-        }
-    ));
+    assert_err!(e, ShapeMismatch, "conv2d.input");
     let e = conv
         .run(&Sequential(1), &x, None, &mut out[1..])
         .unwrap_err();
@@ -716,13 +679,7 @@ fn conv2d_f32_length_errors() {
     let e = conv
         .run(&Sequential(1), &x, Some(&x), &mut out)
         .unwrap_err();
-    assert!(matches!(
-        e,
-        Error::ShapeMismatch {
-            what: "conv2d.residual",
-            ..
-        }
-    ));
+    assert_err!(e, ShapeMismatch, "conv2d.residual");
 }
 
 #[test]
@@ -733,49 +690,13 @@ fn conv2d_i8_prepare_errors() {
     let mut rq = [Requant::ZERO; 3];
     let c = cfg(S33, &ws, 0, None);
     let e = prepare_wb(&c, &w[2..], None, &mut rq).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::ShapeMismatch {
-                what: "conv2d.weights",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, ShapeMismatch, "conv2d.weights");
     let e = prepare_wb(&cfg(S33, &ws[..2], 0, None), &w, None, &mut rq).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::ShapeMismatch {
-                what: "conv2d.weight_scales",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, ShapeMismatch, "conv2d.weight_scales");
     let e = prepare_wb(&c, &w, Some(&[0; 4]), &mut rq).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::ShapeMismatch {
-                what: "conv2d.bias",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, ShapeMismatch, "conv2d.bias");
     let e = prepare_wb(&c, &w, None, &mut rq[..1]).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::ShapeMismatch {
-                what: "conv2d.requant",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, ShapeMismatch, "conv2d.requant");
     let mut w128 = w.clone();
     w128[7] = -128;
     let e = prepare_wb(&c, &w128, None, &mut rq).unwrap_err();
@@ -801,16 +722,7 @@ fn conv2d_i8_prepare_errors() {
     let mut bad = c;
     bad.output.scale = 0.0;
     let e = prepare_wb(&bad, &w, None, &mut rq).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::InvalidParameter {
-                what: "quant.scale",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, InvalidParameter, "quant.scale");
     let mut bad = c;
     bad.input.zero_point = 200;
     assert!(matches!(
@@ -819,16 +731,7 @@ fn conv2d_i8_prepare_errors() {
     ));
     // Residual scale far above the output scale breaks the add headroom.
     let e = prepare_wb(&cfg(S33, &ws, 0, Some(p(200.0, 0))), &w, None, &mut rq).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            Error::InvalidParameter {
-                what: "add.scale_ratio",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_err!(e, InvalidParameter, "add.scale_ratio");
     assert_eq!(
         conv2d_i8_prepare_plan(ArenaPlan::new(), 3).bytes(),
         3 * core::mem::size_of::<Requant>()
@@ -901,13 +804,7 @@ fn conv2d_i8_run_errors() {
     let e = conv
         .run(&Sequential(1), &x[1..], None, &mut out)
         .unwrap_err();
-    assert!(matches!(
-        e,
-        Error::ShapeMismatch {
-            what: "conv2d.input",
-            ..
-        }
-    ));
+    assert_err!(e, ShapeMismatch, "conv2d.input");
     let e = conv
         .run(&Sequential(1), &x, None, &mut out[..d.output_len - 1])
         .unwrap_err();
@@ -922,33 +819,15 @@ fn conv2d_i8_run_errors() {
     let e = conv
         .run(&Sequential(1), &x, Some(&out.clone()), &mut out)
         .unwrap_err();
-    assert!(matches!(
-        e,
-        Error::InvalidParameter {
-            what: "conv2d.residual",
-            ..
-        }
-    ));
+    assert_err!(e, InvalidParameter, "conv2d.residual");
     let mut rq2 = [Requant::ZERO; 3];
     let conv = prepare_wb(&cfg(S33, &ws, 0, Some(p(0.1, 0))), &w, None, &mut rq2).unwrap();
     let e = conv.run(&Sequential(1), &x, None, &mut out).unwrap_err();
-    assert!(matches!(
-        e,
-        Error::InvalidParameter {
-            what: "conv2d.residual",
-            ..
-        }
-    ));
+    assert_err!(e, InvalidParameter, "conv2d.residual");
     let e = conv
         .run(&Sequential(1), &x, Some(&x[..5]), &mut out)
         .unwrap_err();
-    assert!(matches!(
-        e,
-        Error::ShapeMismatch {
-            what: "conv2d.residual",
-            ..
-        }
-    ));
+    assert_err!(e, ShapeMismatch, "conv2d.residual");
     assert!(conv
         .run(&Sequential(1), &x, Some(&out.clone()), &mut out)
         .is_ok());
@@ -987,13 +866,7 @@ fn pool_errors() {
     let x = vec![0i8; ilen];
     let mut o = vec![0i8; olen];
     let r = max_pool2d_i8(&Sequential(1), &ok, &x[1..], &mut o);
-    assert!(matches!(
-        r,
-        Err(Error::ShapeMismatch {
-            what: "max_pool2d.input",
-            ..
-        })
-    ));
+    assert_err!(r, ShapeMismatch, "max_pool2d.input");
     let r = max_pool2d_i8(&Sequential(1), &ok, &x, &mut o[1..]);
     assert_eq!(
         r,
@@ -1006,13 +879,7 @@ fn pool_errors() {
     let xf = vec![0f32; ilen];
     let mut of = vec![0f32; olen + 1];
     let r = max_pool2d_f32(&Sequential(1), &ok, &xf, &mut of);
-    assert!(matches!(
-        r,
-        Err(Error::ShapeMismatch {
-            what: "max_pool2d.output",
-            ..
-        })
-    ));
+    assert_err!(r, ShapeMismatch, "max_pool2d.output");
 }
 
 #[test]
@@ -1034,21 +901,9 @@ fn upsample_errors() {
     );
     let cq = vec![0f32; coarse];
     let r = upsample2x_add_f32(&Sequential(1), &s, &cq, &lat[1..], &mut out);
-    assert!(matches!(
-        r,
-        Err(Error::ShapeMismatch {
-            what: "upsample2x_add.lateral",
-            ..
-        })
-    ));
+    assert_err!(r, ShapeMismatch, "upsample2x_add.lateral");
     let r = upsample2x_add_f32(&Sequential(1), &s, &cq, &lat, &mut out[..3]);
-    assert!(matches!(
-        r,
-        Err(Error::ShapeMismatch {
-            what: "upsample2x_add.output",
-            ..
-        })
-    ));
+    assert_err!(r, ShapeMismatch, "upsample2x_add.output");
     let k = Upsample2xAddI8::prepare(p(0.1, 0), p(0.1, 0), p(0.1, 0)).unwrap();
     let mut oq = vec![0i8; fine];
     let r = k.run(
@@ -1058,22 +913,10 @@ fn upsample_errors() {
         &vec![0i8; fine],
         &mut oq,
     );
-    assert!(matches!(
-        r,
-        Err(Error::ShapeMismatch {
-            what: "upsample2x_add.coarse",
-            ..
-        })
-    ));
+    assert_err!(r, ShapeMismatch, "upsample2x_add.coarse");
     // Prepare: input/output ratio above ~1028, bad scales.
     let r = Upsample2xAddI8::prepare(p(2000.0, 0), p(0.1, 0), p(1.0, 0));
-    assert!(matches!(
-        r,
-        Err(Error::InvalidParameter {
-            what: "add.scale_ratio",
-            ..
-        })
-    ));
+    assert_err!(r, InvalidParameter, "add.scale_ratio");
     assert!(Upsample2xAddI8::prepare(p(1000.0, 0), p(0.1, 0), p(1.0, 0)).is_ok());
     assert!(Upsample2xAddI8::prepare(p(0.1, 0), p(-0.1, 0), p(1.0, 0)).is_err());
     assert!(Upsample2xAddI8::prepare(p(0.1, 0), p(0.1, 0), p(1.0, -129)).is_err());

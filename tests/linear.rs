@@ -1,7 +1,12 @@
-//! Tests of the dense kernels: linear (f32, int8), MLP chains and element-wise
-//! add, against f64 evaluations of the (dequantised) math with derived
-//! bounds, plus partition invariance, bad input, empty input and NaN.
+//! Tests of the dense kernels: linear (f32, int8) and element-wise add,
+//! against f64 evaluations of the (dequantised) math with derived bounds,
+//! plus partition invariance, bad input, empty input and NaN.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+#[macro_use]
+#[path = "support/asserts.rs"]
+mod asserts;
+use asserts::bits;
 
 use fourd_core::arena::{Arena, ArenaPlan};
 use fourd_core::exec::{Sequential, SingleThread};
@@ -10,10 +15,6 @@ use fourd_core::kernels::epilogue::{ActI8, AddTerm, EpilogueI8};
 use fourd_core::kernels::linear::{
     linear_f32, linear_i8, linear_i8_prepare_plan, LinearF32, LinearI8, LinearI8Config,
     LinearI8Parts,
-};
-use fourd_core::kernels::mlp::{
-    mlp_f32, mlp_f32_max_width, mlp_f32_with_scratch, mlp_i8, mlp_i8_max_width,
-    mlp_i8_with_scratch, mlp_scratch_bytes,
 };
 use fourd_core::quant::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::Error;
@@ -337,7 +338,7 @@ proptest! {
         }
         let mut a2 = a.clone();
         add_f32_inplace(&Sequential(7), &mut a2, &b, act).unwrap();
-        prop_assert!(a2.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()));
+        prop_assert_eq!(bits(&a2), bits(&y));
     }
 }
 
@@ -440,12 +441,7 @@ fn linear_partition_invariance() {
         for n in PARTS {
             let mut y = vec![0f32; rows * c_out];
             linear_f32(&Sequential(n), &lf, rows, &xf, Some(&rf), &mut y).unwrap();
-            assert!(
-                y.iter()
-                    .zip(&wantf)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "f32, {n} parts"
-            );
+            assert_eq!(bits(&y), bits(&wantf), "f32, {n} parts");
         }
     }
 }
@@ -469,248 +465,8 @@ fn add_partition_invariance() {
         assert_eq!(y, want);
         let mut yf = vec![0f32; n];
         add_f32(&Sequential(parts), &af, &bf, &mut yf, Activation::Relu).unwrap();
-        assert!(yf
-            .iter()
-            .zip(&wantf)
-            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert_eq!(bits(&yf), bits(&wantf));
     }
-}
-
-/// Random int8 chain `widths[0] -> widths[1] -> ...`, residual on the last.
-fn gen_chain(rng: &mut Rng, widths: &[usize], residual: bool) -> Vec<I8Layer> {
-    let mut input = qp(0.04, 5);
-    let n = widths.len() - 1;
-    let mut out = Vec::new();
-    for k in 0..n {
-        let act = if k + 1 == n {
-            Activation::Identity
-        } else {
-            ACTS[1 + k % 3]
-        };
-        let l = gen_i8_layer(
-            rng,
-            widths[k],
-            widths[k + 1],
-            act,
-            true,
-            residual && k + 1 == n,
-            input,
-        );
-        input = l.output;
-        out.push(l);
-    }
-    out
-}
-
-#[test]
-fn mlp_equals_layer_by_layer() {
-    let mut rng = Rng::new(21);
-    let shapes: [&[usize]; 4] = [&[16, 64, 16], &[9, 32, 48, 24], &[24, 24], &[5, 0, 7]];
-    for (si, widths) in shapes.iter().enumerate() {
-        let residual = widths[0] == *widths.last().unwrap();
-        let rows = 45 + si;
-        let mut chain = gen_chain(&mut rng, widths, residual);
-        let x = rng.vec_i8(rows * widths[0]);
-        let layers: Vec<LinearI8<'_>> = chain.iter_mut().map(|l| l.prepared()).collect();
-        // Layer by layer with full-size intermediates.
-        let mut cur = x.clone();
-        for (k, l) in layers.iter().enumerate() {
-            let mut next = vec![0i8; rows * l.c_out()];
-            let res = (k + 1 == layers.len() && residual).then_some(&x[..]);
-            linear_i8(&SingleThread, l, rows, &cur, res, &mut next).unwrap();
-            cur = next;
-        }
-        let res = residual.then_some(&x[..]);
-        let c_out = *widths.last().unwrap();
-        for parts in PARTS {
-            for tile in [1usize, 4, 7, 64] {
-                let exec = Sequential(parts);
-                let bytes =
-                    mlp_scratch_bytes::<i8>(parts.min(rows), tile, mlp_i8_max_width(&layers));
-                let mut buf = vec![0u8; ArenaPlan::new().frame_bytes(bytes).bytes_unaligned()];
-                let mut arena = Arena::new(&mut buf);
-                let mut y = vec![0i8; rows * c_out];
-                mlp_i8(&exec, &layers, rows, &x, res, &mut y, tile, &mut arena).unwrap();
-                assert_eq!(y, cur, "shape {widths:?}, {parts} parts, tile {tile}");
-            }
-        }
-
-        // f32 chain with the same widths.
-        let ws: Vec<Vec<f32>> = widths
-            .windows(2)
-            .map(|p| rng.vec_f32(p[0] * p[1], -0.5, 0.5))
-            .collect();
-        let bs: Vec<Vec<f32>> = widths[1..]
-            .iter()
-            .map(|&c| rng.vec_f32(c, -0.5, 0.5))
-            .collect();
-        let lf: Vec<LinearF32<'_>> = (0..ws.len())
-            .map(|k| {
-                let act = if k + 1 == ws.len() {
-                    Activation::Identity
-                } else {
-                    Activation::Gelu
-                };
-                LinearF32::new(widths[k], widths[k + 1], &ws[k], Some(&bs[k]), act).unwrap()
-            })
-            .collect();
-        let xf = rng.vec_f32(rows * widths[0], -1.0, 1.0);
-        let mut cur = xf.clone();
-        for (k, l) in lf.iter().enumerate() {
-            let mut next = vec![0f32; rows * l.c_out()];
-            let res = (k + 1 == lf.len() && residual).then_some(&xf[..]);
-            linear_f32(&SingleThread, l, rows, &cur, res, &mut next).unwrap();
-            cur = next;
-        }
-        let res = residual.then_some(&xf[..]);
-        for parts in PARTS {
-            for tile in [1usize, 6, 64] {
-                let exec = Sequential(parts);
-                let mut scratch = vec![0f32; parts.min(rows) * 2 * tile * mlp_f32_max_width(&lf)];
-                let mut y = vec![0f32; rows * c_out];
-                mlp_f32_with_scratch(&exec, &lf, rows, &xf, res, &mut y, tile, &mut scratch)
-                    .unwrap();
-                assert!(
-                    y.iter().zip(&cur).all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "f32 {widths:?} {parts} {tile}"
-                );
-            }
-        }
-    }
-}
-
-#[test]
-fn mlp_scratch_bytes_is_exact() {
-    let mut rng = Rng::new(4);
-    let mut chain = gen_chain(&mut rng, &[8, 32, 16, 8], false);
-    let layers: Vec<LinearI8<'_>> = chain.iter_mut().map(|l| l.prepared()).collect();
-    let (rows, tile, parts) = (50, 5, 3);
-    let exec = Sequential(parts);
-    let x = rng.vec_i8(rows * 8);
-    let need = mlp_scratch_bytes::<i8>(parts, tile, mlp_i8_max_width(&layers));
-    assert_eq!(need, 3 * 2 * 5 * 32);
-    let mut buf = vec![0u8; need + 64];
-    let skip = buf.as_ptr().align_offset(64);
-    let mut y = vec![0i8; rows * 8];
-    {
-        let mut arena = Arena::new(&mut buf[skip..skip + need]);
-        mlp_i8(&exec, &layers, rows, &x, None, &mut y, tile, &mut arena).unwrap();
-    }
-    let mut arena = Arena::new(&mut buf[skip..skip + need - 1]);
-    assert_eq!(
-        mlp_i8(&exec, &layers, rows, &x, None, &mut y, tile, &mut arena),
-        Err(Error::ArenaTooSmall {
-            needed: need,
-            available: need - 1
-        })
-    );
-    // f32: 4 bytes per element.
-    let w1 = vec![0.5f32; 8 * 4];
-    let w2 = vec![0.5f32; 4 * 2];
-    let lf = [
-        LinearF32::new(8, 4, &w1, None, Activation::Relu).unwrap(),
-        LinearF32::new(4, 2, &w2, None, Activation::Identity).unwrap(),
-    ];
-    let needf = mlp_scratch_bytes::<f32>(2, 3, mlp_f32_max_width(&lf));
-    assert_eq!(needf, 2 * 2 * 3 * 4 * 4);
-    let xf = vec![1.0f32; 10 * 8];
-    let mut yf = vec![0f32; 10 * 2];
-    let mut buf = vec![0u8; needf + 64];
-    let skip = buf.as_ptr().align_offset(64);
-    let mut arena = Arena::new(&mut buf[skip..skip + needf]);
-    mlp_f32(&Sequential(2), &lf, 10, &xf, None, &mut yf, 3, &mut arena).unwrap();
-    assert!(yf.iter().all(|&v| v == 8.0));
-}
-
-#[test]
-fn mlp_bad_input() {
-    let mut rng = Rng::new(9);
-    let mut chain = gen_chain(&mut rng, &[4, 6, 4], true);
-    let layers: Vec<LinearI8<'_>> = chain.iter_mut().map(|l| l.prepared()).collect();
-    let x = vec![0i8; 3 * 4];
-    let mut y = vec![0i8; 3 * 4];
-    let mut scratch = vec![0i8; 2 * 6];
-    let e = &SingleThread;
-    // Chain mismatch: 4 -> 6 then a layer expecting 4 inputs.
-    let bad = [layers[0], layers[0]];
-    assert_eq!(
-        mlp_i8_with_scratch(e, &bad, 3, &x, None, &mut y, 1, &mut scratch),
-        Err(Error::ShapeMismatch {
-            what: "mlp.layers.c_in",
-            expected: 6,
-            got: 4
-        })
-    );
-    assert!(matches!(
-        mlp_i8_with_scratch(e, &[], 3, &x, None, &mut y, 1, &mut scratch),
-        Err(Error::InvalidParameter {
-            what: "mlp.layers",
-            ..
-        })
-    ));
-    assert!(matches!(
-        mlp_i8_with_scratch(e, &layers, 3, &x, Some(&x), &mut y, 0, &mut scratch),
-        Err(Error::InvalidParameter {
-            what: "mlp.tile_rows",
-            ..
-        })
-    ));
-    // The last layer has residual parameters: a residual is required.
-    assert!(matches!(
-        mlp_i8_with_scratch(e, &layers, 3, &x, None, &mut y, 1, &mut scratch),
-        Err(Error::InvalidParameter {
-            what: "linear.residual",
-            ..
-        })
-    ));
-    // Residual parameters on a non-last layer.
-    let swapped = [layers[1], layers[0]];
-    let x6 = vec![0i8; 3 * 6];
-    let mut y6 = vec![0i8; 3 * 6];
-    assert!(matches!(
-        mlp_i8_with_scratch(e, &swapped, 3, &x6, Some(&x6), &mut y6, 1, &mut [0i8; 8]),
-        Err(Error::InvalidParameter {
-            what: "mlp.layers",
-            ..
-        })
-    ));
-    assert_eq!(
-        mlp_i8_with_scratch(e, &layers, 3, &x, Some(&x), &mut y, 2, &mut scratch),
-        Err(Error::CapacityExceeded {
-            what: "mlp.scratch",
-            capacity: 12,
-            requested: 24
-        })
-    );
-    assert_eq!(
-        mlp_i8_with_scratch(e, &layers, 3, &x[1..], Some(&x), &mut y, 1, &mut scratch),
-        Err(Error::ShapeMismatch {
-            what: "mlp.x",
-            expected: 12,
-            got: 11
-        })
-    );
-    assert_eq!(
-        mlp_i8_with_scratch(e, &layers, 3, &x, Some(&x), &mut y[1..], 1, &mut scratch),
-        Err(Error::ShapeMismatch {
-            what: "mlp.out",
-            expected: 12,
-            got: 11
-        })
-    );
-    assert_eq!(
-        mlp_i8_with_scratch(e, &layers, 3, &x, Some(&x[1..]), &mut y, 1, &mut scratch),
-        Err(Error::ShapeMismatch {
-            what: "mlp.residual",
-            expected: 12,
-            got: 11
-        })
-    );
-    // Empty input: nothing to do.
-    assert_eq!(
-        mlp_i8_with_scratch(e, &layers, 0, &[], Some(&[]), &mut [], 4, &mut []),
-        Ok(())
-    );
 }
 
 #[test]
@@ -818,30 +574,26 @@ fn linear_bad_input() {
             index: 1
         })
     );
-    assert!(matches!(
+    assert_err!(
         prep(&LinearI8Config {
             weight_scales: &[0.01, -1.0],
             ..base
         }),
-        Err(Error::InvalidParameter {
-            what: "linear.weight_scales",
-            ..
-        })
-    ));
+        InvalidParameter,
+        "linear.weight_scales"
+    );
     let bad_scale = QuantParams {
         scale: 0.0,
         zero_point: 0,
     };
-    assert!(matches!(
+    assert_err!(
         prep(&LinearI8Config {
             input: bad_scale,
             ..base
         }),
-        Err(Error::InvalidParameter {
-            what: "linear.input",
-            ..
-        })
-    ));
+        InvalidParameter,
+        "linear.input"
+    );
     let bad_zp = QuantParams {
         scale: 1.0,
         zero_point: 300,
@@ -857,16 +609,14 @@ fn linear_bad_input() {
             ..
         })
     ));
-    assert!(matches!(
+    assert_err!(
         prep(&LinearI8Config {
             residual: Some(bad_zp),
             ..base
         }),
-        Err(Error::OutOfRange {
-            what: "linear.residual",
-            ..
-        })
-    ));
+        OutOfRange,
+        "linear.residual"
+    );
     let wneg = vec![1i8, 1, 1, 1, -128, 1];
     assert_eq!(
         prep(&LinearI8Config {
@@ -936,16 +686,14 @@ fn linear_bad_input() {
         })
     ));
     // A clamp with min > max.
-    assert!(matches!(
+    assert_err!(
         prep(&LinearI8Config {
             act: ActI8::Clamp { min: 3, max: 2 },
             ..base
         }),
-        Err(Error::InvalidParameter {
-            what: "epilogue.act",
-            ..
-        })
-    ));
+        InvalidParameter,
+        "epilogue.act"
+    );
     // Storage of the wrong size.
     let (mut r, mut b) = (vec![Requant::ZERO; 2], vec![0i32; 1]);
     assert_eq!(
@@ -995,20 +743,16 @@ fn linear_bad_input() {
             got: 1
         })
     );
-    assert!(matches!(
+    assert_err!(
         epi.with_act(ActI8::Clamp { min: 5, max: 4 }),
-        Err(Error::InvalidParameter {
-            what: "epilogue.act",
-            ..
-        })
-    ));
-    assert!(matches!(
+        InvalidParameter,
+        "epilogue.act"
+    );
+    assert_err!(
         EpilogueI8::new(&rq, -129, None, ActI8::identity()),
-        Err(Error::OutOfRange {
-            what: "epilogue.zero_point",
-            ..
-        })
-    ));
+        OutOfRange,
+        "epilogue.zero_point"
+    );
 
     // Run-time checks of the int8 kernel.
     let layer = LinearI8::new(parts).unwrap();
@@ -1020,26 +764,22 @@ fn linear_bad_input() {
             got: 7
         })
     );
-    assert!(matches!(
+    assert_err!(
         linear_i8(e, &layer, 2, &[0; 6], Some(&[0; 4]), &mut [0; 4]),
-        Err(Error::InvalidParameter {
-            what: "linear.residual",
-            ..
-        })
-    ));
+        InvalidParameter,
+        "linear.residual"
+    );
     let res_term = AddTerm::from_parts(rq[0], 0).unwrap();
     let with_res = LinearI8::new(LinearI8Parts {
         epilogue: EpilogueI8::new(&rq, 0, Some(res_term), ActI8::identity()).unwrap(),
         ..parts
     })
     .unwrap();
-    assert!(matches!(
+    assert_err!(
         linear_i8(e, &with_res, 2, &[0; 6], None, &mut [0; 4]),
-        Err(Error::InvalidParameter {
-            what: "linear.residual",
-            ..
-        })
-    ));
+        InvalidParameter,
+        "linear.residual"
+    );
     assert_eq!(
         linear_i8(e, &with_res, 2, &[0; 6], Some(&[0; 3]), &mut [0; 4]),
         Err(Error::ShapeMismatch {
@@ -1078,14 +818,12 @@ fn add_bad_input() {
             got: 1
         })
     );
-    assert!(matches!(
+    assert_err!(
         AddI8::prepare(qp(0.1, 0), qp(0.1, 0), qp(0.1, 0), Activation::Gelu),
-        Err(Error::InvalidParameter {
-            what: "add.act",
-            ..
-        })
-    ));
-    assert!(matches!(
+        InvalidParameter,
+        "add.act"
+    );
+    assert_err!(
         AddI8::prepare(
             qp(0.1, 0),
             QuantParams {
@@ -1095,9 +833,10 @@ fn add_bad_input() {
             qp(0.1, 0),
             Activation::Relu
         ),
-        Err(Error::InvalidParameter { what: "add.b", .. })
-    ));
-    assert!(matches!(
+        InvalidParameter,
+        "add.b"
+    );
+    assert_err!(
         AddI8::prepare(
             qp(0.1, 0),
             qp(0.1, 0),
@@ -1107,18 +846,14 @@ fn add_bad_input() {
             },
             Activation::Relu
         ),
-        Err(Error::OutOfRange {
-            what: "add.out",
-            ..
-        })
-    ));
-    assert!(matches!(
+        OutOfRange,
+        "add.out"
+    );
+    assert_err!(
         add_f32(e, &[0.0], &[0.0], &mut [0.0], Activation::Sigmoid),
-        Err(Error::InvalidParameter {
-            what: "add.act",
-            ..
-        })
-    ));
+        InvalidParameter,
+        "add.act"
+    );
     assert_eq!(
         add_f32(e, &[0.0; 2], &[0.0; 2], &mut [0.0; 1], Activation::Identity),
         Err(Error::ShapeMismatch {
@@ -1190,27 +925,7 @@ fn f32_nan_propagates() {
             }
         }
     }
-    // The MLP passes NaN through its tiles like layer by layer.
-    let w2 = vec![1.0f32; c_out * 2];
-    let lf = [
-        l,
-        LinearF32::new(c_out, 2, &w2, None, Activation::Identity).unwrap(),
-    ];
-    let mut scratch = vec![0f32; 2 * 2 * 2 * c_out]; // 2 parts x 2 buffers x tile 2
-    let mut y2 = vec![0f32; rows * 2];
-    mlp_f32_with_scratch(
-        &Sequential(2),
-        &lf,
-        rows,
-        &x,
-        None,
-        &mut y2,
-        2,
-        &mut scratch,
-    )
-    .unwrap();
-    assert!(y2.iter().all(|v| v.is_nan())); // channel 0 is NaN in every row
-                                            // add: NaN + x = NaN, ReLU keeps it.
+    // add: NaN + x = NaN, ReLU keeps it.
     let mut ya = [0f32; 3];
     add_f32(
         &SingleThread,

@@ -204,35 +204,31 @@ fn bad_keep_names_and_markers_are_errors() {
         Engine::<I8Backend>::new(&model, &mut buf).map(|_| ())
     };
     load(&mixed).unwrap();
-    // A marker that is not 1.0.
-    let mut bad = mixed.clone();
-    bad.insert_f32(&format!("{layer}.float"), &[1], vec![2.0])
-        .unwrap();
-    match load(&bad) {
-        Err(CoreError::Tensor { name, problem }) => {
-            assert_eq!(name.as_str(), format!("{layer}.float"));
-            assert_eq!(problem, TensorProblem::BadValue);
+    // `{name}.float` = `value` added to the mixed model: the tensor error.
+    let marker_err = |name: &str, value: f32| {
+        let mut bad = mixed.clone();
+        bad.insert_f32(&format!("{name}.float"), &[1], vec![value])
+            .unwrap();
+        match load(&bad) {
+            Err(CoreError::Tensor { name, problem }) => (name.as_str().to_string(), problem),
+            other => panic!("{other:?}"),
         }
-        other => panic!("{other:?}"),
-    }
+    };
+    // A marker that is not 1.0.
+    let (name, problem) = marker_err(&layer, 2.0);
+    assert_eq!(name, format!("{layer}.float"));
+    assert_eq!(problem, TensorProblem::BadValue);
     // A marker on a layer whose weights are int8.
     let other = cands
         .iter()
         .find(|c| c.starts_with("lidar.") && **c != layer)
         .unwrap();
-    let mut bad = mixed.clone();
-    bad.insert_f32(&format!("{other}.float"), &[1], vec![1.0])
-        .unwrap();
-    match load(&bad) {
-        Err(CoreError::Tensor { name, problem }) => {
-            assert_eq!(name.as_str(), format!("{other}.weight"));
-            assert!(
-                matches!(problem, TensorProblem::WrongDType { .. }),
-                "{problem:?}"
-            );
-        }
-        other => panic!("{other:?}"),
-    }
+    let (name, problem) = marker_err(other, 1.0);
+    assert_eq!(name, format!("{other}.weight"));
+    assert!(
+        matches!(problem, TensorProblem::WrongDType { .. }),
+        "{problem:?}"
+    );
 }
 
 /// The seeded float model with one layer made hostile to per-channel int8

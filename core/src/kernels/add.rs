@@ -94,8 +94,14 @@ impl AddI8 {
     }
 }
 
-/// `out[i] = act(a[i] + b[i])` in int8 (all three the same length).
-pub fn add_i8<E: Executor>(exec: &E, p: &AddI8, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<()> {
+/// The one loop of every precision: `out[i] = f(a[i], b[i])` (all three
+/// the same length), elements split into parts through `exec`.
+fn add_run<E, T, F>(exec: &E, a: &[T], b: &[T], out: &mut [T], f: F) -> Result<()>
+where
+    E: Executor,
+    T: Copy + Send + Sync,
+    F: Fn(T, T) -> T + Sync,
+{
     check_len("add.b", a.len(), b.len())?;
     check_len("add.out", a.len(), out.len())?;
     let mut no_scratch: [u8; 0] = [];
@@ -103,25 +109,40 @@ pub fn add_i8<E: Executor>(exec: &E, p: &AddI8, a: &[i8], b: &[i8], out: &mut [i
         let r = part.rows.clone();
         let (xa, xb) = (a.get(r.clone()).unwrap_or(&[]), b.get(r).unwrap_or(&[]));
         for ((y, &u), &v) in part.out.iter_mut().zip(xa).zip(xb) {
-            *y = p.eval(u, v);
+            *y = f(u, v);
         }
     });
     Ok(())
 }
 
-/// `a[i] = act(a[i] + b[i])` in int8, in place (`a` takes the output
-/// parameters `p` was prepared with).
-pub fn add_i8_inplace<E: Executor>(exec: &E, p: &AddI8, a: &mut [i8], b: &[i8]) -> Result<()> {
+/// [`add_run`] in place: `a[i] = f(a[i], b[i])`.
+fn add_run_inplace<E, T, F>(exec: &E, a: &mut [T], b: &[T], f: F) -> Result<()>
+where
+    E: Executor,
+    T: Copy + Send + Sync,
+    F: Fn(T, T) -> T + Sync,
+{
     check_len("add.b", a.len(), b.len())?;
     let mut no_scratch: [u8; 0] = [];
     let n = a.len();
     for_each_row_part(exec, n, 1, a, &mut no_scratch, 0, |part| {
         let xb = b.get(part.rows.clone()).unwrap_or(&[]);
         for (y, &v) in part.out.iter_mut().zip(xb) {
-            *y = p.eval(*y, v);
+            *y = f(*y, v);
         }
     });
     Ok(())
+}
+
+/// `out[i] = act(a[i] + b[i])` in int8 (all three the same length).
+pub fn add_i8<E: Executor>(exec: &E, p: &AddI8, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<()> {
+    add_run(exec, a, b, out, |u, v| p.eval(u, v))
+}
+
+/// `a[i] = act(a[i] + b[i])` in int8, in place (`a` takes the output
+/// parameters `p` was prepared with).
+pub fn add_i8_inplace<E: Executor>(exec: &E, p: &AddI8, a: &mut [i8], b: &[i8]) -> Result<()> {
+    add_run_inplace(exec, a, b, |u, v| p.eval(u, v))
 }
 
 /// `out[i] = act(a[i] + b[i])` in f32; `act` Identity or Relu.
@@ -133,17 +154,7 @@ pub fn add_f32<E: Executor>(
     act: Activation,
 ) -> Result<()> {
     check_act(act)?;
-    check_len("add.b", a.len(), b.len())?;
-    check_len("add.out", a.len(), out.len())?;
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, a.len(), 1, out, &mut no_scratch, 0, |part| {
-        let r = part.rows.clone();
-        let (xa, xb) = (a.get(r.clone()).unwrap_or(&[]), b.get(r).unwrap_or(&[]));
-        for ((y, &u), &v) in part.out.iter_mut().zip(xa).zip(xb) {
-            *y = act.eval(u + v);
-        }
-    });
-    Ok(())
+    add_run(exec, a, b, out, |u, v| act.eval(u + v))
 }
 
 /// `a[i] = act(a[i] + b[i])` in f32, in place; `act` Identity or Relu.
@@ -154,14 +165,5 @@ pub fn add_f32_inplace<E: Executor>(
     act: Activation,
 ) -> Result<()> {
     check_act(act)?;
-    check_len("add.b", a.len(), b.len())?;
-    let mut no_scratch: [u8; 0] = [];
-    let n = a.len();
-    for_each_row_part(exec, n, 1, a, &mut no_scratch, 0, |part| {
-        let xb = b.get(part.rows.clone()).unwrap_or(&[]);
-        for (y, &v) in part.out.iter_mut().zip(xb) {
-            *y = act.eval(*y + v);
-        }
-    });
-    Ok(())
+    add_run_inplace(exec, a, b, |u, v| act.eval(u + v))
 }

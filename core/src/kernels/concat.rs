@@ -48,6 +48,47 @@ fn check_shapes(
     Ok(c)
 }
 
+/// The one loop of every precision: `out[r] = [fa(a[r]), fb(b[r])]`
+/// elementwise, shapes checked, output rows split through `exec`.
+#[allow(clippy::too_many_arguments)]
+fn concat_run<E, T, FA, FB>(
+    exec: &E,
+    rows: usize,
+    a: &[T],
+    ca: usize,
+    b: &[T],
+    cb: usize,
+    out: &mut [T],
+    (fa, fb): (FA, FB),
+) -> Result<()>
+where
+    E: Executor,
+    T: Copy + Send + Sync,
+    FA: Fn(T) -> T + Sync,
+    FB: Fn(T) -> T + Sync,
+{
+    let c = check_shapes(rows, a.len(), ca, b.len(), cb, out.len())?;
+    if rows == 0 || c == 0 {
+        return Ok(());
+    }
+    for_each_row_part(exec, rows, c, out, &mut [] as &mut [u8], 0, |part| {
+        for (j, r) in part.rows.clone().enumerate() {
+            // r < rows; lengths checked above (`get` only keeps it panic-free).
+            let o = part.out.get_mut(j * c..(j + 1) * c).unwrap_or(&mut []);
+            let (oa, ob) = o.split_at_mut(ca.min(o.len()));
+            let xa = a.get(r * ca..(r + 1) * ca).unwrap_or(&[]);
+            let xb = b.get(r * cb..(r + 1) * cb).unwrap_or(&[]);
+            for (y, &x) in oa.iter_mut().zip(xa) {
+                *y = fa(x);
+            }
+            for (y, &x) in ob.iter_mut().zip(xb) {
+                *y = fb(x);
+            }
+        }
+    });
+    Ok(())
+}
+
 /// f32 concat: `out[r] = [a[r], b[r]]`. `a` is `rows x ca`, `b` `rows x
 /// cb`, `out` `rows x (ca + cb)` (`ShapeMismatch` naming `concat.a`,
 /// `concat.b` or `concat.out` otherwise). Empty shapes return Ok.
@@ -60,19 +101,9 @@ pub fn concat_f32<E: Executor>(
     cb: usize,
     out: &mut [f32],
 ) -> Result<()> {
-    let c = check_shapes(rows, a.len(), ca, b.len(), cb, out.len())?;
-    if rows == 0 || c == 0 {
-        return Ok(());
-    }
-    for_each_row_part(exec, rows, c, out, &mut [] as &mut [u8], 0, |part| {
-        for (j, r) in part.rows.clone().enumerate() {
-            // r < rows; lengths checked above.
-            let o = &mut part.out[j * c..(j + 1) * c];
-            o[..ca].copy_from_slice(&a[r * ca..(r + 1) * ca]);
-            o[ca..].copy_from_slice(&b[r * cb..(r + 1) * cb]);
-        }
-    });
-    Ok(())
+    // Exact copies (NaN bits included).
+    let copy = |x: f32| x;
+    concat_run(exec, rows, a, ca, b, cb, out, (copy, copy))
 }
 
 /// Prepared int8 concat: the requantisation of each input into the output
@@ -132,21 +163,6 @@ pub fn concat_i8<E: Executor>(
     cb: usize,
     out: &mut [i8],
 ) -> Result<()> {
-    let c = check_shapes(rows, a.len(), ca, b.len(), cb, out.len())?;
-    if rows == 0 || c == 0 {
-        return Ok(());
-    }
-    for_each_row_part(exec, rows, c, out, &mut [] as &mut [u8], 0, |part| {
-        for (j, r) in part.rows.clone().enumerate() {
-            let o = &mut part.out[j * c..(j + 1) * c];
-            let (oa, ob) = o.split_at_mut(ca);
-            for (y, &x) in oa.iter_mut().zip(&a[r * ca..(r + 1) * ca]) {
-                *y = p.map_a(x);
-            }
-            for (y, &x) in ob.iter_mut().zip(&b[r * cb..(r + 1) * cb]) {
-                *y = p.map_b(x);
-            }
-        }
-    });
-    Ok(())
+    let maps = (|x| p.map_a(x), |x| p.map_b(x));
+    concat_run(exec, rows, a, ca, b, cb, out, maps)
 }

@@ -66,7 +66,8 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
-use crate::exec::{for_each_row_part, Executor, RowPart};
+use crate::exec::{for_each_row_part, Executor};
+use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{ActI8, EpilogueI8};
 use crate::quant::{Activation, ChannelScales, QuantParams, Requant};
 
@@ -93,6 +94,32 @@ pub const fn conv_out_dim(input: usize, k: usize, stride: usize, pad: usize) -> 
     } else {
         Some((padded - k) / stride + 1)
     }
+}
+
+/// Output height and width of a window of size `k` ([`conv_out_dim`] per
+/// dimension); `InvalidParameter` naming `what` (the window size) when the
+/// window is larger than the padded input. Shared with `pool`.
+pub(crate) fn window_out_hw(
+    what: &'static str,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+) -> Result<(usize, usize)> {
+    let too_big = Error::InvalidParameter {
+        what,
+        reason: "window larger than the padded input",
+    };
+    let out_h = conv_out_dim(h, k, stride, pad).ok_or(too_big)?;
+    let out_w = conv_out_dim(w, k, stride, pad).ok_or(too_big)?;
+    Ok((out_h, out_w))
+}
+
+/// `a * b * c`, the length of an `a x b x c` tensor (`CapacityExceeded`
+/// naming `what` on overflow). Shared with `pool` and `upsample`.
+pub(crate) fn len3(what: &'static str, a: usize, b: usize, c: usize) -> Result<usize> {
+    checked_mul(what, checked_mul(what, a, b)?, c)
 }
 
 /// Geometry of one convolution.
@@ -155,28 +182,12 @@ impl Conv2dShape {
                 capacity: usize::MAX,
                 requested: usize::MAX,
             })?;
-        let too_big = Error::InvalidParameter {
-            what: "conv2d.k",
-            reason: "kernel larger than the padded input",
-        };
-        let out_h = conv_out_dim(self.h, self.k, self.stride, self.pad).ok_or(too_big)?;
-        let out_w = conv_out_dim(self.w, self.k, self.stride, self.pad).ok_or(too_big)?;
-        let input_len = checked_mul(
-            "conv2d.input",
-            checked_mul("conv2d.input", self.h, self.w)?,
-            self.c_in,
-        )?;
+        let (out_h, out_w) =
+            window_out_hw("conv2d.k", self.h, self.w, self.k, self.stride, self.pad)?;
+        let input_len = len3("conv2d.input", self.h, self.w, self.c_in)?;
         let kk = checked_mul("conv2d.weights", self.k, self.k)?;
-        let weights_len = checked_mul(
-            "conv2d.weights",
-            checked_mul("conv2d.weights", self.c_out, kk)?,
-            self.c_in,
-        )?;
-        let output_len = checked_mul(
-            "conv2d.output",
-            checked_mul("conv2d.output", out_h, out_w)?,
-            self.c_out,
-        )?;
+        let weights_len = len3("conv2d.weights", self.c_out, kk, self.c_in)?;
+        let output_len = len3("conv2d.output", out_h, out_w, self.c_out)?;
         Ok(Conv2dDims {
             out_h,
             out_w,
@@ -275,30 +286,49 @@ impl<'a> Conv2dF32<'a> {
         residual: Option<&[f32]>,
         out: &mut [f32],
     ) -> Result<()> {
-        let d = self.dims;
-        check_len("conv2d.input", d.input_len, input.len())?;
-        if let Some(r) = residual {
-            check_len("conv2d.residual", d.output_len, r.len())?;
-        }
-        check_len("conv2d.output", d.output_len, out.len())?;
-        let row_len = d.out_w * self.shape.c_out;
-        let mut no_scratch: [u8; 0] = [];
-        for_each_row_part(
-            exec,
-            d.out_h,
-            row_len,
-            out,
-            &mut no_scratch,
-            0,
-            |p: &mut RowPart<'_, f32>| self.rows(input, residual, p),
-        );
-        Ok(())
+        let g = (&self.shape, &self.dims);
+        conv2d_run(exec, &self.policy(), g, self.weights, input, residual, out)
     }
 
-    fn rows(&self, input: &[f32], residual: Option<&[f32]>, p: &mut RowPart<'_, f32>) {
-        let s = &self.shape;
-        let (k, c_in, c_out) = (s.k, s.c_in, s.c_out);
-        let out_w = self.dims.out_w;
+    /// The element policy of this layer's math.
+    pub(crate) fn policy(&self) -> F32Dot<'a> {
+        F32Dot {
+            bias: self.bias,
+            act: self.act,
+        }
+    }
+}
+
+/// The one loop nest of every precision: checks the input, residual and
+/// output lengths against the validated geometry, splits the output image
+/// rows through `exec`, and computes each output from
+/// [`DotPolicy::bias`] (or [`DotPolicy::zero`]), then kernel rows `ky`
+/// ascending, each one [`DotPolicy::dot`] over the contiguous valid columns
+/// and channels (padding taps skipped), then [`DotPolicy::finish`].
+pub(crate) fn conv2d_run<P, E>(
+    exec: &E,
+    pol: &P,
+    (s, d): (&Conv2dShape, &Conv2dDims),
+    weights: &[P::Weight],
+    input: &[P::In],
+    residual: Option<&[P::In]>,
+    out: &mut [P::Out],
+) -> Result<()>
+where
+    P: DotPolicy + Sync,
+    P::In: Sync,
+    P::Weight: Sync,
+    P::Out: Send,
+    E: Executor,
+{
+    check_len("conv2d.input", d.input_len, input.len())?;
+    if let Some(r) = residual {
+        check_len("conv2d.residual", d.output_len, r.len())?;
+    }
+    check_len("conv2d.output", d.output_len, out.len())?;
+    let (k, c_in, c_out, out_w) = (s.k, s.c_in, s.c_out, d.out_w);
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(exec, d.out_h, out_w * c_out, out, &mut no_scratch, 0, |p| {
         for (j, oy) in p.rows.clone().enumerate() {
             let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, k, s.h);
             for ox in 0..out_w {
@@ -306,33 +336,34 @@ impl<'a> Conv2dF32<'a> {
                 // Input columns kx_lo..kx_hi of one kernel row are contiguous,
                 // and so are the matching weights: one dot of `span` values.
                 let span = (kx_hi - kx_lo) * c_in;
-                let o_at = (j * out_w + ox) * c_out;
                 let r_at = (oy * out_w + ox) * c_out;
-                for co in 0..c_out {
-                    let mut acc = match self.bias {
-                        Some(b) => b[co],
-                        None => 0.0,
-                    };
+                let px = p.out.get_mut((j * out_w + ox) * c_out..).unwrap_or(&mut []);
+                for (co, y) in px.iter_mut().take(c_out).enumerate() {
+                    let mut acc = pol.bias(co).unwrap_or(pol.zero());
                     if span > 0 {
                         // span > 0: kx_lo < k and ox*stride + kx_lo >= pad.
                         let ix0 = ox * s.stride + kx_lo - s.pad;
                         for ky in ky_lo..ky_hi {
                             let iy = oy * s.stride + ky - s.pad;
-                            let xs = &input[(iy * s.w + ix0) * c_in..][..span];
-                            let ws = &self.weights[((co * k + ky) * k + kx_lo) * c_in..][..span];
-                            for (x, w) in xs.iter().zip(ws) {
-                                acc += w * x;
-                            }
+                            let xs = window(input, (iy * s.w + ix0) * c_in, span);
+                            let ws = window(weights, ((co * k + ky) * k + kx_lo) * c_in, span);
+                            acc = pol.dot(acc, xs, ws);
                         }
                     }
-                    if let Some(r) = residual {
-                        acc += r[r_at + co];
-                    }
-                    p.out[o_at + co] = self.act.eval(acc);
+                    let res = residual.and_then(|r| r.get(r_at + co).copied());
+                    *y = pol.finish(co, acc, res);
                 }
             }
         }
-    }
+    });
+    Ok(())
+}
+
+/// `s[at..at + len]`, empty when out of range (lengths are checked before
+/// the loops, so this only keeps indexing panic-free).
+#[inline(always)]
+fn window<T>(s: &[T], at: usize, len: usize) -> &[T] {
+    s.get(at..at + len).unwrap_or(&[])
 }
 
 // ---------------------------------------------------------------------------
@@ -376,11 +407,10 @@ pub struct Conv2dI8<'a> {
     shape: Conv2dShape,
     dims: Conv2dDims,
     weights: &'a [i8],
-    bias: Option<&'a [i32]>,
-    in_zp: i32,
-    /// Per channel `s_in*s_w[c]/s_out` (times 2^12 with a residual),
+    /// The bias (empty for none), the input zero point, and the output
+    /// stage: per channel `s_in*s_w[c]/s_out` (times 2^12 with a residual),
     /// residual, activation.
-    epi: EpilogueI8<'a>,
+    pol: I8Dot<'a>,
 }
 
 impl<'a> Conv2dI8<'a> {
@@ -431,7 +461,7 @@ impl<'a> Conv2dI8<'a> {
                 requested: usize::try_from(bound).unwrap_or(usize::MAX),
             });
         }
-        let epi = EpilogueI8::prepare(
+        let epilogue = EpilogueI8::prepare(
             input.scale,
             cfg.weight_scales,
             output,
@@ -443,9 +473,7 @@ impl<'a> Conv2dI8<'a> {
             shape,
             dims,
             weights,
-            bias,
-            in_zp: input.zero_point,
-            epi,
+            pol: I8Dot::with_zero_point(bias.unwrap_or(&[]), epilogue, input.zero_point),
         })
     }
 
@@ -475,65 +503,13 @@ impl<'a> Conv2dI8<'a> {
         residual: Option<&[i8]>,
         out: &mut [i8],
     ) -> Result<()> {
-        let d = self.dims;
-        check_len("conv2d.input", d.input_len, input.len())?;
-        self.epi
+        self.pol
+            .epilogue
             .check_residual("conv2d.residual", residual.is_some())?;
-        if let Some(r) = residual {
-            check_len("conv2d.residual", d.output_len, r.len())?;
-        }
-        check_len("conv2d.output", d.output_len, out.len())?;
-        let row_len = d.out_w * self.shape.c_out;
-        let mut no_scratch: [u8; 0] = [];
-        for_each_row_part(
-            exec,
-            d.out_h,
-            row_len,
-            out,
-            &mut no_scratch,
-            0,
-            |p: &mut RowPart<'_, i8>| self.rows(input, residual, p),
-        );
-        Ok(())
-    }
-
-    fn rows(&self, input: &[i8], residual: Option<&[i8]>, p: &mut RowPart<'_, i8>) {
-        let s = &self.shape;
-        let (k, c_in, c_out) = (s.k, s.c_in, s.c_out);
-        let out_w = self.dims.out_w;
-        let zp = self.in_zp;
-        for (j, oy) in p.rows.clone().enumerate() {
-            let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, k, s.h);
-            for ox in 0..out_w {
-                let (kx_lo, kx_hi) = tap_range(ox, s.stride, s.pad, k, s.w);
-                let span = (kx_hi - kx_lo) * c_in;
-                let o_at = (j * out_w + ox) * c_out;
-                let r_at = (oy * out_w + ox) * c_out;
-                for co in 0..c_out {
-                    // int32 accumulator, integer units of s_in*s_w[co];
-                    // |acc| <= max|bias| + k*k*c_in*127*X < 2^31 (prepare).
-                    let mut acc: i32 = match self.bias {
-                        Some(b) => b[co],
-                        None => 0,
-                    };
-                    if span > 0 {
-                        // span > 0: kx_lo < k and ox*stride + kx_lo >= pad.
-                        let ix0 = ox * s.stride + kx_lo - s.pad;
-                        for ky in ky_lo..ky_hi {
-                            let iy = oy * s.stride + ky - s.pad;
-                            let xs = &input[(iy * s.w + ix0) * c_in..][..span];
-                            let ws = &self.weights[((co * k + ky) * k + kx_lo) * c_in..][..span];
-                            for (&x, &w) in xs.iter().zip(ws) {
-                                // |w * (x - zp)| <= 127 * X.
-                                acc += w as i32 * (x as i32 - zp);
-                            }
-                        }
-                    }
-                    let res = residual.map(|r| r[r_at + co]);
-                    p.out[o_at + co] = self.epi.apply(co, acc, res);
-                }
-            }
-        }
+        // int32 accumulator, integer units of s_in*s_w[co];
+        // |acc| <= max|bias| + k*k*c_in*127*X < 2^31 (prepare).
+        let g = (&self.shape, &self.dims);
+        conv2d_run(exec, &self.pol, g, self.weights, input, residual, out)
     }
 }
 

@@ -7,8 +7,9 @@
 //! is and how an output channel's accumulator starts, grows and finishes:
 //! - [`F32Dot`]: the f32 reference. `f32` inputs, weights and accumulator,
 //!   the bias, residual and activation in f32.
-//! - [`I8Dot`]: int8. `i8 x i8 -> i32` products, the folded bias
-//!   (`bias - zp_in * sum w`, at load) and the [`EpilogueI8`] output stage.
+//! - [`I8Dot`]: int8. `i8 x i8 -> i32` products, the bias (with the input
+//!   zero point folded in at load, or the zero point subtracted per element
+//!   where padding forbids the fold) and the [`EpilogueI8`] output stage.
 //!   Integer addition is exact within the bounds each op checks at load, so
 //!   the skeleton's order does not change an int8 result.
 //! - [`DqDot`]: a layer kept in f32 inside an int8 model (`--keep-float`):
@@ -32,13 +33,16 @@ pub trait DotPolicy {
     type In: Copy;
     /// A weight element.
     type Weight: Copy;
-    /// The accumulator.
-    type Acc: Copy;
+    /// The accumulator (`Default` is the empty sum: `+0.0`, `0`).
+    type Acc: Copy + Default + core::ops::Add<Output = Self::Acc>;
     /// An output element.
     type Out: Copy;
 
     /// The empty sum.
-    fn zero(&self) -> Self::Acc;
+    #[inline(always)]
+    fn zero(&self) -> Self::Acc {
+        Self::Acc::default()
+    }
     /// `acc + x * w`, in this precision's arithmetic.
     fn mac(&self, acc: Self::Acc, x: Self::In, w: Self::Weight) -> Self::Acc;
     /// `acc + sum_i x[i] * w[i]`, `i` ascending (the shorter slice bounds it).
@@ -47,7 +51,10 @@ pub trait DotPolicy {
         x.iter().zip(w).fold(acc, |a, (&x, &w)| self.mac(a, x, w))
     }
     /// `a + b`.
-    fn add(&self, a: Self::Acc, b: Self::Acc) -> Self::Acc;
+    #[inline(always)]
+    fn add(&self, a: Self::Acc, b: Self::Acc) -> Self::Acc {
+        a + b
+    }
     /// Output channel `o`'s bias as an accumulator value, if the layer has one.
     fn bias(&self, o: usize) -> Option<Self::Acc>;
     /// Output channel `o` from its accumulator and the residual element.
@@ -69,16 +76,8 @@ impl DotPolicy for F32Dot<'_> {
     type Acc = f32;
     type Out = f32;
     #[inline(always)]
-    fn zero(&self) -> f32 {
-        0.0
-    }
-    #[inline(always)]
     fn mac(&self, acc: f32, x: f32, w: f32) -> f32 {
         acc + x * w
-    }
-    #[inline(always)]
-    fn add(&self, a: f32, b: f32) -> f32 {
-        a + b
     }
     #[inline(always)]
     fn bias(&self, o: usize) -> Option<f32> {
@@ -94,14 +93,35 @@ impl DotPolicy for F32Dot<'_> {
     }
 }
 
-/// int8: i32 accumulators at `s_in * s_w[o]`, the folded bias, the
-/// [`EpilogueI8`] output stage.
+/// int8: i32 accumulators at `s_in * s_w[o]`, the bias, the
+/// [`EpilogueI8`] output stage. Each product is `w * (x - zp_in)`: with
+/// [`I8Dot::folded`] (linear) `zp_in` is 0 because the bias already holds
+/// `-zp_in * sum w`; with [`I8Dot::with_zero_point`] (conv2d, whose skipped
+/// padding taps make that fold wrong at the borders) it is subtracted per
+/// element.
 #[derive(Clone, Copy, Debug)]
 pub struct I8Dot<'a> {
-    /// Folded bias per output channel (`c_out` entries).
+    /// Bias per output channel (`c_out` entries; empty means none).
     pub bias: &'a [i32],
     /// Requantisation, residual and activation.
     pub epilogue: EpilogueI8<'a>,
+    /// The input zero point subtracted from every input element.
+    pub zp_in: i32,
+}
+
+impl<'a> I8Dot<'a> {
+    /// A layer whose bias holds the folded zero point (`bias - zp_in * sum w`).
+    pub fn folded(bias: &'a [i32], epilogue: EpilogueI8<'a>) -> Self {
+        Self::with_zero_point(bias, epilogue, 0)
+    }
+    /// A layer that subtracts `zp_in` from each input element.
+    pub fn with_zero_point(bias: &'a [i32], epilogue: EpilogueI8<'a>, zp_in: i32) -> Self {
+        I8Dot {
+            bias,
+            epilogue,
+            zp_in,
+        }
+    }
 }
 
 impl DotPolicy for I8Dot<'_> {
@@ -109,27 +129,24 @@ impl DotPolicy for I8Dot<'_> {
     type Weight = i8;
     type Acc = i32;
     type Out = i8;
-    #[inline(always)]
-    fn zero(&self) -> i32 {
-        0
-    }
-    // Overflow: each op bounds `c_in * K * 128 * 127 + |bias'|` below 2^31
-    // at load, so no partial sum wraps.
+    // Overflow: each op bounds `taps * 127 * max|x - zp_in| + |bias|` below
+    // 2^31 at load, so no partial sum wraps.
     #[inline(always)]
     fn mac(&self, acc: i32, x: i8, w: i8) -> i32 {
-        acc + x as i32 * w as i32
+        acc + w as i32 * (x as i32 - self.zp_in)
     }
     #[inline(always)]
     fn dot(&self, acc: i32, x: &[i8], w: &[i8]) -> i32 {
-        acc + x
-            .iter()
-            .zip(w)
-            .map(|(&x, &w)| x as i32 * w as i32)
-            .sum::<i32>()
-    }
-    #[inline(always)]
-    fn add(&self, a: i32, b: i32) -> i32 {
-        a + b
+        if self.zp_in == 0 {
+            // The pure i8 x i8 -> i32 dot product (exact in any order).
+            acc + x
+                .iter()
+                .zip(w)
+                .map(|(&x, &w)| x as i32 * w as i32)
+                .sum::<i32>()
+        } else {
+            x.iter().zip(w).fold(acc, |a, (&x, &w)| self.mac(a, x, w))
+        }
     }
     #[inline(always)]
     fn bias(&self, o: usize) -> Option<i32> {
@@ -170,16 +187,8 @@ impl DotPolicy for DqDot<'_> {
     type Acc = f32;
     type Out = i8;
     #[inline(always)]
-    fn zero(&self) -> f32 {
-        0.0
-    }
-    #[inline(always)]
     fn mac(&self, acc: f32, x: i8, w: f32) -> f32 {
         acc + lookup(&self.table, x) * w
-    }
-    #[inline(always)]
-    fn add(&self, a: f32, b: f32) -> f32 {
-        a + b
     }
     #[inline(always)]
     fn bias(&self, o: usize) -> Option<f32> {

@@ -27,7 +27,8 @@
 //! computes for the all-int8 model (an upper bound for it; load carves
 //! less, since float layers derive no multipliers).
 
-use crate::error::{Error, Result};
+use crate::error::Result;
+use crate::kernels::epilogue::check_residual_presence;
 use crate::kernels::linear::check_quant_params;
 use crate::quant::QuantParams;
 
@@ -62,23 +63,11 @@ impl DqIo {
             output,
         })
     }
-}
 
-impl DqIo {
     /// `InvalidParameter` unless a residual is passed exactly when the
     /// layer was prepared with residual parameters.
     pub fn check_residual<T>(&self, what: &'static str, residual: Option<&[T]>) -> Result<()> {
-        match (residual.is_some(), self.residual.is_some()) {
-            (true, false) => Err(Error::InvalidParameter {
-                what,
-                reason: "residual given, but the layer was prepared without one",
-            }),
-            (false, true) => Err(Error::InvalidParameter {
-                what,
-                reason: "residual missing, but the layer was prepared with one",
-            }),
-            _ => Ok(()),
-        }
+        check_residual_presence(what, self.residual.is_some(), residual.is_some())
     }
 }
 

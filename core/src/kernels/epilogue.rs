@@ -82,6 +82,27 @@ pub const ADD_FRAC_BITS: u32 = 12;
 /// the multiplier's rounding (`255 * ratio * 2^12 <= 2^30`).
 const ADD_TERM_LIMIT: f64 = (1u32 << 30) as f64;
 
+/// `InvalidParameter` naming `what` unless a residual is `given` exactly
+/// when the layer was `prepared` with residual parameters (every op with a
+/// fused residual, int8 and float-in-int8).
+pub(crate) fn check_residual_presence(
+    what: &'static str,
+    prepared: bool,
+    given: bool,
+) -> Result<()> {
+    match (prepared, given) {
+        (true, false) => Err(Error::InvalidParameter {
+            what,
+            reason: "prepared with a residual; none given",
+        }),
+        (false, true) => Err(Error::InvalidParameter {
+            what,
+            reason: "given a residual; prepared without residual parameters",
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// `OutOfRange` naming `what` unless `zp` is a valid int8 zero point
 /// (`[-128, 127]`). Shared by the int8 kernels.
 pub fn check_zero_point(what: &'static str, zp: i32) -> Result<()> {
@@ -376,17 +397,7 @@ impl<'a> EpilogueI8<'a> {
     /// `InvalidParameter` naming `what` unless a residual is `given` exactly
     /// when the stage was prepared with one.
     pub fn check_residual(&self, what: &'static str, given: bool) -> Result<()> {
-        match (self.has_residual(), given) {
-            (true, false) => Err(Error::InvalidParameter {
-                what,
-                reason: "prepared with a residual; none given",
-            }),
-            (false, true) => Err(Error::InvalidParameter {
-                what,
-                reason: "given a residual; prepared without residual parameters",
-            }),
-            _ => Ok(()),
-        }
+        check_residual_presence(what, self.has_residual(), given)
     }
 
     /// The output of channel `c` from its i32 accumulator (at

@@ -59,6 +59,7 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
 use crate::quant::{Activation, QuantParams, Requant};
 
@@ -156,10 +157,17 @@ impl<'a> LinearF32<'a> {
     pub fn bias(&self) -> Option<&'a [f32]> {
         self.bias
     }
+    /// The element policy of this layer's math.
+    pub(crate) fn policy(&self) -> F32Dot<'a> {
+        F32Dot {
+            bias: self.bias,
+            act: self.act,
+        }
+    }
 }
 
 /// Checks `x`, `residual` and `out` against `rows` and the layer's widths.
-pub(crate) fn check_io<T, U>(
+fn check_io<T, U>(
     c_in: usize,
     c_out: usize,
     rows: usize,
@@ -176,6 +184,49 @@ pub(crate) fn check_io<T, U>(
     Ok(())
 }
 
+/// The one loop nest of every precision: `x` (`rows x c_in`), `weights`
+/// (`[c_out][c_in]`), `residual` and `out` (`rows x c_out`), shapes checked
+/// here, output rows split through `exec`. Per output, in this order: the
+/// dot product over `c = 0, 1, ...` from [`DotPolicy::zero`], then the
+/// bias, then [`DotPolicy::finish`] (residual, activation / output stage).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear_run<P, E>(
+    exec: &E,
+    pol: &P,
+    c_in: usize,
+    c_out: usize,
+    weights: &[P::Weight],
+    rows: usize,
+    x: &[P::In],
+    residual: Option<&[P::In]>,
+    out: &mut [P::Out],
+) -> Result<()>
+where
+    P: DotPolicy + Sync,
+    P::In: Sync,
+    P::Weight: Sync,
+    P::Out: Send,
+    E: Executor,
+{
+    check_io(c_in, c_out, rows, x, residual, out.len())?;
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(exec, rows, c_out, out, &mut no_scratch, 0, |p| {
+        for (j, r) in p.rows.clone().enumerate() {
+            let xr = row(x, r, c_in);
+            let rr = residual.map(|s| row(s, r, c_out));
+            let yr = row_mut(p.out, j, c_out);
+            for (o, y) in yr.iter_mut().enumerate() {
+                let mut acc = pol.dot(pol.zero(), xr, row(weights, o, c_in));
+                if let Some(b) = pol.bias(o) {
+                    acc = pol.add(acc, b);
+                }
+                *y = pol.finish(o, acc, rr.and_then(|s| s.get(o).copied()));
+            }
+        }
+    });
+    Ok(())
+}
+
 /// `y = act(x W^T + b [+ residual])` in f32 for `rows` rows, split by output
 /// rows through `exec`. `x` is `rows x c_in`, `residual` and `out` are
 /// `rows x c_out`.
@@ -187,50 +238,9 @@ pub fn linear_f32<E: Executor>(
     residual: Option<&[f32]>,
     out: &mut [f32],
 ) -> Result<()> {
-    check_io(layer.c_in, layer.c_out, rows, x, residual, out.len())?;
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, rows, layer.c_out, out, &mut no_scratch, 0, |p| {
-        let (r0, n) = (p.rows.start, p.rows.len());
-        let xs = x.get(r0 * layer.c_in..(r0 + n) * layer.c_in).unwrap_or(&[]);
-        let rs = residual.map(|r| {
-            r.get(r0 * layer.c_out..(r0 + n) * layer.c_out)
-                .unwrap_or(&[])
-        });
-        linear_f32_rows(layer, n, xs, rs, p.out);
-    });
-    Ok(())
-}
-
-/// The scalar reference for `n` consecutive rows (no partitioning): `xs` is
-/// `n x c_in`, `rs` and `out` are `n x c_out`, lengths checked by the caller
-/// (a short slice only computes fewer rows, never panics).
-pub(crate) fn linear_f32_rows(
-    l: &LinearF32<'_>,
-    n: usize,
-    xs: &[f32],
-    rs: Option<&[f32]>,
-    out: &mut [f32],
-) {
-    for r in 0..n {
-        let xr = row(xs, r, l.c_in);
-        let rr = rs.map(|s| row(s, r, l.c_out));
-        let yr = row_mut(out, r, l.c_out);
-        for (o, y) in yr.iter_mut().enumerate() {
-            let w = row(l.weights, o, l.c_in);
-            // Fixed order: c = 0, 1, ... then bias, then residual.
-            let mut acc = 0.0f32;
-            for (a, b) in xr.iter().zip(w) {
-                acc += a * b;
-            }
-            if let Some(b) = l.bias {
-                acc += b.get(o).copied().unwrap_or(0.0);
-            }
-            if let Some(rr) = rr {
-                acc += rr.get(o).copied().unwrap_or(0.0);
-            }
-            *y = l.act.eval(acc);
-        }
-    }
+    let pol = layer.policy();
+    let (c_in, c_out, w) = (layer.c_in, layer.c_out, layer.weights);
+    linear_run(exec, &pol, c_in, c_out, w, rows, x, residual, out)
 }
 
 // ---------------------------------------------------------------------------
@@ -456,56 +466,12 @@ pub fn linear_i8<E: Executor>(
     residual: Option<&[i8]>,
     out: &mut [i8],
 ) -> Result<()> {
-    check_residual_presence(layer, residual.is_some())?;
-    check_io(layer.p.c_in, layer.p.c_out, rows, x, residual, out.len())?;
-    let (c_in, c_out) = (layer.p.c_in, layer.p.c_out);
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, rows, c_out, out, &mut no_scratch, 0, |p| {
-        let (r0, n) = (p.rows.start, p.rows.len());
-        let xs = x.get(r0 * c_in..(r0 + n) * c_in).unwrap_or(&[]);
-        let rs = residual.map(|r| r.get(r0 * c_out..(r0 + n) * c_out).unwrap_or(&[]));
-        linear_i8_rows(layer, n, xs, rs, p.out);
-    });
-    Ok(())
-}
-
-/// `InvalidParameter` unless a residual is given exactly when the layer has
-/// residual parameters.
-pub(crate) fn check_residual_presence(layer: &LinearI8<'_>, given: bool) -> Result<()> {
-    layer.p.epilogue.check_residual("linear.residual", given)
-}
-
-/// i8 x i8 -> i32 dot product. Callers guarantee the bound of the module
-/// docs (`len * 128 * 127 + |bias| < 2^31`), so no partial sum overflows.
-#[inline(always)]
-fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
-    a.iter()
-        .zip(b)
-        .map(|(&x, &w)| x as i32 * w as i32)
-        .sum::<i32>()
-}
-
-/// The int8 scalar reference for `n` consecutive rows (no partitioning):
-/// `xs` is `n x c_in`, `rs` and `out` are `n x c_out`, checked by the caller
-/// (a short slice only computes fewer rows, never panics). Later SIMD
-/// kernels must be bit-exact with this.
-pub(crate) fn linear_i8_rows(
-    l: &LinearI8<'_>,
-    n: usize,
-    xs: &[i8],
-    rs: Option<&[i8]>,
-    out: &mut [i8],
-) {
-    let p = &l.p;
-    for r in 0..n {
-        let xr = row(xs, r, p.c_in);
-        let rr = rs.map(|s| row(s, r, p.c_out));
-        let yr = row_mut(out, r, p.c_out);
-        for (o, (y, &bias)) in yr.iter_mut().zip(p.bias).enumerate() {
-            // acc: i32 at s_in * s_w[o]; |acc| <= c_in*128*127 + |bias'| < 2^31.
-            let acc = bias + dot_i8(xr, row(p.weights, o, p.c_in));
-            let res = rr.and_then(|s| s.get(o).copied());
-            *y = p.epilogue.apply(o, acc, res);
-        }
-    }
+    let p = &layer.p;
+    p.epilogue
+        .check_residual("linear.residual", residual.is_some())?;
+    // acc: i32 at s_in * s_w[o]; `LinearI8::new` bounds it below 2^31.
+    let pol = I8Dot::folded(p.bias, p.epilogue);
+    linear_run(
+        exec, &pol, p.c_in, p.c_out, p.weights, rows, x, residual, out,
+    )
 }

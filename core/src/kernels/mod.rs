@@ -22,7 +22,6 @@ pub mod epilogue;
 pub mod layer_norm;
 pub mod linear;
 pub mod linear_dq;
-pub mod mlp;
 pub mod panoptic;
 pub mod pool;
 pub mod posenc;

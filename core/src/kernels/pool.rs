@@ -2,7 +2,9 @@
 //! `k >= 1`, `stride >= 1`, `pad <= k / 2`), f32 and int8, NHWC single image
 //! `h x w x c` -> `out_h x out_w x c` with
 //! `out = (in + 2 * pad - k) / stride + 1` per dimension (floor, as PyTorch;
-//! [`conv_out_dim`]). An empty input dimension gives an empty output.
+//! [`conv_out_dim`](crate::kernels::conv2d::conv_out_dim)). An empty input
+//! dimension gives an empty output. The window taps are conv2d's
+//! (`tap_range`); `pad <= k / 2` keeps every window non-empty.
 //!
 //! # Padding
 //! Padded taps are skipped, i.e. padding is `-inf` (PyTorch, TFLite): it
@@ -27,9 +29,9 @@
 //! Output rows are split into parts; every output depends on its window
 //! only, so any part count gives identical results. No scratch.
 
-use crate::error::{check_len, checked_mul, Error, Result};
+use crate::error::{check_len, Error, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
-use crate::kernels::conv2d::conv_out_dim;
+use crate::kernels::conv2d::{len3, tap_range, window_out_hw};
 
 /// Geometry of a max-pool.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -94,34 +96,18 @@ impl MaxPool2dShape {
                 capacity: usize::MAX,
                 requested: usize::MAX,
             })?;
-        let too_big = Error::InvalidParameter {
-            what: "max_pool2d.k",
-            reason: "window larger than the padded input",
-        };
-        let out_h = conv_out_dim(self.h, self.k, self.stride, self.pad).ok_or(too_big)?;
-        let out_w = conv_out_dim(self.w, self.k, self.stride, self.pad).ok_or(too_big)?;
-        let input_len = checked_mul(
-            "max_pool2d.input",
-            checked_mul("max_pool2d.input", self.h, self.w)?,
-            self.c,
+        let (out_h, out_w) = window_out_hw(
+            "max_pool2d.k",
+            self.h,
+            self.w,
+            self.k,
+            self.stride,
+            self.pad,
         )?;
-        let output_len = checked_mul(
-            "max_pool2d.output",
-            checked_mul("max_pool2d.output", out_h, out_w)?,
-            self.c,
-        )?;
+        let input_len = len3("max_pool2d.input", self.h, self.w, self.c)?;
+        let output_len = len3("max_pool2d.output", out_h, out_w, self.c)?;
         Ok((out_h, out_w, input_len, output_len))
     }
-}
-
-/// Valid window taps `lo..hi` for output coordinate `o` (input coordinate
-/// `o * stride + t - pad` in `0..len`); non-empty because `pad <= k / 2`.
-#[inline(always)]
-fn taps(o: usize, stride: usize, pad: usize, k: usize, len: usize) -> (usize, usize) {
-    let base = o * stride;
-    let lo = pad.saturating_sub(base).min(k);
-    let hi = k.min((len + pad).saturating_sub(base));
-    (lo, hi.max(lo))
 }
 
 /// Shared scan: `out[c] = fold(take, first value, ...)` over the window.
@@ -145,9 +131,9 @@ where
         0,
         |p: &mut RowPart<'_, T>| {
             for (j, oy) in p.rows.clone().enumerate() {
-                let (ky_lo, ky_hi) = taps(oy, s.stride, s.pad, s.k, s.h);
+                let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, s.k, s.h);
                 for ox in 0..out_w {
-                    let (kx_lo, kx_hi) = taps(ox, s.stride, s.pad, s.k, s.w);
+                    let (kx_lo, kx_hi) = tap_range(ox, s.stride, s.pad, s.k, s.w);
                     let o = &mut p.out[(j * out_w + ox) * c..][..c];
                     let mut first = true;
                     for ky in ky_lo..ky_hi {

@@ -33,8 +33,9 @@
 //! Output rows `y` are split into parts; each output element depends only on
 //! its two inputs, so any part count gives identical results. No scratch.
 
-use crate::error::{check_len, checked_mul, Result};
+use crate::error::{check_len, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
+use crate::kernels::conv2d::len3;
 use crate::kernels::epilogue::{add2_i8, AddTerm};
 use crate::quant::QuantParams;
 
@@ -54,18 +55,10 @@ impl Upsample2xShape {
     /// `(h * w * c, ceil(h/2) * ceil(w/2) * c)`, or `CapacityExceeded` on
     /// overflow.
     pub fn lens(&self) -> Result<(usize, usize)> {
-        let fine = checked_mul(
-            "upsample2x_add.lateral",
-            checked_mul("upsample2x_add.lateral", self.h, self.w)?,
-            self.c,
-        )?;
+        let fine = len3("upsample2x_add.lateral", self.h, self.w, self.c)?;
         let ch = self.h / 2 + self.h % 2;
         let cw = self.w / 2 + self.w % 2;
-        let coarse = checked_mul(
-            "upsample2x_add.coarse",
-            checked_mul("upsample2x_add.coarse", ch, cw)?,
-            self.c,
-        )?;
+        let coarse = len3("upsample2x_add.coarse", ch, cw, self.c)?;
         Ok((fine, coarse))
     }
 
@@ -77,24 +70,29 @@ impl Upsample2xShape {
     }
 }
 
-/// Runs `f(out_row_chunk, fine_row, coarse_row)` over the output rows.
-fn for_rows<E, T, A, B, F>(
+/// The one loop nest of both precisions: checks the lengths, then
+/// `out[y][x][c] = f(lateral[y][x][c], coarse[y/2][x/2][c])` with the
+/// output rows split through `exec`.
+fn upsample_run<E, T, A, B, F>(
     exec: &E,
     shape: &Upsample2xShape,
     coarse: &[A],
     lateral: &[B],
     out: &mut [T],
     f: F,
-) where
+) -> Result<()>
+where
     E: Executor,
     T: Send,
-    A: Sync,
-    B: Sync,
-    F: Fn(&mut [T], &[B], &[A]) + Sync,
+    A: Copy + Sync,
+    B: Copy + Sync,
+    F: Fn(B, A) -> T + Sync,
 {
-    let row = shape.w * shape.c;
+    shape.check(coarse, lateral, out)?;
+    let c = shape.c;
+    let row = shape.w * c;
     let cw = shape.w / 2 + shape.w % 2;
-    let crow = cw * shape.c;
+    let crow = cw * c;
     let mut no_scratch: [u8; 0] = [];
     for_each_row_part(
         exec,
@@ -108,10 +106,17 @@ fn for_rows<E, T, A, B, F>(
                 let o = &mut p.out[j * row..][..row];
                 let l = &lateral[y * row..][..row];
                 let cr = &coarse[(y / 2) * crow..][..crow];
-                f(o, l, cr);
+                for x in 0..shape.w {
+                    let src = &cr[(x / 2) * c..][..c];
+                    let (oo, ll) = (&mut o[x * c..][..c], &l[x * c..][..c]);
+                    for ((o, &l), &s) in oo.iter_mut().zip(ll).zip(src) {
+                        *o = f(l, s);
+                    }
+                }
             }
         },
     );
+    Ok(())
 }
 
 /// f32: `out = lateral + upsample2x(coarse)` (see module docs; NaN
@@ -124,18 +129,7 @@ pub fn upsample2x_add_f32<E: Executor>(
     lateral: &[f32],
     out: &mut [f32],
 ) -> Result<()> {
-    shape.check(coarse, lateral, out)?;
-    let c = shape.c;
-    for_rows(exec, shape, coarse, lateral, out, |o, l, cr| {
-        for x in 0..shape.w {
-            let src = &cr[(x / 2) * c..][..c];
-            let (oo, ll) = (&mut o[x * c..][..c], &l[x * c..][..c]);
-            for ((o, l), s) in oo.iter_mut().zip(ll).zip(src) {
-                *o = l + s;
-            }
-        }
-    });
-    Ok(())
+    upsample_run(exec, shape, coarse, lateral, out, |l: f32, s: f32| l + s)
 }
 
 /// A prepared int8 upsample-add (integer-only hot path).
@@ -167,18 +161,9 @@ impl Upsample2xAddI8 {
         lateral: &[i8],
         out: &mut [i8],
     ) -> Result<()> {
-        shape.check(coarse, lateral, out)?;
-        let c = shape.c;
-        for_rows(exec, shape, coarse, lateral, out, |o, l, cr| {
-            for x in 0..shape.w {
-                let src = &cr[(x / 2) * c..][..c];
-                let (oo, ll) = (&mut o[x * c..][..c], &l[x * c..][..c]);
-                for ((o, &l), &s) in oo.iter_mut().zip(ll).zip(src) {
-                    // Both terms Q19.12 output LSBs, |t| <= 2^30 + 1.
-                    *o = add2_i8(self.lateral.apply(l), self.coarse.apply(s), self.out_zp);
-                }
-            }
-        });
-        Ok(())
+        // Both terms Q19.12 output LSBs, |t| <= 2^30 + 1.
+        upsample_run(exec, shape, coarse, lateral, out, |l: i8, s: i8| {
+            add2_i8(self.lateral.apply(l), self.coarse.apply(s), self.out_zp)
+        })
     }
 }
