@@ -288,6 +288,170 @@ pub(crate) fn check_inputs<T>(
     Ok(q_len)
 }
 
+// ------------------------------------------------------------ skeleton ----
+
+/// What one precision does inside attention: the logit of a query / key
+/// pair, the softmax of a logit row (in place), and the P.V accumulation
+/// and its output. The skeleton ([`run_attention`]) owns the loops and the
+/// order: per query row, per head, logits of every key in index order,
+/// the softmax, then the output columns in blocks of [`PV_BLOCK`] with the
+/// keys summed in index order.
+pub(crate) trait AttentionPolicy: Sync {
+    /// An element of Q, K+E, V and M.
+    type In: Copy + Sync;
+    /// An output element.
+    type Out: Copy + Send;
+    /// A logit, replaced in place by its softmax numerator or probability
+    /// (the per-part scratch element).
+    type Logit: bytemuck::Pod + Send;
+    /// The P.V accumulator.
+    type PvAcc: Copy;
+    /// What the softmax leaves for the output stage (int8: the exp sum of
+    /// the deferred normalisation).
+    type Norm: Copy;
+    /// Most keys of one call.
+    const MAX_KEYS: usize;
+    /// Whether the layer was prepared with mask parameters (`None`: either).
+    fn mask_prepared(&self) -> Option<bool>;
+    /// The logit of query head slice `q` against key head slice `ke`, with
+    /// the mask logit `m` of the pair if the call has a mask.
+    fn logit(&self, q: &[Self::In], ke: &[Self::In], m: Option<Self::In>) -> Self::Logit;
+    /// The softmax of one row of logits, in place.
+    fn softmax(&self, row: &mut [Self::Logit]) -> Self::Norm;
+    /// The empty P.V sum.
+    fn pv_zero(&self) -> Self::PvAcc;
+    /// `acc + p * v`.
+    fn pv(&self, acc: Self::PvAcc, p: Self::Logit, v: Self::In) -> Self::PvAcc;
+    /// An output element from its P.V sum.
+    fn out(&self, acc: Self::PvAcc, norm: Self::Norm) -> Self::Out;
+    /// The output of a call without keys (the empty sum, real 0).
+    fn empty(&self) -> Self::Out;
+}
+
+/// Shape of an attention layer: `d_model`, heads and the head dimension.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Heads {
+    pub(crate) d_model: usize,
+    pub(crate) heads: usize,
+    pub(crate) head_dim: usize,
+}
+
+/// The attention skeleton (see [`AttentionPolicy`] and the module docs):
+/// checks lengths, then splits the query rows into parts, each with a
+/// scratch row of `nk` logits from a frame of `arena`.
+pub(crate) fn run_attention<P: AttentionPolicy, E: Executor>(
+    exec: &E,
+    p: &P,
+    shape: Heads,
+    x: &AttentionInputs<'_, P::In>,
+    out: &mut [P::Out],
+    arena: &mut Arena<'_>,
+) -> Result<()> {
+    let dm = shape.d_model;
+    check_inputs(dm, x, out.len(), p.mask_prepared())?;
+    check_capacity("attention.keys", P::MAX_KEYS, x.nk)?;
+    if x.tq == 0 || dm == 0 {
+        return Ok(());
+    }
+    if x.nk == 0 {
+        out.fill(p.empty());
+        return Ok(());
+    }
+    let n = exec.part_count(x.tq);
+    let per = checked_mul("attention.scratch", n, x.nk)?;
+    let mut frame = arena.frame();
+    let logits = frame.alloc::<P::Logit>(per)?;
+    let (d, nk) = (shape.head_dim, x.nk);
+    // Lengths checked by check_inputs: q tq x D, ke / v nk x D, mask
+    // tq x nk, out tq x D; each part has `nk` logits of scratch.
+    for_each_row_part(exec, x.tq, dm, out, logits, nk, |part| {
+        for (i, out_row) in part.rows.clone().zip(part.out.chunks_exact_mut(dm)) {
+            let q_row = &x.q[i * dm..(i + 1) * dm];
+            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
+            for h in 0..shape.heads {
+                let c0 = h * d;
+                let qh = &q_row[c0..c0 + d];
+                for (j, l) in part.scratch.iter_mut().enumerate() {
+                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
+                    *l = p.logit(qh, kh, m_row.map(|m| m[j]));
+                }
+                let norm = p.softmax(part.scratch);
+                let out_h = &mut out_row[c0..c0 + d];
+                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
+                    let cs = c0 + blk * PV_BLOCK;
+                    let mut acc = [p.pv_zero(); PV_BLOCK];
+                    for (j, &e) in part.scratch.iter().enumerate() {
+                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
+                        for (a, &vv) in acc.iter_mut().zip(vr) {
+                            *a = p.pv(*a, e, vv);
+                        }
+                    }
+                    for (o, &a) in ob.iter_mut().zip(&acc) {
+                        *o = p.out(a, norm);
+                    }
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+// ---------------------------------------------------------------- int8 ----
+
+/// The prepared int8 layer is its own policy.
+impl AttentionPolicy for AttentionI8 {
+    type In = i8;
+    type Out = i8;
+    /// The int32 logit at `s_L`, then its Q0.31 exponential.
+    type Logit = i32;
+    type PvAcc = i64;
+    /// The u64 exp sum of the row.
+    type Norm = u64;
+    const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
+    fn mask_prepared(&self) -> Option<bool> {
+        Some(self.mask_rq.is_some())
+    }
+    #[inline(always)]
+    fn logit(&self, q: &[i8], ke: &[i8], m: Option<i8>) -> i32 {
+        // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
+        let mut acc = 0i32;
+        for (&a, &b) in q.iter().zip(ke) {
+            acc += (a as i32 - self.zq) * (b as i32 - self.zke);
+        }
+        let mut logit = self.qk_rq.apply(acc);
+        if let (Some(m), Some(rq)) = (m, self.mask_rq) {
+            // Both terms <= 2^29 + 1: the sum fits i32.
+            logit += rq.apply(self.mask_sign * (m as i32 - self.zm));
+        }
+        logit
+    }
+    /// Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each < 2^31).
+    /// The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
+    #[inline(always)]
+    fn softmax(&self, row: &mut [i32]) -> u64 {
+        softmax::exp_row_i32(&self.softmax, row)
+    }
+    #[inline(always)]
+    fn pv_zero(&self) -> i64 {
+        0
+    }
+    /// Deferred normalisation (no per-key probability rounding):
+    /// `acc_c = sum_j e_j (v_jc - zv)` in i64, `|acc| < Nk * 2^31 * 255 < 2^61`.
+    #[inline(always)]
+    fn pv(&self, acc: i64, e: i32, v: i8) -> i64 {
+        acc + e as i64 * (v as i64 - self.zv as i64)
+    }
+    /// `n_c = round(acc_c * 2^16 / sum)`: the attention-weighted mean of
+    /// `v - zv` in Q8.16 (`|n| <= 255 * 2^16`), requantised to the output.
+    #[inline(always)]
+    fn out(&self, acc: i64, sum: u64) -> i8 {
+        requantize_i8(normalise_q16(acc, sum), self.out_rq, self.zo)
+    }
+    fn empty(&self) -> i8 {
+        self.zo.clamp(-128, 127) as i8
+    }
+}
+
 /// int8 attention (see the module docs). `out` is `tq x D` int8 at
 /// `quant.out`; scratch ([`attention_scratch_bytes`]) comes from a frame of
 /// `arena`, released on return.
@@ -302,70 +466,12 @@ pub fn attention_i8<E: Executor>(
     out: &mut [i8],
     arena: &mut Arena<'_>,
 ) -> Result<()> {
-    let dm = params.d_model;
-    check_inputs(dm, x, out.len(), Some(params.mask_rq.is_some()))?;
-    check_capacity("attention.keys", ATTENTION_MAX_KEYS, x.nk)?;
-    if x.tq == 0 || dm == 0 {
-        return Ok(());
-    }
-    if x.nk == 0 {
-        // Empty sum: real 0.
-        out.fill(params.zo.clamp(-128, 127) as i8);
-        return Ok(());
-    }
-    let n = exec.part_count(x.tq);
-    let per = checked_mul("attention.scratch", n, x.nk)?;
-    let mut frame = arena.frame();
-    let logits = frame.alloc::<i32>(per)?;
-    let (d, nk) = (params.head_dim, x.nk);
-    // Per part: its output rows and `nk` i32 logits of scratch.
-    for_each_row_part(exec, x.tq, dm, out, logits, nk, |p| {
-        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-            let q_row = &x.q[i * dm..(i + 1) * dm];
-            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-            for h in 0..params.heads {
-                let c0 = h * d;
-                let qh = &q_row[c0..c0 + d];
-                // Logits in the int32 domain of scale s_L.
-                for (j, l) in p.scratch.iter_mut().enumerate() {
-                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                    // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
-                    let mut acc = 0i32;
-                    for (&a, &b) in qh.iter().zip(kh) {
-                        acc += (a as i32 - params.zq) * (b as i32 - params.zke);
-                    }
-                    let mut logit = params.qk_rq.apply(acc);
-                    if let (Some(mr), Some(rq)) = (m_row, params.mask_rq) {
-                        // Both terms <= 2^29 + 1: the sum fits i32.
-                        logit += rq.apply(params.mask_sign * (mr[j] as i32 - params.zm));
-                    }
-                    *l = logit;
-                }
-                // Q5.26 -> Q0.31 exps in place; sum in u64 (Nk < 2^22, each
-                // < 2^31). The max key has e = exp(0), so sum >= 2^31 - 4 > 0.
-                let sum = softmax::exp_row_i32(&params.softmax, p.scratch);
-                // Deferred normalisation (no per-key probability rounding):
-                // acc_c = sum_j e_j (v_jc - zv) in i64, |acc| < Nk * 2^31 * 255
-                // < 2^61, then n_c = round(acc_c * 2^16 / sum): the
-                // attention-weighted mean of (v - zv) in Q8.16, |n| <= 255 * 2^16.
-                let out_h = &mut out_row[c0..c0 + d];
-                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                    let cs = c0 + blk * PV_BLOCK;
-                    let mut acc = [0i64; PV_BLOCK];
-                    for (j, &e) in p.scratch.iter().enumerate() {
-                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                        for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += e as i64 * (vv as i64 - params.zv as i64);
-                        }
-                    }
-                    for (o, &a) in ob.iter_mut().zip(acc.iter()) {
-                        *o = requantize_i8(normalise_q16(a, sum), params.out_rq, params.zo);
-                    }
-                }
-            }
-        }
-    });
-    Ok(())
+    let shape = Heads {
+        d_model: params.d_model,
+        heads: params.heads,
+        head_dim: params.head_dim,
+    };
+    run_attention(exec, params, shape, x, out, arena)
 }
 
 /// `round(acc * 2^16 / sum)` (ties up, exact i128 arithmetic): the
@@ -379,6 +485,130 @@ fn normalise_q16(acc: i64, sum: u64) -> i32 {
     let s = sum as i128;
     let num = ((acc as i128) << 16) + s / 2;
     sat_i32(num.div_euclid(s).clamp(i64::MIN as i128, i64::MAX as i128) as i64)
+}
+
+// ----------------------------------------------------------------- f32 ----
+
+/// How the float policy reads its inputs and writes its outputs: f32
+/// tensors as they are ([`F32Io`]), or int8 tensors dequantised and the
+/// output quantised once (the float layer of an int8 model,
+/// `attention_dq`).
+pub(crate) trait FloatIo: Sync {
+    /// An element of Q, K+E, V and M.
+    type In: Copy + Sync;
+    /// An output element.
+    type Out: Copy + Send;
+    /// Most keys of one call.
+    const MAX_KEYS: usize;
+    /// Whether the layer was prepared with mask parameters (`None`: either).
+    fn mask_prepared(&self) -> Option<bool>;
+    /// A Q element's value.
+    fn q(&self, x: Self::In) -> f32;
+    /// A K+E element's value.
+    fn ke(&self, x: Self::In) -> f32;
+    /// A V element's value.
+    fn v(&self, x: Self::In) -> f32;
+    /// An M element's value (`None` without mask parameters).
+    fn m(&self, x: Self::In) -> Option<f32>;
+    /// The output element of `y`.
+    fn out(&self, y: f32) -> Self::Out;
+}
+
+/// f32 tensors in and out.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct F32Io;
+
+impl FloatIo for F32Io {
+    type In = f32;
+    type Out = f32;
+    const MAX_KEYS: usize = usize::MAX;
+    fn mask_prepared(&self) -> Option<bool> {
+        None
+    }
+    #[inline(always)]
+    fn q(&self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    fn ke(&self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    fn v(&self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    fn m(&self, x: f32) -> Option<f32> {
+        Some(x)
+    }
+    #[inline(always)]
+    fn out(&self, y: f32) -> f32 {
+        y
+    }
+}
+
+/// The f32 policy: `logit_j = (sum_c q_c ke_jc + alpha m_j) * (1/sqrt(d))`
+/// (dot in index order, f32), [`softmax::softmax_row_f32`] in place, P.V
+/// products exact in f64 (24 + 24 bits), summed in f64 in index order and
+/// rounded once to f32.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FloatAttention<X> {
+    pub(crate) alpha: f32,
+    pub(crate) inv_sqrt_d: f32,
+    pub(crate) io: X,
+}
+
+impl<X> FloatAttention<X> {
+    /// The policy of a layer with head dimension `d`.
+    pub(crate) fn new(alpha: f32, d: usize, io: X) -> Self {
+        FloatAttention {
+            alpha,
+            inv_sqrt_d: (1.0 / fmath::sqrt64(d as f64)) as f32,
+            io,
+        }
+    }
+}
+
+impl<X: FloatIo> AttentionPolicy for FloatAttention<X> {
+    type In = X::In;
+    type Out = X::Out;
+    type Logit = f32;
+    type PvAcc = f64;
+    type Norm = ();
+    const MAX_KEYS: usize = X::MAX_KEYS;
+    fn mask_prepared(&self) -> Option<bool> {
+        self.io.mask_prepared()
+    }
+    #[inline(always)]
+    fn logit(&self, q: &[X::In], ke: &[X::In], m: Option<X::In>) -> f32 {
+        let mut dot = 0.0f32;
+        for (&a, &b) in q.iter().zip(ke) {
+            dot += self.io.q(a) * self.io.ke(b);
+        }
+        if let Some(m) = m.and_then(|m| self.io.m(m)) {
+            dot += self.alpha * m;
+        }
+        dot * self.inv_sqrt_d
+    }
+    #[inline(always)]
+    fn softmax(&self, row: &mut [f32]) {
+        softmax::softmax_row_f32(row);
+    }
+    #[inline(always)]
+    fn pv_zero(&self) -> f64 {
+        0.0
+    }
+    #[inline(always)]
+    fn pv(&self, acc: f64, p: f32, v: X::In) -> f64 {
+        acc + p as f64 * self.io.v(v) as f64
+    }
+    #[inline(always)]
+    fn out(&self, acc: f64, _norm: ()) -> X::Out {
+        self.io.out(acc as f32)
+    }
+    fn empty(&self) -> X::Out {
+        self.io.out(0.0)
+    }
 }
 
 /// f32 attention (see the module docs; NaN propagates as documented there).
@@ -395,59 +625,11 @@ pub fn attention_f32<E: Executor>(
     arena: &mut Arena<'_>,
 ) -> Result<()> {
     let d = cfg.head_dim()?;
-    let dm = cfg.d_model;
-    check_inputs(dm, x, out.len(), None)?;
-    if x.tq == 0 || dm == 0 {
-        return Ok(());
-    }
-    if x.nk == 0 {
-        out.fill(0.0);
-        return Ok(());
-    }
-    let n = exec.part_count(x.tq);
-    let per = checked_mul("attention.scratch", n, x.nk)?;
-    let mut frame = arena.frame();
-    let logits = frame.alloc::<f32>(per)?;
-    let nk = x.nk;
-    let alpha = cfg.alpha;
-    let inv_sqrt_d = (1.0 / fmath::sqrt64(d as f64)) as f32;
-    for_each_row_part(exec, x.tq, dm, out, logits, nk, |p| {
-        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-            let q_row = &x.q[i * dm..(i + 1) * dm];
-            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-            for h in 0..cfg.heads {
-                let c0 = h * d;
-                let qh = &q_row[c0..c0 + d];
-                for (j, l) in p.scratch.iter_mut().enumerate() {
-                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                    let mut dot = 0.0f32;
-                    for (&a, &b) in qh.iter().zip(kh) {
-                        dot += a * b;
-                    }
-                    if let Some(mr) = m_row {
-                        dot += alpha * mr[j];
-                    }
-                    *l = dot * inv_sqrt_d;
-                }
-                softmax::softmax_row_f32(p.scratch);
-                let out_h = &mut out_row[c0..c0 + d];
-                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                    let cs = c0 + blk * PV_BLOCK;
-                    // p_j v_jc is exact in f64 (24 + 24 bits); the f64
-                    // sum in index order is rounded once to f32.
-                    let mut acc = [0.0f64; PV_BLOCK];
-                    for (j, &pj) in p.scratch.iter().enumerate() {
-                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                        for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += pj as f64 * vv as f64;
-                        }
-                    }
-                    for (o, &a) in ob.iter_mut().zip(&acc) {
-                        *o = a as f32;
-                    }
-                }
-            }
-        }
-    });
-    Ok(())
+    let shape = Heads {
+        d_model: cfg.d_model,
+        heads: cfg.heads,
+        head_dim: d,
+    };
+    let p = FloatAttention::new(cfg.alpha, d, F32Io);
+    run_attention(exec, &p, shape, x, out, arena)
 }

@@ -3,7 +3,8 @@
 //! math on their dequantised values, int8 out at the layer's output
 //! parameters.
 //!
-//! The order is [`attention_f32`](super::attention::attention_f32)'s: per
+//! It is the attention skeleton over the f32 policy with dequantising
+//! inputs, so the order is [`attention_f32`](super::attention::attention_f32)'s: per
 //! query and head, `logit_j = (sum_c q_c ke_jc + alpha m_j) * (1/sqrt(d))`
 //! (dot in index order), [`softmax::softmax_row_f32`] in place (f64 exp
 //! sum), then `out_c = sum_j p_j v_jc` in index order, blocks of 16
@@ -15,16 +16,15 @@
 //! so a kept attention fits the all-int8 arena plan.
 
 use crate::arena::Arena;
-use crate::error::{check_capacity, checked_mul, Result};
-use crate::exec::{for_each_row_part, Executor};
-use crate::fmath;
+use crate::error::Result;
+use crate::exec::Executor;
 use crate::kernels::attention::{
-    attention_f32_scratch_bytes, attention_scratch_bytes, check_inputs, AttentionConfig,
-    AttentionInputs, AttentionQuant, ATTENTION_MAX_KEYS, PV_BLOCK,
+    attention_f32_scratch_bytes, attention_scratch_bytes, run_attention, AttentionConfig,
+    AttentionInputs, AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
 };
 use crate::kernels::dq::{dequant_table, lookup};
 use crate::kernels::linear::check_quant_params;
-use crate::kernels::softmax;
+use crate::quant::QuantParams;
 
 /// Exact scratch bytes of [`attention_dq`]: `parts * nk` f32 logits.
 pub const fn attention_dq_scratch_bytes(nk: usize, parts: usize) -> usize {
@@ -74,6 +74,45 @@ impl AttentionDq {
     }
 }
 
+/// The int8 interface of the float policy: each input dequantised through
+/// its table as it is read, the output quantised once.
+struct DqIo {
+    q: [f32; 256],
+    ke: [f32; 256],
+    v: [f32; 256],
+    m: Option<[f32; 256]>,
+    out: QuantParams,
+}
+
+impl FloatIo for DqIo {
+    type In = i8;
+    type Out = i8;
+    const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
+    fn mask_prepared(&self) -> Option<bool> {
+        Some(self.m.is_some())
+    }
+    #[inline(always)]
+    fn q(&self, x: i8) -> f32 {
+        lookup(&self.q, x)
+    }
+    #[inline(always)]
+    fn ke(&self, x: i8) -> f32 {
+        lookup(&self.ke, x)
+    }
+    #[inline(always)]
+    fn v(&self, x: i8) -> f32 {
+        lookup(&self.v, x)
+    }
+    #[inline(always)]
+    fn m(&self, x: i8) -> Option<f32> {
+        self.m.as_ref().map(|t| lookup(t, x))
+    }
+    #[inline(always)]
+    fn out(&self, y: f32) -> i8 {
+        self.out.quantize(y)
+    }
+}
+
 /// Float attention on int8 tensors (see the module docs); scratch
 /// ([`attention_dq_scratch_bytes`]) from a frame of `arena`.
 ///
@@ -85,70 +124,19 @@ pub fn attention_dq<E: Executor>(
     out: &mut [i8],
     arena: &mut Arena<'_>,
 ) -> Result<()> {
-    let (cfg, qp, d) = (l.config, l.quant, l.head_dim);
-    let dm = cfg.d_model;
-    check_inputs(dm, x, out.len(), Some(qp.mask.is_some()))?;
-    check_capacity("attention.keys", ATTENTION_MAX_KEYS, x.nk)?;
-    if x.tq == 0 || dm == 0 {
-        return Ok(());
-    }
-    if x.nk == 0 {
-        // The f32 kernel writes 0 (no keys): its quantised value.
-        out.fill(qp.out.quantize(0.0));
-        return Ok(());
-    }
-    let n = exec.part_count(x.tq);
-    let per = checked_mul("attention.scratch", n, x.nk)?;
-    let mut frame = arena.frame();
-    let logits = frame.alloc::<f32>(per)?;
-    let nk = x.nk;
-    let alpha = cfg.alpha;
-    let inv_sqrt_d = (1.0 / fmath::sqrt64(d as f64)) as f32;
-    let (tq_, tke, tv) = (
-        dequant_table(qp.q),
-        dequant_table(qp.ke),
-        dequant_table(qp.v),
-    );
-    let tm = qp.mask.map(dequant_table);
-    for_each_row_part(exec, x.tq, dm, out, logits, nk, |p| {
-        // Lengths checked by check_inputs: q tq x D, ke / v nk x D, mask
-        // tq x nk, out tq x D.
-        for (i, out_row) in p.rows.clone().zip(p.out.chunks_exact_mut(dm)) {
-            let q_row = &x.q[i * dm..(i + 1) * dm];
-            let m_row = x.mask.map(|m| &m[i * nk..(i + 1) * nk]);
-            for h in 0..cfg.heads {
-                let c0 = h * d;
-                let qh = &q_row[c0..c0 + d];
-                for (j, l) in p.scratch.iter_mut().enumerate() {
-                    let kh = &x.ke[j * dm + c0..j * dm + c0 + d];
-                    let mut dot = 0.0f32;
-                    for (&a, &b) in qh.iter().zip(kh) {
-                        dot += lookup(&tq_, a) * lookup(&tke, b);
-                    }
-                    if let (Some(mr), Some(tm)) = (m_row, &tm) {
-                        dot += alpha * lookup(tm, mr[j]);
-                    }
-                    *l = dot * inv_sqrt_d;
-                }
-                softmax::softmax_row_f32(p.scratch);
-                let out_h = &mut out_row[c0..c0 + d];
-                for (blk, ob) in out_h.chunks_mut(PV_BLOCK).enumerate() {
-                    let cs = c0 + blk * PV_BLOCK;
-                    // As attention_f32: exact f32 x f32 products summed in
-                    // f64 in index order, rounded once to f32.
-                    let mut acc = [0.0f64; PV_BLOCK];
-                    for (j, &pj) in p.scratch.iter().enumerate() {
-                        let vr = &x.v[j * dm + cs..j * dm + cs + ob.len()];
-                        for (a, &vv) in acc.iter_mut().zip(vr) {
-                            *a += pj as f64 * lookup(&tv, vv) as f64;
-                        }
-                    }
-                    for (o, &a) in ob.iter_mut().zip(&acc) {
-                        *o = qp.out.quantize(a as f32);
-                    }
-                }
-            }
-        }
-    });
-    Ok(())
+    let (cfg, qp) = (l.config, l.quant);
+    let shape = Heads {
+        d_model: cfg.d_model,
+        heads: cfg.heads,
+        head_dim: l.head_dim,
+    };
+    let io = DqIo {
+        q: dequant_table(qp.q),
+        ke: dequant_table(qp.ke),
+        v: dequant_table(qp.v),
+        m: qp.mask.map(dequant_table),
+        out: qp.out,
+    };
+    let p = FloatAttention::new(cfg.alpha, l.head_dim, io);
+    run_attention(exec, &p, shape, x, out, arena)
 }

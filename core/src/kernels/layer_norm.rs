@@ -49,10 +49,11 @@
 //! `eps == 0`) `inv` is 0 and the row outputs `beta`, never dividing by
 //! zero. A NaN or infinite element makes its whole row NaN.
 
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
-use crate::exec::{for_each_row_part, Executor};
+use crate::error::{check_capacity, check_len, Error, Result};
+use crate::exec::Executor;
 use crate::fmath;
-use crate::kernels::linear::{check_quant_params, row, row_mut};
+use crate::kernels::linear::check_quant_params;
+use crate::kernels::softmax::{check_rows, map_rows};
 use crate::quant::{sat_i32, sat_i8, QuantParams, Requant};
 
 /// Most channels an int8 LayerNorm supports (keeps `V << 20` below 2^60 and
@@ -256,17 +257,13 @@ pub fn layer_norm_i8<E: Executor>(
     out: &mut [i8],
 ) -> Result<()> {
     let c = ln.channels();
-    let n = checked_mul("layer_norm.x", rows, c)?;
-    check_len("layer_norm.x", n, x.len())?;
-    check_len("layer_norm.out", n, out.len())?;
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, rows, c, out, &mut no_scratch, 0, |p| {
-        for (j, r) in p.rows.clone().enumerate() {
-            layer_norm_i8_row(ln, row(x, r, c), row_mut(p.out, j, c));
-        }
-    });
+    check_rows(NAMES, rows, c, x.len(), out.len())?;
+    map_rows(exec, rows, c, x, out, |x, y| layer_norm_i8_row(ln, x, y));
     Ok(())
 }
+
+/// The names of the shape errors.
+const NAMES: [&str; 2] = ["layer_norm.x", "layer_norm.out"];
 
 /// One row, the int8 scalar reference (formats in the module docs).
 fn layer_norm_i8_row(ln: &LayerNormI8<'_>, x: &[i8], y: &mut [i8]) {
@@ -340,15 +337,8 @@ pub fn layer_norm_f32<E: Executor>(
     out: &mut [f32],
 ) -> Result<()> {
     let c = ln.channels();
-    let n = checked_mul("layer_norm.x", rows, c)?;
-    check_len("layer_norm.x", n, x.len())?;
-    check_len("layer_norm.out", n, out.len())?;
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, rows, c, out, &mut no_scratch, 0, |p| {
-        for (j, r) in p.rows.clone().enumerate() {
-            layer_norm_f32_row(ln, row(x, r, c), row_mut(p.out, j, c));
-        }
-    });
+    check_rows(NAMES, rows, c, x.len(), out.len())?;
+    map_rows(exec, rows, c, x, out, |x, y| layer_norm_f32_row(ln, x, y));
     Ok(())
 }
 

@@ -342,6 +342,43 @@ pub fn softmax_row_i32(params: &SoftmaxParams, logits: &mut [i32], out: &mut [i8
     Ok(())
 }
 
+/// Checks `x` and `out` against `rows x cols` (`ShapeMismatch` naming
+/// `names[0]` / `names[1]`, after `names[0]` for the product); returns
+/// `rows * cols`. Shared by the row-wise ops (softmax, LayerNorm).
+pub(crate) fn check_rows(
+    names: [&'static str; 2],
+    rows: usize,
+    cols: usize,
+    x_len: usize,
+    out_len: usize,
+) -> Result<usize> {
+    let n = crate::error::checked_mul(names[0], rows, cols)?;
+    check_len(names[0], n, x_len)?;
+    check_len(names[1], n, out_len)?;
+    Ok(n)
+}
+
+/// `f(x_row, out_row)` for every row of the `rows x cols` tensors `x` and
+/// `out` (lengths checked by [`check_rows`]), rows split into parts through
+/// `exec`, no scratch. Each output row depends on its input row alone, so
+/// any part count gives the same bits.
+pub(crate) fn map_rows<E, T, U, F>(exec: &E, rows: usize, cols: usize, x: &[T], out: &mut [U], f: F)
+where
+    E: Executor,
+    T: Sync,
+    U: Send,
+    F: Fn(&[T], &mut [U]) + Sync,
+{
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(exec, rows, cols, out, &mut no_scratch, 0, |p| {
+        for (j, r) in p.rows.clone().enumerate() {
+            let xr = x.get(r * cols..(r + 1) * cols).unwrap_or(&[]);
+            let or = p.out.get_mut(j * cols..(j + 1) * cols).unwrap_or(&mut []);
+            f(xr, or);
+        }
+    });
+}
+
 /// Row softmax of `rows x cols` int8 logits into int8 probabilities at
 /// [`SOFTMAX_OUTPUT`], output rows split into parts through `exec` (no
 /// scratch). Empty inputs (rows or cols 0) are Ok.
@@ -353,20 +390,11 @@ pub fn softmax_i8<E: Executor>(
     cols: usize,
     out: &mut [i8],
 ) -> Result<()> {
-    let n = crate::error::checked_mul("softmax.x", rows, cols)?;
-    check_len("softmax.x", n, x.len())?;
-    check_len("softmax.out", n, out.len())?;
+    let n = check_rows(["softmax.x", "softmax.out"], rows, cols, x.len(), out.len())?;
     check_row_len("softmax.cols", cols)?;
-    if n == 0 {
-        return Ok(());
+    if n != 0 {
+        map_rows(exec, rows, cols, x, out, |xr, o| row_i8(params, xr, o));
     }
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, rows, cols, out, &mut no_scratch, 0, |p| {
-        let xs = &x[p.rows.start * cols..p.rows.end * cols];
-        for (o, xr) in p.out.chunks_exact_mut(cols).zip(xs.chunks_exact(cols)) {
-            row_i8(params, xr, o);
-        }
-    });
     Ok(())
 }
 
@@ -406,19 +434,12 @@ pub fn softmax_f32<E: Executor>(
     cols: usize,
     out: &mut [f32],
 ) -> Result<()> {
-    let n = crate::error::checked_mul("softmax.x", rows, cols)?;
-    check_len("softmax.x", n, x.len())?;
-    check_len("softmax.out", n, out.len())?;
-    if n == 0 {
-        return Ok(());
-    }
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, rows, cols, out, &mut no_scratch, 0, |p| {
-        let xs = &x[p.rows.start * cols..p.rows.end * cols];
-        for (o, xr) in p.out.chunks_exact_mut(cols).zip(xs.chunks_exact(cols)) {
+    let n = check_rows(["softmax.x", "softmax.out"], rows, cols, x.len(), out.len())?;
+    if n != 0 {
+        map_rows(exec, rows, cols, x, out, |xr, o| {
             o.copy_from_slice(xr);
             softmax_row_f32(o);
-        }
-    });
+        });
+    }
     Ok(())
 }

@@ -1,32 +1,37 @@
 //! Sparse 3D convolution over a [`KernelMap`] (submanifold k3, strided down
-//! k2 s2, transposed up k2 s2), f32 and int8, gather-GEMM-scatter.
+//! k2 s2, transposed up k2 s2), gather-GEMM-scatter, every precision one
+//! policy ([`DotPolicy`]) of two skeletons written once here.
 //!
-//! Math (both types): for output voxel `o` and output channel `co`,
+//! Math (every precision): for output voxel `o` and output channel `co`,
 //! `y[o][co] = act(bias[co] + sum_k sum_ci W[k][co][ci] * x[in(o,k)][ci]
 //! (+ residual[o][co]))`, the sum over the offsets `k` where the map has an
 //! input `in(o,k)` (missing neighbours contribute exactly 0). Weight layout
-//! `[K][c_out][c_in]`, offsets in kernel-map order; activations row-major
-//! `voxels x channels`.
+//! `[K][c_out][c_in]` (the float-in-int8 layer reads the float model's
+//! `[c_out][K][c_in]` in place), offsets in kernel-map
+//! order; activations row-major `voxels x channels`.
 //!
-//! Kernel ([`sparse_conv_f32`], [`sparse_conv_i8`]): output rows are split
-//! into parts through the executor; each part walks its rows in blocks of
-//! [`TILE_ROWS`] and, for each offset `k` in ascending order, gathers the
-//! input rows of the block's outputs that have a neighbour at `k` into a
-//! tile (per-part scratch), multiplies the tile by `W_k` and scatter-adds
-//! into the block's accumulators. Reference ([`sparse_conv_f32_ref`],
-//! [`sparse_conv_i8_ref`]): per output row, per offset (ascending), a dot
-//! product. Both compute, for every `(o, co)`, the same operations in the
-//! same order: `acc = init; for k ascending with an input: d = 0; for ci
-//! ascending: d += w * x; acc += d`, so they agree BIT-EXACTLY, f32
-//! included, for any number of parts (tests check it).
+//! Skeletons: the kernel ([`sparse_conv_f32`], [`sparse_conv_i8`]) splits
+//! output rows into parts through the executor; each part walks its rows in
+//! blocks of [`TILE_ROWS`] and, for each offset `k` in ascending order,
+//! gathers the input rows of the block's outputs that have a neighbour at
+//! `k` into a tile (per-part scratch), multiplies the tile by `W_k` and
+//! scatter-adds into the block's accumulators. The direct skeleton
+//! ([`sparse_conv_f32_ref`], [`sparse_conv_i8_ref`], and
+//! [`sparse_conv_dq`](super::conv_dq::sparse_conv_dq), which needs no
+//! scratch): per output row, per offset (ascending), a dot product. Both
+//! compute, for every `(o, co)`, the same operations in the same order:
+//! `acc = init; for k ascending with an input: d = 0; for ci ascending:
+//! d += w * x; acc += d`, then the policy's finish, so they agree
+//! BIT-EXACTLY, f32 included, for any number of parts (tests check it).
 //!
-//! f32: `init = bias[co]`; then `y = acc (+ residual)`, then the
-//! [`Activation`]. NaN or infinite inputs propagate (through IEEE
+//! f32 ([`F32Dot`]): `init = bias[co]`; then `y = acc (+ residual)`, then
+//! the [`Activation`]. NaN or infinite inputs propagate (through IEEE
 //! arithmetic) to exactly the outputs whose map reaches them; a missing
 //! neighbour never touches the accumulator, so it cannot turn 0 * NaN into
-//! NaN. ReLU of NaN is NaN.
+//! NaN. ReLU of NaN is NaN. The block accumulates in the output rows.
 //!
-//! int8: `acc` (int32, scale `s_in * s_w[co]`) `= sum W * (x - zp_in)`:
+//! int8 ([`SparseConvI8`] is its own policy): `acc` (int32, scale
+//! `s_in * s_w[co]`) `= sum W * (x - zp_in)`, from 0:
 //! the input zero point is subtracted during the gather, because a missing
 //! neighbour is real 0, not `zp_in`, so the usual folding of `zp_in * sum W`
 //! into the bias does not apply. Bound: `|W| <= 127`, `|x - zp_in| <= 255`,
@@ -39,11 +44,12 @@
 //! `kernels/epilogue.rs`), then the [`ActI8`]: ReLU clamps at the output
 //! zero point ([`ActI8::relu`], exact), a
 //! [`Lut256`](crate::quant::Lut256) maps `q` to its table entry (whose
-//! output parameters are the LUT's).
+//! output parameters are the LUT's). The block accumulates in i32 scratch.
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::kernels::dot::{DotPolicy, F32Dot};
 use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
 use crate::kernels::sparse::kernel_map::KernelMap;
 use crate::quant::{Activation, ChannelScales, QuantParams, Requant};
@@ -117,7 +123,276 @@ pub(crate) fn check_io(
     Ok(())
 }
 
+// ----------------------------------------------------------- skeletons ----
+
+/// Which `c_in`-long run of a layer's weights holds `W[k][co]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum WeightLayout {
+    /// `[K][c_out][c_in]`: the int8 and f32 layers' layout (a GEMM per
+    /// offset reads `W_k` contiguously).
+    OffsetMajor,
+    /// `[c_out][K][c_in]`: the float model's layout, read in place by the
+    /// float layer of an int8 model (nothing transposed at load).
+    ChannelMajor,
+}
+
+/// The weights of one layer with their shape (checked by the layer's
+/// constructor: `data.len() == volume * c_out * c_in`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Weights<'a, W> {
+    pub(crate) data: &'a [W],
+    pub(crate) layout: WeightLayout,
+    pub(crate) volume: usize,
+    pub(crate) c_in: usize,
+    pub(crate) c_out: usize,
+}
+
+impl<'a, W> Weights<'a, W> {
+    /// `W[k][co][..]`, `c_in` values (empty if out of range, which the
+    /// checked shape rules out).
+    #[inline(always)]
+    fn row(&self, k: usize, co: usize) -> &'a [W] {
+        let r = match self.layout {
+            WeightLayout::OffsetMajor => k * self.c_out + co,
+            WeightLayout::ChannelMajor => co * self.volume + k,
+        };
+        let at = r * self.c_in;
+        self.data.get(at..at + self.c_in).unwrap_or(&[])
+    }
+}
+
+/// One call of a sparse convolution in precision `P`: the policy, the
+/// weights and the tensors it reads.
+pub(crate) struct Call<'a, P: DotPolicy> {
+    pub(crate) policy: P,
+    pub(crate) weights: Weights<'a, P::Weight>,
+    pub(crate) map: &'a KernelMap<'a>,
+    /// `map.n_in() x c_in`.
+    pub(crate) input: &'a [P::In],
+    /// `map.n_out() x c_out`, added before the activation.
+    pub(crate) residual: Option<&'a [P::In]>,
+    /// Whether the layer accepts the residual's presence (checked after
+    /// the lengths, so a wrong length is reported first).
+    pub(crate) residual_ok: Result<()>,
+}
+
+impl<P: DotPolicy> Call<'_, P> {
+    /// Checks every length; `false` when there is nothing to compute.
+    fn check(&self, out_len: usize) -> Result<bool> {
+        let w = &self.weights;
+        check_io(
+            self.map,
+            w.volume,
+            w.c_in,
+            w.c_out,
+            self.input.len(),
+            self.residual.map(|r| r.len()),
+            out_len,
+        )?;
+        self.residual_ok?;
+        Ok(self.map.n_out() != 0 && w.c_out != 0)
+    }
+
+    /// Input row `i` (`c_in` values; every map index is `< n_in`, checked).
+    #[inline(always)]
+    fn input_row(&self, i: usize) -> &[P::In] {
+        let c_in = self.weights.c_in;
+        self.input.get(i * c_in..(i + 1) * c_in).unwrap_or(&[])
+    }
+
+    /// The residual element of `(o, co)`, if the call has a residual.
+    #[inline(always)]
+    fn residual_at(&self, o: usize, co: usize) -> Option<P::In> {
+        let r = self.residual?;
+        r.get(o * self.weights.c_out + co).copied()
+    }
+
+    /// The accumulator's start: the bias, or the empty sum.
+    #[inline(always)]
+    fn init(&self, co: usize) -> P::Acc {
+        self.policy.bias(co).unwrap_or_else(|| self.policy.zero())
+    }
+}
+
+/// The direct skeleton: per output row, per offset ascending, a dot
+/// product. No scratch.
+pub(crate) fn run_direct<P>(
+    call: Call<'_, P>,
+    out: &mut [P::Out],
+    exec: &impl Executor,
+) -> Result<()>
+where
+    P: DotPolicy + Sync,
+    P::In: Sync,
+    P::Weight: Sync,
+    P::Out: Send,
+{
+    if !call.check(out.len())? {
+        return Ok(());
+    }
+    let (p, w) = (&call.policy, &call.weights);
+    let mut none: [u8; 0] = [];
+    for_each_row_part(exec, call.map.n_out(), w.c_out, out, &mut none, 0, |part| {
+        for (j, row) in part.out.chunks_exact_mut(w.c_out).enumerate() {
+            let o = part.rows.start + j;
+            for (co, y) in row.iter_mut().enumerate() {
+                let mut acc = call.init(co);
+                for k in 0..w.volume {
+                    if let Some(i) = call.map.input(o, k) {
+                        let d = p.dot(p.zero(), call.input_row(i), w.row(k, co));
+                        acc = p.add(acc, d);
+                    }
+                }
+                *y = p.finish(co, acc, call.residual_at(o, co));
+            }
+        }
+    });
+    Ok(())
+}
+
+/// What the gather-GEMM-scatter skeleton needs of a precision beyond
+/// [`DotPolicy`]: what the gather writes into the tile and where a block's
+/// accumulators live.
+pub(crate) trait GatherPolicy: DotPolicy {
+    /// A tile element: an input after the conversion the gather applies
+    /// once per element (not once per product). Also the scratch element.
+    type Tile: bytemuck::Pod + Send;
+    /// The accumulators live in the part's output rows (`Acc == Out`, f32),
+    /// so the scratch holds only the tile; otherwise the scratch starts
+    /// with `TILE_ROWS x c_out` of them.
+    const ACC_IN_OUT: bool;
+    /// The tile element of input `x`.
+    fn gather(&self, x: Self::In) -> Self::Tile;
+    /// `sum_ci x[ci] * w[ci]`, `ci` ascending, from the empty sum.
+    fn tile_dot(&self, x: &[Self::Tile], w: &[Self::Weight]) -> Self::Acc;
+    /// A part's buffers: (accumulators, tile, output). With `ACC_IN_OUT`
+    /// the accumulators are `out` itself and the returned output is empty.
+    #[allow(clippy::type_complexity)]
+    fn split<'s>(
+        out: &'s mut [Self::Out],
+        scratch: &'s mut [Self::Tile],
+        acc_len: usize,
+    ) -> (
+        &'s mut [Self::Acc],
+        &'s mut [Self::Tile],
+        &'s mut [Self::Out],
+    );
+    /// Stores output `y` of block element `b` (index `at` of the part's
+    /// output): into `acc[b]` with `ACC_IN_OUT`, else into `out[at]`.
+    fn store(acc: &mut [Self::Acc], out: &mut [Self::Out], b: usize, at: usize, y: Self::Out);
+}
+
+/// The gather-GEMM-scatter skeleton (see the module docs). Scratch:
+/// `(TILE_ROWS x c_in [+ TILE_ROWS x c_out]) x parts` tile elements.
+pub(crate) fn run_gathered<P>(
+    call: Call<'_, P>,
+    out: &mut [P::Out],
+    arena: &mut Arena<'_>,
+    exec: &impl Executor,
+) -> Result<()>
+where
+    P: GatherPolicy + Sync,
+    P::In: Sync,
+    P::Weight: Sync,
+    P::Out: Send,
+{
+    if !call.check(out.len())? {
+        return Ok(());
+    }
+    let (p, w) = (&call.policy, &call.weights);
+    let (vol, c_in, c_out) = (w.volume, w.c_in, w.c_out);
+    let n_out = call.map.n_out();
+    let parts = exec.part_count(n_out);
+    let acc_len = checked_mul("sparse_conv.scratch", TILE_ROWS, c_out)?;
+    let tile_len = checked_mul("sparse_conv.scratch", TILE_ROWS, c_in)?;
+    let per_part = if P::ACC_IN_OUT {
+        tile_len
+    } else {
+        acc_len
+            .checked_add(tile_len)
+            .ok_or(Error::CapacityExceeded {
+                what: "sparse_conv.scratch",
+                capacity: usize::MAX,
+                requested: usize::MAX,
+            })?
+    };
+    let mut frame = arena.frame();
+    let scratch = frame.alloc::<P::Tile>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
+    for_each_row_part(exec, n_out, c_out, out, scratch, per_part, |part| {
+        // Lengths (checked above / by construction): part.out is
+        // rows.len() * c_out, part.scratch per_part, input n_in * c_in with
+        // every map index < n_in.
+        let (acc_all, tile, out) = P::split(part.out, part.scratch, acc_len);
+        let mut local = [0u16; TILE_ROWS];
+        let r0 = part.rows.start;
+        let mut b0 = r0;
+        while b0 < part.rows.end {
+            let b1 = (b0 + TILE_ROWS).min(part.rows.end);
+            let at = if P::ACC_IN_OUT { (b0 - r0) * c_out } else { 0 };
+            let acc = &mut acc_all[at..at + (b1 - b0) * c_out];
+            for row in acc.chunks_exact_mut(c_out) {
+                for (co, a) in row.iter_mut().enumerate() {
+                    *a = call.init(co);
+                }
+            }
+            for k in 0..vol {
+                // Gather the inputs of the block's outputs active at k.
+                let mut cnt = 0usize;
+                for o in b0..b1 {
+                    if let Some(i) = call.map.input(o, k) {
+                        let dst = &mut tile[cnt * c_in..(cnt + 1) * c_in];
+                        for (d, &s) in dst.iter_mut().zip(call.input_row(i)) {
+                            *d = p.gather(s);
+                        }
+                        local[cnt] = (o - b0) as u16;
+                        cnt += 1;
+                    }
+                }
+                // GEMM (cnt x c_in) x W_k^T, scatter-add into the outputs.
+                for (t, &lo) in local[..cnt].iter().enumerate() {
+                    let x = &tile[t * c_in..(t + 1) * c_in];
+                    let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
+                    for (co, av) in a.iter_mut().enumerate() {
+                        *av = p.add(*av, p.tile_dot(x, w.row(k, co)));
+                    }
+                }
+            }
+            for b in 0..acc.len() {
+                let (j, co) = (b / c_out, b % c_out);
+                let y = p.finish(co, acc[b], call.residual_at(b0 + j, co));
+                P::store(acc, out, b, (b0 - r0) * c_out + b, y);
+            }
+            b0 = b1;
+        }
+    });
+    Ok(())
+}
+
 // ---------------------------------------------------------------- f32 ----
+
+impl GatherPolicy for F32Dot<'_> {
+    type Tile = f32;
+    const ACC_IN_OUT: bool = true;
+    #[inline(always)]
+    fn gather(&self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    fn tile_dot(&self, x: &[f32], w: &[f32]) -> f32 {
+        self.dot(0.0, x, w)
+    }
+    fn split<'s>(
+        out: &'s mut [f32],
+        scratch: &'s mut [f32],
+        _acc_len: usize,
+    ) -> (&'s mut [f32], &'s mut [f32], &'s mut [f32]) {
+        (out, scratch, &mut [])
+    }
+    #[inline(always)]
+    fn store(acc: &mut [f32], _out: &mut [f32], b: usize, _at: usize, y: f32) {
+        acc[b] = y;
+    }
+}
 
 /// A prepared f32 sparse convolution (borrowed weights).
 #[derive(Clone, Copy, Debug)]
@@ -164,25 +439,31 @@ impl<'a> SparseConvF32<'a> {
     pub fn c_out(&self) -> usize {
         self.c_out
     }
-}
 
-/// `d = sum_ci w[ci] * x[ci]`, ascending `ci`, from 0.
-#[inline(always)]
-fn dot_f32(w: &[f32], x: &[f32]) -> f32 {
-    let mut d = 0.0f32;
-    for (a, b) in w.iter().zip(x) {
-        d += a * b;
+    fn call<'c>(
+        &'c self,
+        map: &'c KernelMap<'c>,
+        input: &'c [f32],
+        residual: Option<&'c [f32]>,
+    ) -> Call<'c, F32Dot<'c>> {
+        Call {
+            policy: F32Dot {
+                bias: Some(self.bias),
+                act: self.act,
+            },
+            weights: Weights {
+                data: self.weights,
+                layout: WeightLayout::OffsetMajor,
+                volume: self.volume,
+                c_in: self.c_in,
+                c_out: self.c_out,
+            },
+            map,
+            input,
+            residual,
+            residual_ok: Ok(()),
+        }
     }
-    d
-}
-
-#[inline(always)]
-fn finish_f32(act: Activation, acc: f32, res: Option<f32>) -> f32 {
-    let y = match res {
-        Some(r) => acc + r,
-        None => acc,
-    };
-    act.eval(y)
 }
 
 /// f32 sparse convolution, gather-GEMM-scatter (see the module doc).
@@ -199,72 +480,7 @@ pub fn sparse_conv_f32(
     arena: &mut Arena<'_>,
     exec: &impl Executor,
 ) -> Result<()> {
-    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
-    check_io(
-        map,
-        vol,
-        c_in,
-        c_out,
-        input.len(),
-        residual.map(|r| r.len()),
-        out.len(),
-    )?;
-    let n_out = map.n_out();
-    if n_out == 0 || c_out == 0 {
-        return Ok(());
-    }
-    let parts = exec.part_count(n_out);
-    let per_part = checked_mul("sparse_conv.scratch", TILE_ROWS, c_in)?;
-    let mut frame = arena.frame();
-    let scratch = frame.alloc::<f32>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
-    let (weights, bias, act) = (conv.weights, conv.bias, conv.act);
-    let wk_len = c_out * c_in;
-    for_each_row_part(exec, n_out, c_out, out, scratch, per_part, |part| {
-        // Lengths (checked above / by construction): part.out is
-        // rows.len() * c_out, part.scratch is TILE_ROWS * c_in, input is
-        // n_in * c_in with every map index < n_in, weights vol * c_out * c_in.
-        let tile = &mut *part.scratch;
-        let mut local = [0u16; TILE_ROWS];
-        let r0 = part.rows.start;
-        let mut b0 = r0;
-        while b0 < part.rows.end {
-            let b1 = (b0 + TILE_ROWS).min(part.rows.end);
-            let acc = &mut part.out[(b0 - r0) * c_out..(b1 - r0) * c_out];
-            for row in acc.chunks_exact_mut(c_out) {
-                row.copy_from_slice(bias);
-            }
-            for k in 0..vol {
-                let wk = &weights[k * wk_len..(k + 1) * wk_len];
-                // Gather the inputs of the block's outputs active at k.
-                let mut cnt = 0usize;
-                for o in b0..b1 {
-                    if let Some(i) = map.input(o, k) {
-                        tile[cnt * c_in..(cnt + 1) * c_in]
-                            .copy_from_slice(&input[i * c_in..(i + 1) * c_in]);
-                        local[cnt] = (o - b0) as u16;
-                        cnt += 1;
-                    }
-                }
-                // GEMM (cnt x c_in) x W_k^T, scatter-add into the outputs.
-                for (t, &lo) in local[..cnt].iter().enumerate() {
-                    let x = &tile[t * c_in..(t + 1) * c_in];
-                    let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
-                    for (co, av) in a.iter_mut().enumerate() {
-                        *av += dot_f32(&wk[co * c_in..(co + 1) * c_in], x);
-                    }
-                }
-            }
-            for (j, row) in acc.chunks_exact_mut(c_out).enumerate() {
-                let o = b0 + j;
-                for (co, v) in row.iter_mut().enumerate() {
-                    let r = residual.map(|r| r[o * c_out + co]);
-                    *v = finish_f32(act, *v, r);
-                }
-            }
-            b0 = b1;
-        }
-    });
-    Ok(())
+    run_gathered(conv.call(map, input, residual), out, arena, exec)
 }
 
 /// f32 direct reference: per output row, per offset (ascending), a dot
@@ -278,37 +494,7 @@ pub fn sparse_conv_f32_ref(
     out: &mut [f32],
     exec: &impl Executor,
 ) -> Result<()> {
-    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
-    check_io(
-        map,
-        vol,
-        c_in,
-        c_out,
-        input.len(),
-        residual.map(|r| r.len()),
-        out.len(),
-    )?;
-    let n_out = map.n_out();
-    if n_out == 0 || c_out == 0 {
-        return Ok(());
-    }
-    let mut none: [u8; 0] = [];
-    for_each_row_part(exec, n_out, c_out, out, &mut none, 0, |part| {
-        for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
-            let o = part.rows.start + j;
-            for (co, y) in row.iter_mut().enumerate() {
-                let mut acc = conv.bias[co];
-                for k in 0..vol {
-                    if let Some(i) = map.input(o, k) {
-                        let w = &conv.weights[(k * c_out + co) * c_in..][..c_in];
-                        acc += dot_f32(w, &input[i * c_in..(i + 1) * c_in]);
-                    }
-                }
-                *y = finish_f32(conv.act, acc, residual.map(|r| r[o * c_out + co]));
-            }
-        }
-    });
-    Ok(())
+    run_direct(conv.call(map, input, residual), out, exec)
 }
 
 // --------------------------------------------------------------- int8 ----
@@ -342,7 +528,9 @@ pub struct SparseConvI8Config<'a> {
     pub act: ActI8<'a>,
 }
 
-/// A prepared int8 sparse convolution: integer-only parameters.
+/// A prepared int8 sparse convolution: integer-only parameters. It is its
+/// own [`DotPolicy`]: products `w * (x - zp_in)`, the accumulator from 0,
+/// the bias added (saturating) in the output stage.
 #[derive(Clone, Copy, Debug)]
 pub struct SparseConvI8<'a> {
     volume: usize,
@@ -445,28 +633,91 @@ impl<'a> SparseConvI8<'a> {
         self.epi.requant()
     }
 
-    fn check_residual(&self, given: bool) -> Result<()> {
-        self.epi.check_residual("sparse_conv.residual", given)
-    }
-
-    /// Output stage of channel `co`: `acc` is the int32 sum (scale
-    /// `s_in * s_w[co]`), `res` the residual int8 if any.
-    #[inline(always)]
-    fn finish(&self, co: usize, acc: i32, res: Option<i8>) -> i8 {
-        let bias = self.bias.and_then(|b| b.get(co)).copied().unwrap_or(0);
-        self.epi.apply(co, acc.saturating_add(bias), res)
+    fn call<'c>(
+        &'c self,
+        map: &'c KernelMap<'c>,
+        input: &'c [i8],
+        residual: Option<&'c [i8]>,
+    ) -> Call<'c, SparseConvI8<'c>> {
+        Call {
+            policy: *self,
+            weights: Weights {
+                data: self.weights,
+                layout: WeightLayout::OffsetMajor,
+                volume: self.volume,
+                c_in: self.c_in,
+                c_out: self.c_out,
+            },
+            map,
+            input,
+            residual,
+            residual_ok: self
+                .epi
+                .check_residual("sparse_conv.residual", residual.is_some()),
+        }
     }
 }
 
-/// `d = sum_ci w[ci] * x[ci]`, `|d| <= c_in * 127 * 255` (no overflow by the
-/// prepare-time bound).
-#[inline(always)]
-fn dot_i8(w: &[i8], x: &[i32]) -> i32 {
-    let mut d = 0i32;
-    for (a, b) in w.iter().zip(x) {
-        d += *a as i32 * *b;
+// Every partial sum is a sum of at most K * c_in terms of magnitude
+// <= 255 * 127: <= i32::MAX (prepare checks the bound).
+impl DotPolicy for SparseConvI8<'_> {
+    type In = i8;
+    type Weight = i8;
+    type Acc = i32;
+    type Out = i8;
+    #[inline(always)]
+    fn zero(&self) -> i32 {
+        0
     }
-    d
+    #[inline(always)]
+    fn mac(&self, acc: i32, x: i8, w: i8) -> i32 {
+        acc + w as i32 * (x as i32 - self.in_zp)
+    }
+    #[inline(always)]
+    fn add(&self, a: i32, b: i32) -> i32 {
+        a + b
+    }
+    /// None: a missing neighbour is real 0, so the bias cannot start the
+    /// sum folded with `zp_in`; [`DotPolicy::finish`] adds it, saturating.
+    #[inline(always)]
+    fn bias(&self, _o: usize) -> Option<i32> {
+        None
+    }
+    #[inline(always)]
+    fn finish(&self, o: usize, acc: i32, residual: Option<i8>) -> i8 {
+        let bias = self.bias.and_then(|b| b.get(o)).copied().unwrap_or(0);
+        self.epi.apply(o, acc.saturating_add(bias), residual)
+    }
+}
+
+impl GatherPolicy for SparseConvI8<'_> {
+    /// `x - zp_in`, in [-255, 255].
+    type Tile = i32;
+    const ACC_IN_OUT: bool = false;
+    #[inline(always)]
+    fn gather(&self, x: i8) -> i32 {
+        x as i32 - self.in_zp
+    }
+    #[inline(always)]
+    fn tile_dot(&self, x: &[i32], w: &[i8]) -> i32 {
+        let mut d = 0i32;
+        for (&a, &b) in w.iter().zip(x) {
+            d += a as i32 * b;
+        }
+        d
+    }
+    fn split<'s>(
+        out: &'s mut [i8],
+        scratch: &'s mut [i32],
+        acc_len: usize,
+    ) -> (&'s mut [i32], &'s mut [i32], &'s mut [i8]) {
+        let (acc, tile) = scratch.split_at_mut(acc_len.min(scratch.len()));
+        (acc, tile, out)
+    }
+    #[inline(always)]
+    fn store(_acc: &mut [i32], out: &mut [i8], _b: usize, at: usize, y: i8) {
+        out[at] = y;
+    }
 }
 
 /// int8 sparse convolution, gather-GEMM-scatter (see the module doc).
@@ -483,86 +734,7 @@ pub fn sparse_conv_i8(
     arena: &mut Arena<'_>,
     exec: &impl Executor,
 ) -> Result<()> {
-    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
-    check_io(
-        map,
-        vol,
-        c_in,
-        c_out,
-        input.len(),
-        residual.map(|r| r.len()),
-        out.len(),
-    )?;
-    conv.check_residual(residual.is_some())?;
-    let n_out = map.n_out();
-    if n_out == 0 || c_out == 0 {
-        return Ok(());
-    }
-    let parts = exec.part_count(n_out);
-    let acc_len = checked_mul("sparse_conv.scratch", TILE_ROWS, c_out)?;
-    let tile_len = checked_mul("sparse_conv.scratch", TILE_ROWS, c_in)?;
-    let per_part = acc_len
-        .checked_add(tile_len)
-        .ok_or(Error::CapacityExceeded {
-            what: "sparse_conv.scratch",
-            capacity: usize::MAX,
-            requested: usize::MAX,
-        })?;
-    let mut frame = arena.frame();
-    let scratch = frame.alloc::<i32>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
-    let (weights, in_zp) = (conv.weights, conv.in_zp);
-    let wk_len = c_out * c_in;
-    for_each_row_part(exec, n_out, c_out, out, scratch, per_part, |part| {
-        // Lengths as in the f32 kernel; part.scratch is acc_len + tile_len.
-        let (acc_all, tile) = part.scratch.split_at_mut(acc_len);
-        let mut local = [0u16; TILE_ROWS];
-        let r0 = part.rows.start;
-        let mut b0 = r0;
-        while b0 < part.rows.end {
-            let b1 = (b0 + TILE_ROWS).min(part.rows.end);
-            // int32 accumulators of the block, scale s_in * s_w[co].
-            let acc = &mut acc_all[..(b1 - b0) * c_out];
-            acc.fill(0);
-            for k in 0..vol {
-                let wk = &weights[k * wk_len..(k + 1) * wk_len];
-                // Gather x - zp_in (in [-255, 255]) of the active inputs.
-                let mut cnt = 0usize;
-                for o in b0..b1 {
-                    if let Some(i) = map.input(o, k) {
-                        let src = &input[i * c_in..(i + 1) * c_in];
-                        let dst = &mut tile[cnt * c_in..(cnt + 1) * c_in];
-                        for (d, &s) in dst.iter_mut().zip(src) {
-                            *d = s as i32 - in_zp;
-                        }
-                        local[cnt] = (o - b0) as u16;
-                        cnt += 1;
-                    }
-                }
-                // GEMM + scatter-add. Every partial sum is a sum of at most
-                // K * c_in terms of magnitude <= 255 * 127: <= i32::MAX.
-                for (t, &lo) in local[..cnt].iter().enumerate() {
-                    let x = &tile[t * c_in..(t + 1) * c_in];
-                    let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
-                    for (co, av) in a.iter_mut().enumerate() {
-                        *av += dot_i8(&wk[co * c_in..(co + 1) * c_in], x);
-                    }
-                }
-            }
-            let dst = &mut part.out[(b0 - r0) * c_out..(b1 - r0) * c_out];
-            for (j, (orow, arow)) in dst
-                .chunks_exact_mut(c_out)
-                .zip(acc.chunks_exact(c_out))
-                .enumerate()
-            {
-                let o = b0 + j;
-                for (co, (y, &a)) in orow.iter_mut().zip(arow).enumerate() {
-                    *y = conv.finish(co, a, residual.map(|r| r[o * c_out + co]));
-                }
-            }
-            b0 = b1;
-        }
-    });
-    Ok(())
+    run_gathered(conv.call(map, input, residual), out, arena, exec)
 }
 
 /// int8 direct reference: per output row, per offset (ascending), a dot
@@ -576,41 +748,5 @@ pub fn sparse_conv_i8_ref(
     out: &mut [i8],
     exec: &impl Executor,
 ) -> Result<()> {
-    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
-    check_io(
-        map,
-        vol,
-        c_in,
-        c_out,
-        input.len(),
-        residual.map(|r| r.len()),
-        out.len(),
-    )?;
-    conv.check_residual(residual.is_some())?;
-    let n_out = map.n_out();
-    if n_out == 0 || c_out == 0 {
-        return Ok(());
-    }
-    let mut none: [u8; 0] = [];
-    for_each_row_part(exec, n_out, c_out, out, &mut none, 0, |part| {
-        for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
-            let o = part.rows.start + j;
-            for (co, y) in row.iter_mut().enumerate() {
-                // int32, scale s_in * s_w[co]; bound as in the kernel.
-                let mut acc = 0i32;
-                for k in 0..vol {
-                    if let Some(i) = map.input(o, k) {
-                        let w = &conv.weights[(k * c_out + co) * c_in..][..c_in];
-                        let mut d = 0i32;
-                        for (a, &x) in w.iter().zip(&input[i * c_in..(i + 1) * c_in]) {
-                            d += *a as i32 * (x as i32 - conv.in_zp);
-                        }
-                        acc += d;
-                    }
-                }
-                *y = conv.finish(co, acc, residual.map(|r| r[o * c_out + co]));
-            }
-        }
-    });
-    Ok(())
+    run_direct(conv.call(map, input, residual), out, exec)
 }

@@ -3,19 +3,21 @@
 //! (+ deq(residual[o][co]))))` (see [`crate::kernels::dq`]).
 //!
 //! Weights stay in the float model's layout `[c_out][K][c_in]` and are read
-//! in place (nothing is transposed into the arena at load). The f32 math
-//! per `(o, co)` is the f32 kernels' (`acc = bias; for k ascending with an
+//! in place (nothing is transposed into the arena at load). It is the
+//! direct skeleton of [`super::conv`] over [`DqDot`], so the f32 math per
+//! `(o, co)` is the f32 kernels' (`acc = bias; for k ascending with an
 //! input: d = 0; for ci ascending: d += w * x; acc += d`, then residual,
-//! then activation), so the output equals `quantize` of
+//! then activation), and the output equals `quantize` of
 //! [`sparse_conv_f32_ref`](super::conv::sparse_conv_f32_ref) on the
 //! dequantised input, bit for bit. A missing neighbour contributes nothing
 //! (real 0, not the input zero point). Output voxels are split through the
 //! executor; no scratch.
 
 use crate::error::{check_len, Result};
-use crate::exec::{for_each_row_part, Executor};
-use crate::kernels::dq::{dequant_table, lookup, DqIo};
-use crate::kernels::sparse::conv::{check_io, check_weights_shape};
+use crate::exec::Executor;
+use crate::kernels::dot::{DqDot, F32Dot};
+use crate::kernels::dq::DqIo;
+use crate::kernels::sparse::conv::{check_weights_shape, run_direct, Call, WeightLayout, Weights};
 use crate::kernels::sparse::kernel_map::KernelMap;
 use crate::quant::Activation;
 
@@ -74,7 +76,8 @@ impl<'a> SparseConvDq<'a> {
     }
 }
 
-/// The float sparse convolution on int8 data (see the module docs).
+/// The float sparse convolution on int8 data (see the module docs): the
+/// direct skeleton of [`super::conv`] over [`DqDot`].
 /// `input`: `map.n_in() x c_in`; `residual`: `map.n_out() x c_out`;
 /// `out`: `map.n_out() x c_out`.
 ///
@@ -88,49 +91,23 @@ pub fn sparse_conv_dq(
     out: &mut [i8],
     exec: &impl Executor,
 ) -> Result<()> {
-    let (vol, c_in, c_out) = (conv.volume, conv.c_in, conv.c_out);
-    check_io(
+    let f32 = F32Dot {
+        bias: Some(conv.bias),
+        act: conv.act,
+    };
+    let call = Call {
+        policy: DqDot::new(f32, conv.io),
+        weights: Weights {
+            data: conv.weights,
+            layout: WeightLayout::ChannelMajor,
+            volume: conv.volume,
+            c_in: conv.c_in,
+            c_out: conv.c_out,
+        },
         map,
-        vol,
-        c_in,
-        c_out,
-        input.len(),
-        residual.map(|r| r.len()),
-        out.len(),
-    )?;
-    conv.io
-        .check_residual("sparse_conv_dq.residual", residual)?;
-    let n_out = map.n_out();
-    if n_out == 0 || c_out == 0 {
-        return Ok(());
-    }
-    let io = conv.io;
-    let tin = dequant_table(io.input);
-    let mut none: [u8; 0] = [];
-    for_each_row_part(exec, n_out, c_out, out, &mut none, 0, |part| {
-        // Lengths checked above: input is n_in * c_in with every map index
-        // < n_in, weights c_out * vol * c_in, residual n_out * c_out.
-        for (j, row) in part.out.chunks_exact_mut(c_out).enumerate() {
-            let o = part.rows.start + j;
-            for (co, y) in row.iter_mut().enumerate() {
-                let mut acc = conv.bias[co];
-                for k in 0..vol {
-                    if let Some(i) = map.input(o, k) {
-                        let w = &conv.weights[(co * vol + k) * c_in..][..c_in];
-                        let x = &input[i * c_in..(i + 1) * c_in];
-                        let mut d = 0.0f32;
-                        for (&wv, &q) in w.iter().zip(x) {
-                            d += wv * lookup(&tin, q);
-                        }
-                        acc += d;
-                    }
-                }
-                if let (Some(r), Some(rp)) = (residual, io.residual) {
-                    acc += rp.dequantize(r[o * c_out + co]);
-                }
-                *y = io.output.quantize(conv.act.eval(acc));
-            }
-        }
-    });
-    Ok(())
+        input,
+        residual,
+        residual_ok: conv.io.check_residual("sparse_conv_dq.residual", residual),
+    };
+    run_direct(call, out, exec)
 }
