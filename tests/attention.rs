@@ -22,24 +22,59 @@ fn with_arena<R>(bytes: usize, f: impl FnOnce(&mut Arena<'_>) -> R) -> R {
     f(&mut arena)
 }
 
-fn run_i8<E: Executor>(
-    ex: &E,
-    p: &AttentionI8,
-    x: &AttentionInputs<'_, i8>,
-    out: &mut [i8],
-) -> Result<(), Error> {
-    let bytes = attention_scratch_bytes(x.nk, ex.part_count(x.tq));
-    with_arena(bytes, |a| attention_i8(ex, p, x, out, a))
+/// One precision of the attention kernel, for [`run`].
+trait Kernel: Sized {
+    /// The layer's parameters.
+    type Params;
+    /// Exact scratch bytes.
+    const SCRATCH: fn(usize, usize) -> usize;
+    /// The kernel.
+    fn kernel<E: Executor>(
+        ex: &E,
+        p: &Self::Params,
+        x: &AttentionInputs<'_, Self>,
+        out: &mut [Self],
+        a: &mut Arena<'_>,
+    ) -> Result<(), Error>;
 }
 
-fn run_f32<E: Executor>(
+/// `impl Kernel for $t`: its parameters, scratch size and kernel.
+macro_rules! kernel {
+    ($t:ty, $params:ty, $scratch:path, $kernel:path) => {
+        impl Kernel for $t {
+            type Params = $params;
+            const SCRATCH: fn(usize, usize) -> usize = $scratch;
+            fn kernel<E: Executor>(
+                ex: &E,
+                p: &$params,
+                x: &AttentionInputs<'_, $t>,
+                out: &mut [$t],
+                a: &mut Arena<'_>,
+            ) -> Result<(), Error> {
+                $kernel(ex, p, x, out, a)
+            }
+        }
+    };
+}
+kernel!(i8, AttentionI8, attention_scratch_bytes, attention_i8);
+kernel!(
+    f32,
+    AttentionConfig,
+    attention_f32_scratch_bytes,
+    attention_f32
+);
+
+/// Runs the kernel of precision `T` on an arena of exactly the scratch bytes
+/// it needs for `nk` keys and the executor's part count over `tq` queries.
+fn run<E: Executor, T: Kernel>(
     ex: &E,
-    cfg: &AttentionConfig,
-    x: &AttentionInputs<'_, f32>,
-    out: &mut [f32],
+    p: &T::Params,
+    x: &AttentionInputs<'_, T>,
+    out: &mut [T],
 ) -> Result<(), Error> {
-    let bytes = attention_f32_scratch_bytes(x.nk, ex.part_count(x.tq));
-    with_arena(bytes, |a| attention_f32(ex, cfg, x, out, a))
+    with_arena((T::SCRATCH)(x.nk, ex.part_count(x.tq)), |a| {
+        T::kernel(ex, p, x, out, a)
+    })
 }
 
 /// f64 attention on real values; also returns per (query, head, key) the
@@ -51,18 +86,25 @@ struct Reference {
     mag: Vec<f64>,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn reference(
+/// `AttentionInputs` over the given tensors.
+fn inputs<'a, T>(
     tq: usize,
     nk: usize,
-    dm: usize,
-    heads: usize,
-    q: &[f64],
-    ke: &[f64],
-    v: &[f64],
-    mask: Option<&[f64]>,
-    alpha: f64,
-) -> Reference {
+    [q, ke, v]: [&'a [T]; 3],
+    mask: Option<&'a [T]>,
+) -> AttentionInputs<'a, T> {
+    AttentionInputs {
+        tq,
+        nk,
+        q,
+        ke,
+        v,
+        mask,
+    }
+}
+
+fn reference(x: &AttentionInputs<'_, f64>, dm: usize, heads: usize, alpha: f64) -> Reference {
+    let (tq, nk, q, ke, v, mask) = (x.tq, x.nk, x.q, x.ke, x.v, x.mask);
     let d = dm / heads;
     let sd = (d as f64).sqrt();
     let mut r = Reference {
@@ -207,28 +249,12 @@ fn check_i8_case(seed: u64, self_attn: bool) -> Result<(), TestCaseError> {
         out: qo,
     };
     let params = AttentionI8::new(&cfg, &quant).unwrap();
-    let x = AttentionInputs {
-        tq,
-        nk,
-        q: &q,
-        ke: &ke,
-        v: &v,
-        mask: has_mask.then_some(&m[..]),
-    };
+    let x = inputs(tq, nk, [&q, &ke, &v], has_mask.then_some(&m[..]));
     let mut out = vec![0i8; tq * dm];
-    run_i8(&Sequential(2), &params, &x, &mut out).unwrap();
-    let (vr, mr) = (deq(qv, &v), deq(qm, &m));
-    let r = reference(
-        tq,
-        nk,
-        dm,
-        heads,
-        &deq(qq, &q),
-        &deq(qk, &ke),
-        &vr,
-        has_mask.then_some(&mr[..]),
-        alpha as f64,
-    );
+    run(&Sequential(2), &params, &x, &mut out).unwrap();
+    let (qr, kr, vr, mr) = (deq(qq, &q), deq(qk, &ke), deq(qv, &v), deq(qm, &m));
+    let xr = inputs(tq, nk, [&qr, &kr, &vr], has_mask.then_some(&mr[..]));
+    let r = reference(&xr, dm, heads, alpha as f64);
     let eta = 1.5 * params.logit_scale() + 2f64.powi(-27) + 2f64.powi(-26);
     let so = qo.scale as f64;
     for i in 0..tq {
@@ -285,29 +311,13 @@ fn check_f32_case(seed: u64) -> Result<(), TestCaseError> {
         heads,
         alpha,
     };
-    let x = AttentionInputs {
-        tq,
-        nk,
-        q: &q,
-        ke: &ke,
-        v: &v,
-        mask: has_mask.then_some(&m[..]),
-    };
+    let x = inputs(tq, nk, [&q, &ke, &v], has_mask.then_some(&m[..]));
     let mut out = vec![0f32; tq * dm];
-    run_f32(&Sequential(3), &cfg, &x, &mut out).unwrap();
+    run(&Sequential(3), &cfg, &x, &mut out).unwrap();
     let f = |s: &[f32]| s.iter().map(|&a| a as f64).collect::<Vec<f64>>();
-    let (vr, mr) = (f(&v), f(&m));
-    let r = reference(
-        tq,
-        nk,
-        dm,
-        heads,
-        &f(&q),
-        &f(&ke),
-        &vr,
-        has_mask.then_some(&mr[..]),
-        alpha as f64,
-    );
+    let (qr, kr, vr, mr) = (f(&q), f(&ke), f(&v), f(&m));
+    let xr = inputs(tq, nk, [&qr, &kr, &vr], has_mask.then_some(&mr[..]));
+    let r = reference(&xr, dm, heads, alpha as f64);
     let u = 2f64.powi(-24);
     let gamma = |n: usize| n as f64 * u / (1.0 - n as f64 * u);
     let w = 2f64.powi(-53);
@@ -409,24 +419,12 @@ fn layer(tq: usize, nk: usize, dm: usize, heads: usize) -> Layer {
 
 impl Layer {
     fn inputs_i8(&self) -> AttentionInputs<'_, i8> {
-        AttentionInputs {
-            tq: self.tq,
-            nk: self.nk,
-            q: &self.q,
-            ke: &self.ke,
-            v: &self.v,
-            mask: Some(&self.m),
-        }
+        let (t, n) = (self.tq, self.nk);
+        inputs(t, n, [&self.q, &self.ke, &self.v], Some(&self.m))
     }
     fn inputs_f32(&self) -> AttentionInputs<'_, f32> {
-        AttentionInputs {
-            tq: self.tq,
-            nk: self.nk,
-            q: &self.qf,
-            ke: &self.kef,
-            v: &self.vf,
-            mask: Some(&self.mf),
-        }
+        let (t, n) = (self.tq, self.nk);
+        inputs(t, n, [&self.qf, &self.kef, &self.vf], Some(&self.mf))
     }
     fn params(&self) -> AttentionI8 {
         AttentionI8::new(&self.cfg, &self.quant).unwrap()
@@ -440,15 +438,15 @@ fn partition_invariance() {
     let dm = l.cfg.d_model;
     let mut r8 = vec![0i8; l.tq * dm];
     let mut rf = vec![0f32; l.tq * dm];
-    run_i8(&Sequential(1), &p, &l.inputs_i8(), &mut r8).unwrap();
-    run_f32(&Sequential(1), &l.cfg, &l.inputs_f32(), &mut rf).unwrap();
+    run(&Sequential(1), &p, &l.inputs_i8(), &mut r8).unwrap();
+    run(&Sequential(1), &l.cfg, &l.inputs_f32(), &mut rf).unwrap();
     // Not a degenerate output.
     assert!(r8.iter().any(|&v| v != r8[0]));
     for n in [2, 3, 7] {
         let mut o8 = vec![0i8; l.tq * dm];
         let mut of = vec![0f32; l.tq * dm];
-        run_i8(&Sequential(n), &p, &l.inputs_i8(), &mut o8).unwrap();
-        run_f32(&Sequential(n), &l.cfg, &l.inputs_f32(), &mut of).unwrap();
+        run(&Sequential(n), &p, &l.inputs_i8(), &mut o8).unwrap();
+        run(&Sequential(n), &l.cfg, &l.inputs_f32(), &mut of).unwrap();
         assert_eq!(o8, r8, "int8, {n} parts");
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&of), bits(&rf), "f32, {n} parts");
@@ -731,7 +729,7 @@ fn many_keys_and_key_count_limit() {
             mask: None,
         };
         let mut out = [0i8; 1];
-        run_i8(&Sequential(1), &params, &x, &mut out).map(|_| out[0])
+        run(&Sequential(1), &params, &x, &mut out).map(|_| out[0])
     };
     // Uniform (q = 0): every logit equal.
     assert_eq!(run(0, &vec![5i8; nk], &vec![127i8; nk]).unwrap(), 127);
@@ -811,9 +809,9 @@ fn f32_long_key_set_vs_f64() {
             mask: Some(&m),
         };
         let mut out = vec![0f32; tq * dm];
-        run_f32(&Sequential(1), &cfg, &x, &mut out).unwrap();
+        run(&Sequential(1), &cfg, &x, &mut out).unwrap();
         let mut out3 = vec![0f32; tq * dm];
-        run_f32(&Sequential(3), &cfg, &x, &mut out3).unwrap();
+        run(&Sequential(3), &cfg, &x, &mut out3).unwrap();
         let bits = |o: &[f32]| o.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
         assert_eq!(
             bits(&out),
@@ -822,7 +820,8 @@ fn f32_long_key_set_vs_f64() {
         );
         let f = |s: &[f32]| s.iter().map(|&a| a as f64).collect::<Vec<f64>>();
         let mf = f(&m);
-        let r = reference(tq, nk, dm, heads, &f(&q), &f(&ke), &f(&v), Some(&mf), 0.7);
+        let (qr, kr, vr) = (f(&q), f(&ke), f(&v));
+        let r = reference(&inputs(tq, nk, [&qr, &kr, &vr], Some(&mf)), dm, heads, 0.7);
         let err = rel_rms(&out, &r.out);
         eprintln!("f32 attention, {nk} keys: relative RMS error vs f64 {err:.3e}");
         errs.push((nk, err));
@@ -841,11 +840,11 @@ fn empty_inputs() {
         let l = layer(tq, nk, 8, 2);
         let p = l.params();
         let mut out = vec![99i8; tq * 8];
-        run_i8(&Sequential(3), &p, &l.inputs_i8(), &mut out).unwrap();
+        run(&Sequential(3), &p, &l.inputs_i8(), &mut out).unwrap();
         // Nk = 0: the empty sum, real 0 = the output zero point.
         assert!(out.iter().all(|&v| v == l.quant.out.zero_point as i8));
         let mut outf = vec![99f32; tq * 8];
-        run_f32(&Sequential(3), &l.cfg, &l.inputs_f32(), &mut outf).unwrap();
+        run(&Sequential(3), &l.cfg, &l.inputs_f32(), &mut outf).unwrap();
         assert!(outf.iter().all(|&v| v == 0.0));
     }
     // D = 0 (H = 1, d = 0): nothing to compute.
@@ -871,7 +870,7 @@ fn empty_inputs() {
         v: &[],
         mask: None,
     };
-    run_i8(&Sequential(2), &params, &x, &mut []).unwrap();
+    run(&Sequential(2), &params, &x, &mut []).unwrap();
 }
 
 #[test]
@@ -889,7 +888,7 @@ fn nan_propagation_f32() {
             mask: Some(m),
         };
         let mut out = vec![0f32; tq * dm];
-        run_f32(&Sequential(2), &base.cfg, &x, &mut out).unwrap();
+        run(&Sequential(2), &base.cfg, &x, &mut out).unwrap();
         out
     };
     let is_nan_slice = |o: &[f32], i: usize, h: usize| {
@@ -958,7 +957,7 @@ fn mask_steers_attention_int8() {
         };
         let params = AttentionI8::new(&cfg, &quant).unwrap();
         let mut out = [0i8; 2];
-        run_i8(&Sequential(1), &params, &x, &mut out).unwrap();
+        run(&Sequential(1), &params, &x, &mut out).unwrap();
         if alpha > 0.0 {
             // alpha M / sqrt 2 = 17.96 above the rest: p(key 2) = 255/256 (saturated).
             assert!(

@@ -246,40 +246,29 @@ fn dense_conv(
             }
         }
     };
-    match kind {
-        Kind::Subm => {
-            for so in 0..gout.sites() {
-                let c = gout.coord(so);
-                for k in 0..27 {
+    // Walk the outputs (subm, down) or the inputs (up, a scatter) and, per
+    // offset k, the site of the other grid it reaches.
+    let (walk, other, volume) = match kind {
+        Kind::Subm => (gout, gin, 27),
+        Kind::Down => (gout, gin, 8),
+        Kind::Up => (gin, gout, 8),
+    };
+    for s in 0..walk.sites() {
+        let c = walk.coord(s);
+        for k in 0..volume {
+            let f = match kind {
+                Kind::Subm => {
                     let d = subm3_offset(k);
-                    if let Some(si) = gin.index([c[0] + d[0], c[1] + d[1], c[2] + d[2]]) {
-                        mac(so, si, k, &mut y);
-                    }
+                    [c[0] + d[0], c[1] + d[1], c[2] + d[2]]
                 }
-            }
-        }
-        Kind::Down => {
-            for so in 0..gout.sites() {
-                let p = gout.coord(so);
-                for k in 0..8 {
+                Kind::Down | Kind::Up => {
                     let d = k2_offset(k);
-                    let f = [2 * p[0] + d[0], 2 * p[1] + d[1], 2 * p[2] + d[2]];
-                    if let Some(si) = gin.index(f) {
-                        mac(so, si, k, &mut y);
-                    }
+                    [2 * c[0] + d[0], 2 * c[1] + d[1], 2 * c[2] + d[2]]
                 }
-            }
-        }
-        Kind::Up => {
-            for si in 0..gin.sites() {
-                let p = gin.coord(si);
-                for k in 0..8 {
-                    let d = k2_offset(k);
-                    let f = [2 * p[0] + d[0], 2 * p[1] + d[1], 2 * p[2] + d[2]];
-                    if let Some(so) = gout.index(f) {
-                        mac(so, si, k, &mut y);
-                    }
-                }
+            };
+            if let Some(t) = other.index(f) {
+                let (so, si) = if kind == Kind::Up { (t, s) } else { (s, t) };
+                mac(so, si, k, &mut y);
             }
         }
     }
@@ -1226,49 +1215,43 @@ fn conv_shape_and_parameter_errors() {
         act: ActI8::relu(q.zero_point as i8),
     };
     let mut rq = vec![Requant::ZERO; c_out];
-    assert!(matches!(
-        SparseConvI8::prepare(
-            &SparseConvI8Config {
+    // The error `prepare` gives for `cfg` (with `c_out` multipliers).
+    let prepare_err = |cfg: SparseConvI8Config<'_>| {
+        SparseConvI8::prepare(&cfg, &mut vec![Requant::ZERO; c_out]).err()
+    };
+    let shape_cases = [
+        (
+            SparseConvI8Config {
                 weights: &wi[1..],
                 ..spec
             },
-            &mut rq
+            "sparse_conv.weights",
         ),
-        Err(Error::ShapeMismatch {
-            what: "sparse_conv.weights",
-            ..
-        })
-    ));
-    assert!(matches!(
-        SparseConvI8::prepare(
-            &SparseConvI8Config {
+        (
+            SparseConvI8Config {
                 weight_scales: &sw[1..],
                 ..spec
             },
-            &mut rq
+            "sparse_conv.weight_scales",
         ),
-        Err(Error::ShapeMismatch {
-            what: "sparse_conv.weight_scales",
-            ..
-        })
-    ));
+        (
+            SparseConvI8Config {
+                bias: Some(&bi[1..]),
+                ..spec
+            },
+            "sparse_conv.bias",
+        ),
+    ];
+    for (cfg, name) in shape_cases {
+        assert!(
+            matches!(prepare_err(cfg), Some(Error::ShapeMismatch { what, .. }) if what == name),
+            "{name}"
+        );
+    }
     assert!(matches!(
         SparseConvI8::prepare(&spec, &mut rq[1..]),
         Err(Error::ShapeMismatch {
             what: "sparse_conv.requant",
-            ..
-        })
-    ));
-    assert!(matches!(
-        SparseConvI8::prepare(
-            &SparseConvI8Config {
-                bias: Some(&bi[1..]),
-                ..spec
-            },
-            &mut rq
-        ),
-        Err(Error::ShapeMismatch {
-            what: "sparse_conv.bias",
             ..
         })
     ));
@@ -1284,59 +1267,51 @@ fn conv_shape_and_parameter_errors() {
     ));
     let mut w128 = wi.clone();
     w128[17] = -128;
-    assert!(matches!(
-        SparseConvI8::prepare(
-            &SparseConvI8Config {
-                weights: &w128,
-                ..spec
-            },
-            &mut rq
-        ),
-        Err(Error::OutOfRange {
-            what: "sparse_conv.weights",
-            index: 17,
-            ..
-        })
-    ));
-    let neg = [0.01, -0.01, 0.01];
-    assert!(SparseConvI8::prepare(
-        &SparseConvI8Config {
-            weight_scales: &neg,
-            ..spec
-        },
-        &mut rq
-    )
-    .is_err());
     let bad_zp = QuantParams {
         scale: 0.1,
         zero_point: 200,
     };
-    assert!(matches!(
-        SparseConvI8::prepare(
-            &SparseConvI8Config {
+    let range_cases = [
+        (
+            SparseConvI8Config {
+                weights: &w128,
+                ..spec
+            },
+            "sparse_conv.weights",
+            17,
+        ),
+        (
+            SparseConvI8Config {
                 input: bad_zp,
                 ..spec
             },
-            &mut rq
+            "sparse_conv.input.zero_point",
+            0,
         ),
-        Err(Error::OutOfRange {
-            what: "sparse_conv.input.zero_point",
-            ..
-        })
-    ));
+    ];
+    for (cfg, name, at) in range_cases {
+        assert!(
+            matches!(prepare_err(cfg), Some(Error::OutOfRange { what, index, .. }) if what == name && index == at),
+            "{name}"
+        );
+    }
+    let neg = [0.01, -0.01, 0.01];
+    assert!(prepare_err(SparseConvI8Config {
+        weight_scales: &neg,
+        ..spec
+    })
+    .is_some());
     // Accumulator bound K * c_in * 255 * 127 <= i32::MAX: 27 * 2456 breaks it.
     let big_c_in = MAX_I8_TERMS / 27 + 1;
     let wb = vec![0i8; 27 * c_out * big_c_in];
+    let big = SparseConvI8Config {
+        c_in: big_c_in,
+        weights: &wb,
+        ..spec
+    };
     assert!(matches!(
-        SparseConvI8::prepare(
-            &SparseConvI8Config {
-                c_in: big_c_in,
-                weights: &wb,
-                ..spec
-            },
-            &mut rq
-        ),
-        Err(Error::CapacityExceeded {
+        prepare_err(big),
+        Some(Error::CapacityExceeded {
             what: "sparse_conv.accumulator_terms",
             capacity: MAX_I8_TERMS,
             ..
@@ -1344,15 +1319,12 @@ fn conv_shape_and_parameter_errors() {
     ));
     let ok_c_in = MAX_I8_TERMS / 27;
     let wb = vec![0i8; 27 * c_out * ok_c_in];
-    assert!(SparseConvI8::prepare(
-        &SparseConvI8Config {
-            c_in: ok_c_in,
-            weights: &wb,
-            ..spec
-        },
-        &mut rq
-    )
-    .is_ok());
+    assert!(prepare_err(SparseConvI8Config {
+        c_in: ok_c_in,
+        weights: &wb,
+        ..spec
+    })
+    .is_none());
     assert!((27 * ok_c_in * 255 * 127) as u64 <= i32::MAX as u64);
 
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
