@@ -440,24 +440,32 @@ impl<'a> SparseConvF32<'a> {
         self.c_out
     }
 
+    /// The f32 policy and the weights, read in `layout`.
+    pub(crate) fn parts(&self, layout: WeightLayout) -> (F32Dot<'a>, Weights<'a, f32>) {
+        let policy = F32Dot {
+            bias: Some(self.bias),
+            act: self.act,
+        };
+        let weights = Weights {
+            data: self.weights,
+            layout,
+            volume: self.volume,
+            c_in: self.c_in,
+            c_out: self.c_out,
+        };
+        (policy, weights)
+    }
+
     fn call<'c>(
         &'c self,
         map: &'c KernelMap<'c>,
         input: &'c [f32],
         residual: Option<&'c [f32]>,
     ) -> Call<'c, F32Dot<'c>> {
+        let (policy, weights) = self.parts(WeightLayout::OffsetMajor);
         Call {
-            policy: F32Dot {
-                bias: Some(self.bias),
-                act: self.act,
-            },
-            weights: Weights {
-                data: self.weights,
-                layout: WeightLayout::OffsetMajor,
-                volume: self.volume,
-                c_in: self.c_in,
-                c_out: self.c_out,
-            },
+            policy,
+            weights,
             map,
             input,
             residual,

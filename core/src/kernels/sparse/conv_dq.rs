@@ -13,24 +13,20 @@
 //! (real 0, not the input zero point). Output voxels are split through the
 //! executor; no scratch.
 
-use crate::error::{check_len, Result};
+use crate::error::Result;
 use crate::exec::Executor;
-use crate::kernels::dot::{DqDot, F32Dot};
+use crate::kernels::dot::DqDot;
 use crate::kernels::dq::DqIo;
-use crate::kernels::sparse::conv::{check_weights_shape, run_direct, Call, WeightLayout, Weights};
+use crate::kernels::sparse::conv::{run_direct, Call, SparseConvF32, WeightLayout};
 use crate::kernels::sparse::kernel_map::KernelMap;
 use crate::quant::Activation;
 
-/// A prepared float sparse convolution of an int8 model.
+/// A prepared float sparse convolution of an int8 model: the float layer
+/// (its weights in the float model's `[c_out][volume][c_in]` layout) and
+/// its int8 interface.
 #[derive(Clone, Copy, Debug)]
 pub struct SparseConvDq<'a> {
-    volume: usize,
-    c_in: usize,
-    c_out: usize,
-    /// `[c_out][volume][c_in]`, the float model's layout.
-    weights: &'a [f32],
-    bias: &'a [f32],
-    act: Activation,
+    conv: SparseConvF32<'a>,
     io: DqIo,
 }
 
@@ -46,29 +42,20 @@ impl<'a> SparseConvDq<'a> {
         act: Activation,
         io: DqIo,
     ) -> Result<Self> {
-        check_weights_shape(volume, c_in, c_out, weights.len())?;
-        check_len("sparse_conv.bias", c_out, bias.len())?;
-        Ok(SparseConvDq {
-            volume,
-            c_in,
-            c_out,
-            weights,
-            bias,
-            act,
-            io,
-        })
+        let conv = SparseConvF32::new(volume, c_in, c_out, weights, bias, act)?;
+        Ok(SparseConvDq { conv, io })
     }
     /// Kernel volume K.
     pub fn volume(&self) -> usize {
-        self.volume
+        self.conv.volume()
     }
     /// Input channels.
     pub fn c_in(&self) -> usize {
-        self.c_in
+        self.conv.c_in()
     }
     /// Output channels.
     pub fn c_out(&self) -> usize {
-        self.c_out
+        self.conv.c_out()
     }
     /// The int8 interface.
     pub fn io(&self) -> DqIo {
@@ -91,19 +78,10 @@ pub fn sparse_conv_dq(
     out: &mut [i8],
     exec: &impl Executor,
 ) -> Result<()> {
-    let f32 = F32Dot {
-        bias: Some(conv.bias),
-        act: conv.act,
-    };
+    let (f32, weights) = conv.conv.parts(WeightLayout::ChannelMajor);
     let call = Call {
         policy: DqDot::new(f32, conv.io),
-        weights: Weights {
-            data: conv.weights,
-            layout: WeightLayout::ChannelMajor,
-            volume: conv.volume,
-            c_in: conv.c_in,
-            c_out: conv.c_out,
-        },
+        weights,
         map,
         input,
         residual,
