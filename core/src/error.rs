@@ -3,6 +3,8 @@
 
 use core::fmt;
 
+use crate::dtype::DType;
+
 /// Result alias used throughout fourd-core.
 pub type Result<T> = core::result::Result<T, Error>;
 
@@ -79,9 +81,9 @@ pub enum Error {
     /// A model tensor is missing or does not fit what the loader expects.
     Tensor {
         /// The tensor's dotted name.
-        name: crate::model::TensorName,
+        name: TensorName,
         /// What is wrong with it.
-        problem: crate::model::TensorProblem,
+        problem: TensorProblem,
     },
     /// A model was built for another configuration than the engine's.
     ConfigMismatch {
@@ -91,13 +93,151 @@ pub enum Error {
     /// A model blob is malformed ([`crate::model::blob`]).
     Blob {
         /// What is wrong.
-        problem: crate::model::BlobProblem,
+        problem: BlobProblem,
         /// Byte offset in the blob of the offending field (of the table
         /// entry for a tensor problem).
         at: usize,
         /// The tensor it is about, when its name could be read.
-        tensor: Option<crate::model::TensorName>,
+        tensor: Option<TensorName>,
     },
+}
+
+/// Longest tensor name an [`Error::Tensor`] keeps (longer ones are cut).
+pub const TENSOR_NAME_MAX: usize = 64;
+
+/// A tensor name kept inside an error (`Copy`, no allocation).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct TensorName {
+    bytes: [u8; TENSOR_NAME_MAX],
+    len: u8,
+}
+
+impl TensorName {
+    /// `name`, cut to [`TENSOR_NAME_MAX`] bytes at a char boundary.
+    pub fn new(name: &str) -> Self {
+        let mut len = name.len().min(TENSOR_NAME_MAX);
+        while !name.is_char_boundary(len) {
+            len -= 1;
+        }
+        let mut bytes = [0u8; TENSOR_NAME_MAX];
+        bytes[..len].copy_from_slice(&name.as_bytes()[..len]);
+        TensorName {
+            bytes,
+            len: len as u8,
+        }
+    }
+
+    /// The name.
+    pub fn as_str(&self) -> &str {
+        // Built from a &str cut at a char boundary: always valid UTF-8.
+        core::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")
+    }
+}
+
+impl fmt::Debug for TensorName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl fmt::Display for TensorName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What was wrong with a tensor ([`Error::Tensor`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TensorProblem {
+    /// The source has no tensor of that name.
+    Missing,
+    /// It has another element type.
+    WrongDType {
+        /// Expected.
+        expected: DType,
+        /// Stored.
+        got: DType,
+    },
+    /// It has another element count.
+    WrongLen {
+        /// Expected.
+        expected: usize,
+        /// Stored.
+        got: usize,
+    },
+    /// Its values are not valid for its role (non-finite scale, zero point
+    /// out of range, ...).
+    BadValue,
+    /// It has the expected element count but another shape (only sources
+    /// that store shapes, i.e. a model blob, can tell).
+    WrongShape,
+}
+
+/// What is wrong with a model blob ([`Error::Blob`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BlobProblem {
+    /// The first 8 bytes are not `b"FOURDMDL"`.
+    BadMagic,
+    /// The endianness marker reads as a big-endian blob's (or the host is
+    /// big-endian and cannot read the payload in place).
+    WrongEndianness,
+    /// Another format version than [`crate::model::blob::layout::VERSION`].
+    UnsupportedVersion {
+        /// The stored version.
+        got: u32,
+    },
+    /// The blob ends before a region its header declares.
+    Truncated {
+        /// Bytes the blob needs.
+        needed: usize,
+        /// Bytes it has.
+        got: usize,
+    },
+    /// A header field is invalid (header size, precision code, reserved
+    /// bytes, region offsets, unknown endianness marker).
+    BadHeader,
+    /// The payload's CRC32 differs from the stored one.
+    ChecksumMismatch {
+        /// Stored in the header.
+        expected: u32,
+        /// Computed over the payload.
+        got: u32,
+    },
+    /// The CRC32 of the header, table and names differs from the stored one.
+    MetaChecksumMismatch {
+        /// Stored in the header.
+        expected: u32,
+        /// Computed.
+        got: u32,
+    },
+    /// A config field holds an unknown code (backbone, class set), a value
+    /// that does not fit `usize`, or a preset name that is not UTF-8.
+    BadConfig,
+    /// A table entry has an unknown dtype code, a rank above
+    /// [`crate::model::blob::layout::MAX_RANK`], a nonzero dimension past its rank, or a shape
+    /// whose byte size overflows.
+    BadTensorEntry,
+    /// A table entry's byte length is not its shape's element count times
+    /// the dtype size.
+    TensorLenMismatch {
+        /// Bytes the shape and dtype need.
+        expected: usize,
+        /// Bytes the entry declares.
+        got: usize,
+    },
+    /// A name lies outside the names region, is empty, is not UTF-8 or
+    /// does not hash to the entry's hash.
+    BadName,
+    /// A tensor's data lies (partly) outside the payload.
+    TensorOutOfBounds,
+    /// A tensor's data is not 16-byte aligned.
+    TensorMisaligned,
+    /// A tensor's data starts before the previous entry's ends.
+    TensorOverlap,
+    /// The table is not sorted by (hash, name).
+    UnsortedTable,
+    /// Two entries have the same name.
+    DuplicateTensor,
 }
 
 impl fmt::Display for Error {

@@ -14,6 +14,9 @@
 //! - [`fmath`]: accurate f32 elementary functions for no_std (exp, sqrt,
 //!   tanh, erf, sin/cos, floor) used by the f32 reference and at load time.
 //! - [`kernels`]: every operation of the network, f32 and int8, one per file.
+//! - [`error`]: the one error type and the details it carries; [`dtype`]:
+//!   the element type of a stored tensor (`error` imports only `dtype`,
+//!   which imports nothing, so every module may use both).
 //! - [`model`]: the `Model` view of named weight tensors and their naming.
 //! - [`graph`]: the network, generic over an f32 / int8 backend.
 //! - [`engine`]: `Engine::new(&model, arena)` / `step(&clip, &exec)`: the
@@ -26,6 +29,7 @@
 
 pub mod arena;
 pub mod config;
+pub mod dtype;
 pub mod engine;
 pub mod error;
 pub mod exec;

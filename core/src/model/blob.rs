@@ -122,72 +122,7 @@ pub mod layout {
 
 use layout::*;
 
-/// What is wrong with a model blob ([`Error::Blob`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BlobProblem {
-    /// The first 8 bytes are not `b"FOURDMDL"`.
-    BadMagic,
-    /// The endianness marker reads as a big-endian blob's (or the host is
-    /// big-endian and cannot read the payload in place).
-    WrongEndianness,
-    /// Another format version than [`layout::VERSION`].
-    UnsupportedVersion {
-        /// The stored version.
-        got: u32,
-    },
-    /// The blob ends before a region its header declares.
-    Truncated {
-        /// Bytes the blob needs.
-        needed: usize,
-        /// Bytes it has.
-        got: usize,
-    },
-    /// A header field is invalid (header size, precision code, reserved
-    /// bytes, region offsets, unknown endianness marker).
-    BadHeader,
-    /// The payload's CRC32 differs from the stored one.
-    ChecksumMismatch {
-        /// Stored in the header.
-        expected: u32,
-        /// Computed over the payload.
-        got: u32,
-    },
-    /// The CRC32 of the header, table and names differs from the stored one.
-    MetaChecksumMismatch {
-        /// Stored in the header.
-        expected: u32,
-        /// Computed.
-        got: u32,
-    },
-    /// A config field holds an unknown code (backbone, class set), a value
-    /// that does not fit `usize`, or a preset name that is not UTF-8.
-    BadConfig,
-    /// A table entry has an unknown dtype code, a rank above
-    /// [`layout::MAX_RANK`], a nonzero dimension past its rank, or a shape
-    /// whose byte size overflows.
-    BadTensorEntry,
-    /// A table entry's byte length is not its shape's element count times
-    /// the dtype size.
-    TensorLenMismatch {
-        /// Bytes the shape and dtype need.
-        expected: usize,
-        /// Bytes the entry declares.
-        got: usize,
-    },
-    /// A name lies outside the names region, is empty, is not UTF-8 or
-    /// does not hash to the entry's hash.
-    BadName,
-    /// A tensor's data lies (partly) outside the payload.
-    TensorOutOfBounds,
-    /// A tensor's data is not 16-byte aligned.
-    TensorMisaligned,
-    /// A tensor's data starts before the previous entry's ends.
-    TensorOverlap,
-    /// The table is not sorted by (hash, name).
-    UnsortedTable,
-    /// Two entries have the same name.
-    DuplicateTensor,
-}
+pub use crate::error::BlobProblem;
 
 fn blob_err(problem: BlobProblem, at: usize) -> Error {
     Error::Blob {

@@ -50,21 +50,14 @@ pub mod blob;
 use core::fmt;
 
 pub use blob::{AlignedBlob, BlobProblem, BlobSource, BlobTensor};
+// Defined with the error type (which names them) so that `error` imports
+// nothing of the crate but the leaf `dtype`; re-exported where they belong.
+pub use crate::dtype::DType;
+pub use crate::error::{TensorName, TensorProblem, TENSOR_NAME_MAX};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::quant::QuantParams;
-
-/// Element type of a stored tensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DType {
-    /// IEEE f32.
-    F32,
-    /// int8.
-    I8,
-    /// int32.
-    I32,
-}
 
 /// The arithmetic a model runs in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -144,77 +137,6 @@ impl TensorWant<'_> {
 pub trait TensorSource {
     /// The tensor `want.name`.
     fn tensor(&self, want: &TensorWant<'_>) -> Option<TensorData<'_>>;
-}
-
-/// Longest tensor name an [`Error::Tensor`] keeps (longer ones are cut).
-pub const TENSOR_NAME_MAX: usize = 64;
-
-/// A tensor name kept inside an error (`Copy`, no allocation).
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub struct TensorName {
-    bytes: [u8; TENSOR_NAME_MAX],
-    len: u8,
-}
-
-impl TensorName {
-    /// `name`, cut to [`TENSOR_NAME_MAX`] bytes at a char boundary.
-    pub fn new(name: &str) -> Self {
-        let mut len = name.len().min(TENSOR_NAME_MAX);
-        while !name.is_char_boundary(len) {
-            len -= 1;
-        }
-        let mut bytes = [0u8; TENSOR_NAME_MAX];
-        bytes[..len].copy_from_slice(&name.as_bytes()[..len]);
-        TensorName {
-            bytes,
-            len: len as u8,
-        }
-    }
-
-    /// The name.
-    pub fn as_str(&self) -> &str {
-        // Built from a &str cut at a char boundary: always valid UTF-8.
-        core::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")
-    }
-}
-
-impl fmt::Debug for TensorName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{:?}", self.as_str())
-    }
-}
-
-impl fmt::Display for TensorName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// What was wrong with a tensor ([`Error::Tensor`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TensorProblem {
-    /// The source has no tensor of that name.
-    Missing,
-    /// It has another element type.
-    WrongDType {
-        /// Expected.
-        expected: DType,
-        /// Stored.
-        got: DType,
-    },
-    /// It has another element count.
-    WrongLen {
-        /// Expected.
-        expected: usize,
-        /// Stored.
-        got: usize,
-    },
-    /// Its values are not valid for its role (non-finite scale, zero point
-    /// out of range, ...).
-    BadValue,
-    /// It has the expected element count but another shape (only sources
-    /// that store shapes, i.e. a model blob, can tell).
-    WrongShape,
 }
 
 /// Where a [`Model`]'s tensors come from.
