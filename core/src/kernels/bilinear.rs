@@ -222,6 +222,132 @@ fn check_shapes(geom: &MapGeometry, map_len: usize, n: usize, out_len: usize) ->
     )
 }
 
+/// The element policy of the one sampling loop: the weight a corner gets
+/// and how a channel accumulates `W_k x feature` over the in-map corners
+/// (in corner order, from zero) and finishes.
+trait SamplePolicy: Sync {
+    /// Map and output element.
+    type T: Copy + Send + Sync;
+    /// Corner weight.
+    type W: Copy;
+    /// Accumulator of one output channel.
+    type Acc: Copy;
+    /// The output of an all-zero sample (real 0).
+    fn zero_out(&self) -> Self::T;
+    /// The weights of a sample's four corners.
+    fn weights(&self, t: &Taps) -> [Self::W; 4];
+    /// The empty sum.
+    fn zero(&self) -> Self::Acc;
+    /// `acc + w x x`.
+    fn mac(&self, acc: Self::Acc, w: Self::W, x: Self::T) -> Self::Acc;
+    /// The output element of a finished sum.
+    fn finish(&self, acc: Self::Acc) -> Self::T;
+}
+
+/// f32: `acc + w_k x f_k` (multiply, then add), output the sum.
+struct SampleF32;
+
+impl SamplePolicy for SampleF32 {
+    type T = f32;
+    type W = f32;
+    type Acc = f32;
+    fn zero_out(&self) -> f32 {
+        0.0
+    }
+    fn weights(&self, t: &Taps) -> [f32; 4] {
+        t.weight
+    }
+    #[inline(always)]
+    fn zero(&self) -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    fn mac(&self, acc: f32, w: f32, x: f32) -> f32 {
+        acc + w * x
+    }
+    #[inline(always)]
+    fn finish(&self, acc: f32) -> f32 {
+        acc
+    }
+}
+
+impl SamplePolicy for BilinearQ8 {
+    type T = i8;
+    type W = i32;
+    type Acc = i32;
+    fn zero_out(&self) -> i8 {
+        requantize_i8(0, self.rq, self.output.zero_point)
+    }
+    fn weights(&self, t: &Taps) -> [i32; 4] {
+        // Out-of-map corners keep their Q0.15 weight here but are skipped
+        // by the loop (no renormalisation), as zero padding does.
+        q15_weights(&t.weight)
+    }
+    #[inline(always)]
+    fn zero(&self) -> i32 {
+        0
+    }
+    #[inline(always)]
+    fn mac(&self, acc: i32, w: i32, x: i8) -> i32 {
+        // W in [0, 2^15], |q - zp| <= 255; the weights sum to 2^15, so
+        // |acc| <= 2^15 * 255 = 8_355_840 < 2^23.
+        acc + w * (x as i32 - self.input.zero_point)
+    }
+    #[inline(always)]
+    fn finish(&self, acc: i32) -> i8 {
+        requantize_i8(acc, self.rq, self.output.zero_point)
+    }
+}
+
+/// The one sampling loop: output rows split through `exec`; each channel
+/// sums the in-map corners in the order y0x0, y0x1, y1x0, y1x1.
+fn sample<P: SamplePolicy>(
+    exec: &impl Executor,
+    policy: &P,
+    map: &[P::T],
+    geom: &MapGeometry,
+    positions: &[[f32; 2]],
+    out: &mut [P::T],
+) -> Result<()> {
+    check_shapes(geom, map.len(), positions.len(), out.len())?;
+    let c = geom.channels;
+    if c == 0 {
+        return Ok(());
+    }
+    let zero_out = policy.zero_out();
+    let mut no_scratch: [u8; 0] = [];
+    for_each_row_part(exec, positions.len(), c, out, &mut no_scratch, 0, |part| {
+        for (row, i) in part.out.chunks_exact_mut(c).zip(part.rows.clone()) {
+            let [u, v] = positions[i];
+            let Some(t) = taps(geom, u, v) else {
+                row.fill(zero_out);
+                continue;
+            };
+            let w = policy.weights(&t);
+            // The in-map corners, in corner order: inside means pixel <
+            // H * W, so each row lies in the map (len H * W * C).
+            let mut present: [(P::W, &[P::T]); 4] = [(w[0], &[]); 4];
+            let mut n = 0;
+            for ((&wk, &inside), &pixel) in w.iter().zip(&t.inside).zip(&t.pixel) {
+                if inside {
+                    let base = pixel * c;
+                    present[n] = (wk, &map[base..base + c]);
+                    n += 1;
+                }
+            }
+            let present = &present[..n];
+            for (ch, o) in row.iter_mut().enumerate() {
+                let mut acc = policy.zero();
+                for &(wk, r) in present {
+                    acc = policy.mac(acc, wk, r[ch]);
+                }
+                *o = policy.finish(acc);
+            }
+        }
+    });
+    Ok(())
+}
+
 /// f32 bilinear sampling: `out[i][c]` is the map sampled at `positions[i]`
 /// (`[u, v]` in image pixels), `out.len() == positions.len() * C`.
 ///
@@ -240,33 +366,7 @@ pub fn bilinear_sample_f32(
     positions: &[[f32; 2]],
     out: &mut [f32],
 ) -> Result<()> {
-    check_shapes(geom, map.len(), positions.len(), out.len())?;
-    let c = geom.channels;
-    if c == 0 {
-        return Ok(());
-    }
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, positions.len(), c, out, &mut no_scratch, 0, |part| {
-        for (row, i) in part.out.chunks_exact_mut(c).zip(part.rows.clone()) {
-            row.fill(0.0);
-            let [u, v] = positions[i];
-            let Some(t) = taps(geom, u, v) else {
-                continue;
-            };
-            for k in 0..4 {
-                if !t.inside[k] {
-                    continue;
-                }
-                // inside: pixel < H * W, so the row lies in map (len H*W*C).
-                let base = t.pixel[k] * c;
-                let w = t.weight[k];
-                for (o, f) in row.iter_mut().zip(&map[base..base + c]) {
-                    *o += w * *f;
-                }
-            }
-        }
-    });
-    Ok(())
+    sample(exec, &SampleF32, map, geom, positions, out)
 }
 
 /// int8 bilinear sampling with the semantics of [`bilinear_sample_f32`].
@@ -288,51 +388,7 @@ pub fn bilinear_sample_i8(
     positions: &[[f32; 2]],
     out: &mut [i8],
 ) -> Result<()> {
-    check_shapes(geom, map.len(), positions.len(), out.len())?;
-    let c = geom.channels;
-    if c == 0 {
-        return Ok(());
-    }
-    let zp_in = params.input.zero_point;
-    let zp_out = params.output.zero_point;
-    let zero = requantize_i8(0, params.rq, zp_out);
-    let rq = params.rq;
-    let mut no_scratch: [u8; 0] = [];
-    for_each_row_part(exec, positions.len(), c, out, &mut no_scratch, 0, |part| {
-        for (row, i) in part.out.chunks_exact_mut(c).zip(part.rows.clone()) {
-            let [u, v] = positions[i];
-            let Some(t) = taps(geom, u, v) else {
-                row.fill(zero);
-                continue;
-            };
-            let q = q15_weights(&t.weight);
-            // Out-of-map corners: weight 0 on the pixel of an in-map corner
-            // (one exists, else taps() returned None), so every row slice
-            // below is in the map and the integer sum is unchanged.
-            let any = t.inside.iter().position(|&b| b).unwrap_or(0);
-            let mut wq = [0i32; 4];
-            let mut base = [0usize; 4];
-            for k in 0..4 {
-                let ok = t.inside[k];
-                wq[k] = if ok { q[k] } else { 0 };
-                base[k] = if ok { t.pixel[k] } else { t.pixel[any] } * c;
-            }
-            let r0 = &map[base[0]..base[0] + c];
-            let r1 = &map[base[1]..base[1] + c];
-            let r2 = &map[base[2]..base[2] + c];
-            let r3 = &map[base[3]..base[3] + c];
-            for (ch, o) in row.iter_mut().enumerate() {
-                // Each term: W in [0, 2^15], |q - zp| <= 255; sum of W <= 2^15,
-                // so |acc| <= 2^15 * 255 = 8_355_840 < 2^23.
-                let acc = wq[0] * (r0[ch] as i32 - zp_in)
-                    + wq[1] * (r1[ch] as i32 - zp_in)
-                    + wq[2] * (r2[ch] as i32 - zp_in)
-                    + wq[3] * (r3[ch] as i32 - zp_in);
-                *o = requantize_i8(acc, rq, zp_out);
-            }
-        }
-    });
-    Ok(())
+    sample(exec, params, map, geom, positions, out)
 }
 
 #[cfg(test)]

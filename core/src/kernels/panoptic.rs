@@ -6,9 +6,9 @@
 //!
 //! Two steps:
 //! 1. **Per query** (tiny, sequential): [`panoptic_queries_f32`] /
-//!    [`panoptic_queries_i8`]. The query's class is the argmax of its
-//!    C+1 logits (ties: lower index, so a class tying with no-object wins);
-//!    its score is that class's softmax probability. A query is **dropped**
+//!    [`panoptic_queries_i8`]. The query's class is the argmax
+//!    ([`crate::kernels::argmax`]) of its C+1 logits (ties: lower index, so
+//!    a class tying with no-object wins); its score is that class's softmax probability. A query is **dropped**
 //!    when its argmax is no-object or its score is `< threshold` (a score
 //!    equal to the threshold is kept). Dropped queries get class
 //!    [`PANOPTIC_VOID`] and score 0.
@@ -67,6 +67,7 @@
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{split_range, Executor, MAX_PARTS};
 use crate::fmath;
+use crate::kernels::argmax::{argmax_f32, argmax_i8};
 use crate::kernels::softmax::{exp_q31, reciprocal, SoftmaxParams};
 use crate::quant::QuantParams;
 use core::ops::Range;
@@ -170,15 +171,8 @@ pub fn panoptic_queries_f32(
         if row.iter().any(|v| v.is_nan()) {
             continue;
         }
-        // Argmax, lower index on ties (strict >), no NaN in the row.
-        let mut best = 0;
-        let mut max = f32::NEG_INFINITY;
-        for (j, &v) in row.iter().enumerate() {
-            if v > max {
-                best = j;
-                max = v;
-            }
-        }
+        // Lower index on ties; no NaN in the row. cols >= 1: never empty.
+        let (best, max) = argmax_f32(row)?;
         if best >= classes {
             continue; // no-object (or an all -inf row, whose score is NaN)
         }
@@ -296,14 +290,8 @@ pub fn panoptic_queries_i8(
     {
         *qc = PANOPTIC_VOID;
         *qs = 0;
-        let mut best = 0;
-        let mut max = i8::MIN;
-        for (j, &v) in row.iter().enumerate() {
-            if v > max {
-                best = j;
-                max = v;
-            }
-        }
+        // Lower index on ties. cols >= 1: never empty.
+        let (best, max) = argmax_i8(row)?;
         if best >= classes {
             continue;
         }

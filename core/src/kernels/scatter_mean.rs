@@ -196,6 +196,115 @@ impl<'a> VoxelPoints<'a> {
     }
 }
 
+/// The element policy of the one scatter-mean loop: how a voxel channel
+/// accumulates its points' values (in ascending point order) and turns the
+/// sum into the mean. `count == 0` is an empty voxel (real 0).
+trait MeanPolicy: Sync {
+    /// Feature and output element.
+    type T: Copy + Send + Sync;
+    /// Accumulator of one voxel channel.
+    type Acc: Copy;
+    /// The empty sum.
+    fn zero(&self) -> Self::Acc;
+    /// `acc + x`.
+    fn add(&self, acc: Self::Acc, x: Self::T) -> Self::Acc;
+    /// The mean of `count` values summing to `acc`.
+    fn mean(&self, acc: Self::Acc, count: usize) -> Self::T;
+    /// What the policy needs of the map beyond the shapes.
+    fn check(&self, _map: &VoxelPoints<'_>) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// f32: sum in f32, divided by the count as f32; an empty voxel is `0.0`.
+struct MeanF32;
+
+impl MeanPolicy for MeanF32 {
+    type T = f32;
+    type Acc = f32;
+    #[inline(always)]
+    fn zero(&self) -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    fn add(&self, acc: f32, x: f32) -> f32 {
+        acc + x
+    }
+    #[inline(always)]
+    fn mean(&self, acc: f32, count: usize) -> f32 {
+        if count == 0 {
+            0.0
+        } else {
+            acc / count as f32
+        }
+    }
+}
+
+impl MeanPolicy for ScatterMeanI8 {
+    type T = i8;
+    type Acc = i32;
+    #[inline(always)]
+    fn zero(&self) -> i32 {
+        0
+    }
+    #[inline(always)]
+    fn add(&self, acc: i32, x: i8) -> i32 {
+        // Q31.0; |sum| <= count x 255 < 2^31 (see `check`).
+        acc + (x as i32 - self.zp_in)
+    }
+    #[inline(always)]
+    fn mean(&self, acc: i32, count: usize) -> i8 {
+        // count <= MAX_POINTS_PER_VOXEL_I8 (checked below).
+        ScatterMeanI8::mean(self, acc, count as u32)
+    }
+    fn check(&self, map: &VoxelPoints<'_>) -> Result<()> {
+        // Bounds the i32 sum (see ScatterMeanI8), for any channel count.
+        check_capacity(
+            "scatter_mean.points_per_voxel",
+            MAX_POINTS_PER_VOXEL_I8,
+            map.max_count(),
+        )
+    }
+}
+
+/// The one loop: output voxel rows split through `exec`, each voxel
+/// channel summing its own points in point order (partition invariant).
+fn scatter_mean<P: MeanPolicy>(
+    exec: &impl Executor,
+    policy: &P,
+    map: &VoxelPoints<'_>,
+    features: &[P::T],
+    channels: usize,
+    out: &mut [P::T],
+) -> Result<()> {
+    map.check_features(features.len(), out.len(), channels)?;
+    policy.check(map)?;
+    let c_n = channels;
+    for_each_row_part(
+        exec,
+        map.n_voxels(),
+        c_n,
+        out,
+        &mut [] as &mut [u8],
+        0,
+        |part| {
+            for (j, v) in part.rows.clone().enumerate() {
+                let pts = map.points_of(v);
+                let row = &mut part.out[j * c_n..(j + 1) * c_n];
+                for (c, o) in row.iter_mut().enumerate() {
+                    let mut acc = policy.zero();
+                    for &p in pts {
+                        // p < N (built from a length-N index) and c < C.
+                        acc = policy.add(acc, features[p as usize * c_n + c]);
+                    }
+                    *o = policy.mean(acc, pts.len());
+                }
+            }
+        },
+    );
+    Ok(())
+}
+
 /// f32 scatter-mean: `out[v][c] = (sum over v's points p, ascending, of
 /// features[p][c]) / count(v)`, summed in f32; empty voxels get `0.0`.
 /// NaN/inf propagate into their voxel (see the module doc).
@@ -209,36 +318,7 @@ pub fn scatter_mean_f32(
     channels: usize,
     out: &mut [f32],
 ) -> Result<()> {
-    map.check_features(features.len(), out.len(), channels)?;
-    let c_n = channels;
-    for_each_row_part(
-        exec,
-        map.n_voxels(),
-        c_n,
-        out,
-        &mut [] as &mut [u8],
-        0,
-        |part| {
-            for (j, v) in part.rows.clone().enumerate() {
-                let pts = map.points_of(v);
-                let row = &mut part.out[j * c_n..(j + 1) * c_n];
-                if pts.is_empty() {
-                    row.fill(0.0);
-                    continue;
-                }
-                let count = pts.len() as f32;
-                for (c, o) in row.iter_mut().enumerate() {
-                    let mut sum = 0.0f32;
-                    for &p in pts {
-                        // p < N (built from a length-N index) and c < C.
-                        sum += features[p as usize * c_n + c];
-                    }
-                    *o = sum / count;
-                }
-            }
-        },
-    );
-    Ok(())
+    scatter_mean(exec, &MeanF32, map, features, channels, out)
 }
 
 /// Prepared parameters of the int8 scatter-mean (one-time float math).
@@ -328,38 +408,7 @@ pub fn scatter_mean_i8(
     channels: usize,
     out: &mut [i8],
 ) -> Result<()> {
-    map.check_features(features.len(), out.len(), channels)?;
-    check_capacity(
-        "scatter_mean.points_per_voxel",
-        MAX_POINTS_PER_VOXEL_I8,
-        map.max_count(),
-    )?;
-    let c_n = channels;
-    let zp_in = params.zp_in;
-    for_each_row_part(
-        exec,
-        map.n_voxels(),
-        c_n,
-        out,
-        &mut [] as &mut [u8],
-        0,
-        |part| {
-            for (j, v) in part.rows.clone().enumerate() {
-                let pts = map.points_of(v);
-                let row = &mut part.out[j * c_n..(j + 1) * c_n];
-                let count = pts.len() as u32; // <= MAX_POINTS_PER_VOXEL_I8
-                for (c, o) in row.iter_mut().enumerate() {
-                    // Q31.0; |sum| <= count x 255 < 2^31 (checked above).
-                    let mut sum = 0i32;
-                    for &p in pts {
-                        sum += features[p as usize * c_n + c] as i32 - zp_in;
-                    }
-                    *o = params.mean(sum, count);
-                }
-            }
-        },
-    );
-    Ok(())
+    scatter_mean(exec, params, map, features, channels, out)
 }
 
 #[cfg(test)]

@@ -372,6 +372,115 @@ fn check_gather(
     Ok(())
 }
 
+/// The element policy of the one gather loop: the corner table it reads
+/// and how a point channel accumulates `weight_k x feature` over the
+/// present corners (in corner order, from zero) and finishes.
+trait GatherPolicy: Sync {
+    /// One point's corners (f32 or Q0.15 weights).
+    type Corners: Sync;
+    /// Feature and output element.
+    type T: Copy + Send + Sync;
+    /// Accumulator of one point channel.
+    type Acc: Copy;
+    /// The corner indices of a row.
+    fn index(c: &Self::Corners) -> [u32; 8];
+    /// The empty sum.
+    fn zero(&self) -> Self::Acc;
+    /// `acc + weight_k x x` for present corner `k`.
+    fn mac(&self, acc: Self::Acc, c: &Self::Corners, k: usize, x: Self::T) -> Self::Acc;
+    /// The output element of a finished sum.
+    fn finish(&self, acc: Self::Acc) -> Self::T;
+}
+
+/// f32: `acc + w_k x f` in f32 (multiply, then add), output the sum.
+struct GatherF32;
+
+impl GatherPolicy for GatherF32 {
+    type Corners = TrilinearCorners;
+    type T = f32;
+    type Acc = f32;
+    #[inline(always)]
+    fn index(c: &TrilinearCorners) -> [u32; 8] {
+        c.index
+    }
+    #[inline(always)]
+    fn zero(&self) -> f32 {
+        0.0
+    }
+    #[inline(always)]
+    fn mac(&self, acc: f32, c: &TrilinearCorners, k: usize, x: f32) -> f32 {
+        acc + c.weight[k] * x
+    }
+    #[inline(always)]
+    fn finish(&self, acc: f32) -> f32 {
+        acc
+    }
+}
+
+impl GatherPolicy for TrilinearI8 {
+    type Corners = TrilinearCornersQ15;
+    type T = i8;
+    type Acc = i32;
+    #[inline(always)]
+    fn index(c: &TrilinearCornersQ15) -> [u32; 8] {
+        c.index
+    }
+    #[inline(always)]
+    fn zero(&self) -> i32 {
+        0
+    }
+    #[inline(always)]
+    fn mac(&self, acc: i32, c: &TrilinearCornersQ15, k: usize, x: i8) -> i32 {
+        // Q17.15, |acc| < 8 x 2^16 x 255 < 2^27.
+        acc + c.weight[k] as i32 * (x as i32 - self.zp_in)
+    }
+    #[inline(always)]
+    fn finish(&self, acc: i32) -> i8 {
+        requantize_i8(acc, self.rq, self.zp_out)
+    }
+}
+
+/// The one gather loop: output point rows split through `exec`, each
+/// channel summing its present corners in corner order.
+fn gather<P: GatherPolicy>(
+    exec: &impl Executor,
+    policy: &P,
+    table: &[P::Corners],
+    voxel_features: &[P::T],
+    n_voxels: usize,
+    channels: usize,
+    out: &mut [P::T],
+) -> Result<()> {
+    let n = table.len();
+    check_gather(
+        n,
+        table.iter().map(P::index),
+        voxel_features.len(),
+        n_voxels,
+        channels,
+        out.len(),
+    )?;
+    let c_n = channels;
+    for_each_row_part(exec, n, c_n, out, &mut [] as &mut [u8], 0, |part| {
+        for (j, i) in part.rows.clone().enumerate() {
+            let t = &table[i];
+            let index = P::index(t);
+            let row = &mut part.out[j * c_n..(j + 1) * c_n];
+            for (c, o) in row.iter_mut().enumerate() {
+                let mut acc = policy.zero();
+                for (k, &v) in index.iter().enumerate() {
+                    if v != NO_VOXEL {
+                        // v < n_voxels (checked), c < channels.
+                        acc = policy.mac(acc, t, k, voxel_features[v as usize * c_n + c]);
+                    }
+                }
+                *o = policy.finish(acc);
+            }
+        }
+    });
+    Ok(())
+}
+
 /// f32 gather: `out[p][c] = sum over present corners k (in corner order,
 /// from 0.0) of weight_k x voxel_features[index_k][c]`. Points without
 /// corners get `0.0`. `voxel_features` is `n_voxels x channels`, `out` is
@@ -385,34 +494,15 @@ pub fn trilinear_f32(
     channels: usize,
     out: &mut [f32],
 ) -> Result<()> {
-    let n = table.len();
-    check_gather(
-        n,
-        table.iter().map(|t| t.index),
-        voxel_features.len(),
+    gather(
+        exec,
+        &GatherF32,
+        table,
+        voxel_features,
         n_voxels,
         channels,
-        out.len(),
-    )?;
-    let c_n = channels;
-    for_each_row_part(exec, n, c_n, out, &mut [] as &mut [u8], 0, |part| {
-        for (j, i) in part.rows.clone().enumerate() {
-            let t = &table[i];
-            let row = &mut part.out[j * c_n..(j + 1) * c_n];
-            for (c, o) in row.iter_mut().enumerate() {
-                let mut acc = 0.0f32;
-                for k in 0..8 {
-                    let v = t.index[k];
-                    if v != NO_VOXEL {
-                        // v < n_voxels (checked), c < channels.
-                        acc += t.weight[k] * voxel_features[v as usize * c_n + c];
-                    }
-                }
-                *o = acc;
-            }
-        }
-    });
-    Ok(())
+        out,
+    )
 }
 
 /// Prepared parameters of the int8 gather (one-time float math).
@@ -474,36 +564,7 @@ pub fn trilinear_i8(
     channels: usize,
     out: &mut [i8],
 ) -> Result<()> {
-    let n = table.len();
-    check_gather(
-        n,
-        table.iter().map(|t| t.index),
-        voxel_features.len(),
-        n_voxels,
-        channels,
-        out.len(),
-    )?;
-    let c_n = channels;
-    let (rq, zp_in, zp_out) = (params.rq, params.zp_in, params.zp_out);
-    for_each_row_part(exec, n, c_n, out, &mut [] as &mut [u8], 0, |part| {
-        for (j, i) in part.rows.clone().enumerate() {
-            let t = &table[i];
-            let row = &mut part.out[j * c_n..(j + 1) * c_n];
-            for (c, o) in row.iter_mut().enumerate() {
-                // Q17.15, |acc| < 8 x 2^16 x 255 < 2^27.
-                let mut acc = 0i32;
-                for k in 0..8 {
-                    let v = t.index[k];
-                    if v != NO_VOXEL {
-                        let d = voxel_features[v as usize * c_n + c] as i32 - zp_in;
-                        acc += t.weight[k] as i32 * d;
-                    }
-                }
-                *o = requantize_i8(acc, rq, zp_out);
-            }
-        }
-    });
-    Ok(())
+    gather(exec, params, table, voxel_features, n_voxels, channels, out)
 }
 
 #[cfg(test)]
