@@ -129,6 +129,99 @@ fn check_query_step(
 // Per-query step
 // ---------------------------------------------------------------------------
 
+/// The element policy of the one per-query loop: which class rows can
+/// hold a query, the score of the argmax class, and whether it passes the
+/// threshold.
+trait QueryPolicy {
+    /// Class-logit element.
+    type Logit: Copy;
+    /// Query score (f32, or Q1.15 in u16).
+    type Score: Copy;
+    /// The score of a dropped query: 0.
+    const DROPPED: Self::Score;
+    /// Argmax (index, value) of a non-empty row, lower index on ties.
+    fn argmax(row: &[Self::Logit]) -> Result<(usize, Self::Logit)>;
+    /// Whether the row can hold a query at all (f32: no NaN).
+    fn valid(_row: &[Self::Logit]) -> bool {
+        true
+    }
+    /// The softmax probability of the argmax class, whose logit is `max`,
+    /// or `None` when it does not pass the threshold.
+    fn kept_score(&self, row: &[Self::Logit], max: Self::Logit) -> Option<Self::Score>;
+}
+
+/// f32: scores as `softmax_row_f32`, kept iff `score >= threshold`.
+struct QueriesF32 {
+    threshold: f32,
+}
+
+impl QueryPolicy for QueriesF32 {
+    type Logit = f32;
+    type Score = f32;
+    const DROPPED: f32 = 0.0;
+    fn argmax(row: &[f32]) -> Result<(usize, f32)> {
+        argmax_f32(row)
+    }
+    fn valid(row: &[f32]) -> bool {
+        !row.iter().any(|v| v.is_nan())
+    }
+    fn kept_score(&self, row: &[f32], max: f32) -> Option<f32> {
+        // As softmax_row_f32: f64 sum of the f32 exp(v - max) in index
+        // order; the best class's exp is exp(0) = 1, divided in f64 and
+        // rounded once. +inf in the row makes it NaN.
+        let mut sum = 0.0f64;
+        for &v in row {
+            sum += fmath::exp(v - max) as f64;
+        }
+        let score = (1.0 / sum) as f32;
+        // NaN never passes.
+        (score >= self.threshold).then_some(score)
+    }
+}
+
+/// The one per-query loop; returns the number of kept queries.
+fn panoptic_queries<P: QueryPolicy>(
+    policy: &P,
+    class_logits: &[P::Logit],
+    classes: usize,
+    query_class: &mut [u16],
+    query_score: &mut [P::Score],
+) -> Result<usize> {
+    let t = check_query_step(
+        class_logits.len(),
+        classes,
+        query_class.len(),
+        query_score.len(),
+    )?;
+    if t == 0 {
+        return Ok(0);
+    }
+    let cols = classes + 1;
+    let mut kept = 0;
+    for ((row, qc), qs) in class_logits
+        .chunks_exact(cols)
+        .zip(query_class.iter_mut())
+        .zip(query_score.iter_mut())
+    {
+        *qc = PANOPTIC_VOID;
+        *qs = P::DROPPED;
+        if !P::valid(row) {
+            continue;
+        }
+        // cols >= 1: the row is never empty.
+        let (best, max) = P::argmax(row)?;
+        if best >= classes {
+            continue; // no-object (or an all -inf f32 row, whose score is NaN)
+        }
+        if let Some(score) = policy.kept_score(row, max) {
+            *qc = best as u16; // best < classes <= 255
+            *qs = score;
+            kept += 1;
+        }
+    }
+    Ok(kept)
+}
+
 /// f32 per-query step. `class_logits`: `T x (classes + 1)`, T =
 /// `query_class.len()`. Writes each query's class (or [`PANOPTIC_VOID`])
 /// and score (0 when dropped); returns the number of kept queries.
@@ -150,48 +243,13 @@ pub fn panoptic_queries_f32(
             reason: "must be finite",
         });
     }
-    let t = check_query_step(
-        class_logits.len(),
+    panoptic_queries(
+        &QueriesF32 { threshold },
+        class_logits,
         classes,
-        query_class.len(),
-        query_score.len(),
-    )?;
-    if t == 0 {
-        return Ok(0);
-    }
-    let cols = classes + 1;
-    let mut kept = 0;
-    for ((row, qc), qs) in class_logits
-        .chunks_exact(cols)
-        .zip(query_class.iter_mut())
-        .zip(query_score.iter_mut())
-    {
-        *qc = PANOPTIC_VOID;
-        *qs = 0.0;
-        if row.iter().any(|v| v.is_nan()) {
-            continue;
-        }
-        // Lower index on ties; no NaN in the row. cols >= 1: never empty.
-        let (best, max) = argmax_f32(row)?;
-        if best >= classes {
-            continue; // no-object (or an all -inf row, whose score is NaN)
-        }
-        // As softmax_row_f32: f64 sum of the f32 exp(v - max) in index
-        // order; the best class's exp is exp(0) = 1, divided in f64 and
-        // rounded once. +inf in the row makes it NaN.
-        let mut sum = 0.0f64;
-        for &v in row {
-            sum += fmath::exp(v - max) as f64;
-        }
-        let score = (1.0 / sum) as f32;
-        // NaN never passes.
-        if score >= threshold {
-            *qc = best as u16; // best < classes <= 255
-            *qs = score;
-            kept += 1;
-        }
-    }
-    Ok(kept)
+        query_class,
+        query_score,
+    )
 }
 
 /// One-time parameters of the int8 panoptic inference.
@@ -271,30 +329,18 @@ pub fn panoptic_queries_i8(
     query_class: &mut [u16],
     query_score: &mut [u16],
 ) -> Result<usize> {
-    let t = check_query_step(
-        class_logits.len(),
-        classes,
-        query_class.len(),
-        query_score.len(),
-    )?;
-    if t == 0 {
-        return Ok(0);
+    panoptic_queries(params, class_logits, classes, query_class, query_score)
+}
+
+impl QueryPolicy for PanopticI8 {
+    type Logit = i8;
+    type Score = u16;
+    const DROPPED: u16 = 0;
+    fn argmax(row: &[i8]) -> Result<(usize, i8)> {
+        argmax_i8(row)
     }
-    let cols = classes + 1;
-    let rq = params.softmax.diff_to_q5_26;
-    let mut kept = 0;
-    for ((row, qc), qs) in class_logits
-        .chunks_exact(cols)
-        .zip(query_class.iter_mut())
-        .zip(query_score.iter_mut())
-    {
-        *qc = PANOPTIC_VOID;
-        *qs = 0;
-        // Lower index on ties. cols >= 1: never empty.
-        let (best, max) = argmax_i8(row)?;
-        if best >= classes {
-            continue;
-        }
+    fn kept_score(&self, row: &[i8], max: i8) -> Option<u16> {
+        let rq = self.softmax.diff_to_q5_26;
         // diff in [-255, 0]: Requant::apply equals softmax.rs's conversion
         // (|diff| < 2^31), result Q5.26. Sum of <= 256 Q0.31 values < 2^39.
         let mut sum = 0u64;
@@ -314,13 +360,9 @@ pub fn panoptic_queries_i8(
         let sh = rc.shift.saturating_sub(15).clamp(1, 63);
         let score = (prod + (1u64 << (sh - 1))) >> sh;
         let score = score.min(PANOPTIC_ONE_Q15 as u64) as u32;
-        if score >= params.threshold_q15 {
-            *qc = best as u16;
-            *qs = score as u16; // <= 32768
-            kept += 1;
-        }
+        // score <= 32768 fits u16.
+        (score >= self.threshold_q15).then_some(score as u16)
     }
-    Ok(kept)
 }
 
 // ---------------------------------------------------------------------------
@@ -435,6 +477,129 @@ fn instance_of(c: u16, q: usize, is_thing: &[bool], track_ids: &[u32]) -> u32 {
     }
 }
 
+/// The element policy of the one point loop: a kept query's product for
+/// a point (`score x sigmoid(mask logit)`), compared strictly (ties keep
+/// the lower query; 0, and in f32 NaN, never win), and the confidence the
+/// winner's product gives.
+trait PointPolicy: Sync {
+    /// Mask-logit element.
+    type Mask: Copy + Sync;
+    /// Query score.
+    type Score: Copy + Sync;
+    /// Product (f32, or Q2.30 in u32).
+    type Product: Copy + PartialOrd;
+    /// Confidence output.
+    type Conf: Copy + Send;
+    /// The product a query must beat: 0.
+    const ZERO: Self::Product;
+    /// The confidence of a void point: 0.
+    const VOID: Self::Conf;
+    /// `score x sigmoid(m)`.
+    fn product(&self, m: Self::Mask, score: Self::Score) -> Self::Product;
+    /// The winning product as a confidence.
+    fn confidence(&self, best: Self::Product) -> Self::Conf;
+}
+
+/// f32: `s * fmath::sigmoid(m)` in f32, the confidence is the product.
+struct PointsF32;
+
+impl PointPolicy for PointsF32 {
+    type Mask = f32;
+    type Score = f32;
+    type Product = f32;
+    type Conf = f32;
+    const ZERO: f32 = 0.0;
+    const VOID: f32 = 0.0;
+    #[inline(always)]
+    fn product(&self, m: f32, score: f32) -> f32 {
+        score * fmath::sigmoid(m)
+    }
+    #[inline(always)]
+    fn confidence(&self, best: f32) -> f32 {
+        best
+    }
+}
+
+impl PointPolicy for PanopticI8 {
+    type Mask = i8;
+    type Score = u16;
+    type Product = u32;
+    type Conf = u16;
+    const ZERO: u32 = 0;
+    const VOID: u16 = 0;
+    #[inline(always)]
+    fn product(&self, m: i8, score: u16) -> u32 {
+        // Q2.30; <= 65535 * 32768 < 2^31 for any u16 score.
+        score as u32 * self.sigmoid_q15[(m as i32 + 128) as usize] as u32
+    }
+    #[inline(always)]
+    fn confidence(&self, best: u32) -> u16 {
+        // Q2.30 -> Q0.16, round half up, saturate (best < 2^31).
+        ((best + (1 << 13)) >> 14).min(u16::MAX as u32) as u16
+    }
+}
+
+/// The one point loop: points split through `exec`, each taking the
+/// strict argmax of its kept queries' products.
+#[allow(clippy::too_many_arguments)]
+fn panoptic_points<E: Executor, P: PointPolicy>(
+    exec: &E,
+    policy: &P,
+    mask_logits: &[P::Mask],
+    points: usize,
+    query_class: &[u16],
+    query_score: &[P::Score],
+    is_thing: &[bool],
+    track_ids: &[u32],
+    out: PanopticPoints<'_, P::Conf>,
+) -> Result<()> {
+    let t = check_point_step(
+        mask_logits.len(),
+        points,
+        query_class,
+        query_score.len(),
+        is_thing,
+        track_ids.len(),
+        &out,
+    )?;
+    if points == 0 {
+        return Ok(());
+    }
+    run_point_parts(exec, points, out, |part| {
+        for (j, p) in part.rows.clone().enumerate() {
+            // p < points and mask_logits.len() == points * t.
+            let row = &mask_logits[p * t..(p + 1) * t];
+            let mut best = usize::MAX;
+            let mut best_v = P::ZERO;
+            for (q, ((&m, &c), &s)) in row.iter().zip(query_class).zip(query_score).enumerate() {
+                if c == PANOPTIC_VOID {
+                    continue;
+                }
+                let v = policy.product(m, s);
+                // Strict: ties keep the lower query; NaN and 0 never win.
+                if v > best_v {
+                    best = q;
+                    best_v = v;
+                }
+            }
+            let (cls, inst, conf, qi) = match query_class.get(best) {
+                Some(&c) => (
+                    c,
+                    instance_of(c, best, is_thing, track_ids),
+                    policy.confidence(best_v),
+                    best as u16,
+                ),
+                None => (PANOPTIC_VOID, 0, P::VOID, PANOPTIC_NO_QUERY),
+            };
+            part.class[j] = cls;
+            part.instance[j] = inst;
+            part.confidence[j] = conf;
+            part.query[j] = qi;
+        }
+    });
+    Ok(())
+}
+
 /// f32 per-point step (see the module docs). `mask_logits`: `points x T`
 /// with T = `query_class.len()`; `query_class` / `query_score` from
 /// [`panoptic_queries_f32`]; `is_thing`: one flag per class (its length is
@@ -456,51 +621,17 @@ pub fn panoptic_points_f32<E: Executor>(
     track_ids: &[u32],
     out: PanopticPoints<'_, f32>,
 ) -> Result<()> {
-    let t = check_point_step(
-        mask_logits.len(),
+    panoptic_points(
+        exec,
+        &PointsF32,
+        mask_logits,
         points,
         query_class,
-        query_score.len(),
+        query_score,
         is_thing,
-        track_ids.len(),
-        &out,
-    )?;
-    if points == 0 {
-        return Ok(());
-    }
-    run_point_parts(exec, points, out, |part| {
-        for (j, p) in part.rows.clone().enumerate() {
-            // p < points and mask_logits.len() == points * t.
-            let row = &mask_logits[p * t..(p + 1) * t];
-            let mut best = usize::MAX;
-            let mut best_v = 0.0f32;
-            for (q, ((&m, &c), &s)) in row.iter().zip(query_class).zip(query_score).enumerate() {
-                if c == PANOPTIC_VOID {
-                    continue;
-                }
-                let v = s * fmath::sigmoid(m);
-                // Strict: ties keep the lower query; NaN and 0 never win.
-                if v > best_v {
-                    best = q;
-                    best_v = v;
-                }
-            }
-            let (cls, inst, conf, qi) = match query_class.get(best) {
-                Some(&c) => (
-                    c,
-                    instance_of(c, best, is_thing, track_ids),
-                    best_v,
-                    best as u16,
-                ),
-                None => (PANOPTIC_VOID, 0, 0.0, PANOPTIC_NO_QUERY),
-            };
-            part.class[j] = cls;
-            part.instance[j] = inst;
-            part.confidence[j] = conf;
-            part.query[j] = qi;
-        }
-    });
-    Ok(())
+        track_ids,
+        out,
+    )
 }
 
 /// int8 per-point step (see the module docs): `mask_logits` int8 at the
@@ -519,55 +650,17 @@ pub fn panoptic_points_i8<E: Executor>(
     track_ids: &[u32],
     out: PanopticPoints<'_, u16>,
 ) -> Result<()> {
-    let t = check_point_step(
-        mask_logits.len(),
+    panoptic_points(
+        exec,
+        params,
+        mask_logits,
         points,
         query_class,
-        query_score.len(),
+        query_score,
         is_thing,
-        track_ids.len(),
-        &out,
-    )?;
-    if points == 0 {
-        return Ok(());
-    }
-    let sig = &params.sigmoid_q15;
-    run_point_parts(exec, points, out, |part| {
-        for (j, p) in part.rows.clone().enumerate() {
-            let row = &mask_logits[p * t..(p + 1) * t];
-            let mut best = usize::MAX;
-            // Q2.30 product; <= 65535 * 32768 < 2^31 for any u16 score.
-            let mut best_v = 0u32;
-            for (q, ((&m, &c), &s)) in row.iter().zip(query_class).zip(query_score).enumerate() {
-                if c == PANOPTIC_VOID {
-                    continue;
-                }
-                let v = s as u32 * sig[(m as i32 + 128) as usize] as u32;
-                if v > best_v {
-                    best = q;
-                    best_v = v;
-                }
-            }
-            let (cls, inst, conf, qi) = match query_class.get(best) {
-                Some(&c) => {
-                    // Q2.30 -> Q0.16, round half up, saturate (v < 2^31).
-                    let conf = ((best_v + (1 << 13)) >> 14).min(u16::MAX as u32) as u16;
-                    (
-                        c,
-                        instance_of(c, best, is_thing, track_ids),
-                        conf,
-                        best as u16,
-                    )
-                }
-                None => (PANOPTIC_VOID, 0, 0, PANOPTIC_NO_QUERY),
-            };
-            part.class[j] = cls;
-            part.instance[j] = inst;
-            part.confidence[j] = conf;
-            part.query[j] = qi;
-        }
-    });
-    Ok(())
+        track_ids,
+        out,
+    )
 }
 
 /// Maps each point's winning query to its instance: `track_ids[q]` if the
