@@ -237,7 +237,7 @@ trait SamplePolicy: Sync {
     /// The weights of a sample's four corners.
     fn weights(&self, t: &Taps) -> [Self::W; 4];
     /// The empty sum.
-    fn zero(&self) -> Self::Acc;
+    const ZERO: Self::Acc;
     /// `acc + w x x`.
     fn mac(&self, acc: Self::Acc, w: Self::W, x: Self::T) -> Self::Acc;
     /// The output element of a finished sum.
@@ -257,15 +257,11 @@ impl SamplePolicy for SampleF32 {
     fn weights(&self, t: &Taps) -> [f32; 4] {
         t.weight
     }
-    #[inline(always)]
-    fn zero(&self) -> f32 {
-        0.0
-    }
+    const ZERO: f32 = 0.0;
     #[inline(always)]
     fn mac(&self, acc: f32, w: f32, x: f32) -> f32 {
         acc + w * x
     }
-    #[inline(always)]
     fn finish(&self, acc: f32) -> f32 {
         acc
     }
@@ -283,17 +279,13 @@ impl SamplePolicy for BilinearQ8 {
         // by the loop (no renormalisation), as zero padding does.
         q15_weights(&t.weight)
     }
-    #[inline(always)]
-    fn zero(&self) -> i32 {
-        0
-    }
+    const ZERO: i32 = 0;
     #[inline(always)]
     fn mac(&self, acc: i32, w: i32, x: i8) -> i32 {
         // W in [0, 2^15], |q - zp| <= 255; the weights sum to 2^15, so
         // |acc| <= 2^15 * 255 = 8_355_840 < 2^23.
         acc + w * (x as i32 - self.input.zero_point)
     }
-    #[inline(always)]
     fn finish(&self, acc: i32) -> i8 {
         requantize_i8(acc, self.rq, self.output.zero_point)
     }
@@ -337,7 +329,7 @@ fn sample<P: SamplePolicy>(
             }
             let present = &present[..n];
             for (ch, o) in row.iter_mut().enumerate() {
-                let mut acc = policy.zero();
+                let mut acc = P::ZERO;
                 for &(wk, r) in present {
                     acc = policy.mac(acc, wk, r[ch]);
                 }

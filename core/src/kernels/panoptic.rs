@@ -64,7 +64,7 @@
 //! - confidence **u16 Q0.16**: `min(65535, round_half_up(prod / 2^14))`
 //!   (within `E_P + 2^-16` of the f64 product).
 
-use crate::error::{check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::{split_range, Executor, MAX_PARTS};
 use crate::fmath;
 use crate::kernels::argmax::{argmax_f32, argmax_i8};
@@ -85,25 +85,11 @@ pub const PANOPTIC_MAX_QUERIES: usize = u16::MAX as usize;
 pub const PANOPTIC_ONE_Q15: u32 = 1 << 15;
 
 fn check_classes(classes: usize) -> Result<()> {
-    if classes > PANOPTIC_MAX_CLASSES {
-        return Err(Error::CapacityExceeded {
-            what: "panoptic.classes",
-            capacity: PANOPTIC_MAX_CLASSES,
-            requested: classes,
-        });
-    }
-    Ok(())
+    check_capacity("panoptic.classes", PANOPTIC_MAX_CLASSES, classes)
 }
 
 fn check_queries(queries: usize) -> Result<()> {
-    if queries > PANOPTIC_MAX_QUERIES {
-        return Err(Error::CapacityExceeded {
-            what: "panoptic.queries",
-            capacity: PANOPTIC_MAX_QUERIES,
-            requested: queries,
-        });
-    }
-    Ok(())
+    check_capacity("panoptic.queries", PANOPTIC_MAX_QUERIES, queries)
 }
 
 /// Shapes of the per-query step; returns T.

@@ -205,7 +205,7 @@ trait MeanPolicy: Sync {
     /// Accumulator of one voxel channel.
     type Acc: Copy;
     /// The empty sum.
-    fn zero(&self) -> Self::Acc;
+    const ZERO: Self::Acc;
     /// `acc + x`.
     fn add(&self, acc: Self::Acc, x: Self::T) -> Self::Acc;
     /// The mean of `count` values summing to `acc`.
@@ -222,15 +222,10 @@ struct MeanF32;
 impl MeanPolicy for MeanF32 {
     type T = f32;
     type Acc = f32;
-    #[inline(always)]
-    fn zero(&self) -> f32 {
-        0.0
-    }
-    #[inline(always)]
+    const ZERO: f32 = 0.0;
     fn add(&self, acc: f32, x: f32) -> f32 {
         acc + x
     }
-    #[inline(always)]
     fn mean(&self, acc: f32, count: usize) -> f32 {
         if count == 0 {
             0.0
@@ -243,16 +238,11 @@ impl MeanPolicy for MeanF32 {
 impl MeanPolicy for ScatterMeanI8 {
     type T = i8;
     type Acc = i32;
-    #[inline(always)]
-    fn zero(&self) -> i32 {
-        0
-    }
-    #[inline(always)]
+    const ZERO: i32 = 0;
     fn add(&self, acc: i32, x: i8) -> i32 {
         // Q31.0; |sum| <= count x 255 < 2^31 (see `check`).
         acc + (x as i32 - self.zp_in)
     }
-    #[inline(always)]
     fn mean(&self, acc: i32, count: usize) -> i8 {
         // count <= MAX_POINTS_PER_VOXEL_I8 (checked below).
         ScatterMeanI8::mean(self, acc, count as u32)
@@ -292,7 +282,7 @@ fn scatter_mean<P: MeanPolicy>(
                 let pts = map.points_of(v);
                 let row = &mut part.out[j * c_n..(j + 1) * c_n];
                 for (c, o) in row.iter_mut().enumerate() {
-                    let mut acc = policy.zero();
+                    let mut acc = P::ZERO;
                     for &p in pts {
                         // p < N (built from a length-N index) and c < C.
                         acc = policy.add(acc, features[p as usize * c_n + c]);

@@ -385,7 +385,7 @@ trait GatherPolicy: Sync {
     /// The corner indices of a row.
     fn index(c: &Self::Corners) -> [u32; 8];
     /// The empty sum.
-    fn zero(&self) -> Self::Acc;
+    const ZERO: Self::Acc;
     /// `acc + weight_k x x` for present corner `k`.
     fn mac(&self, acc: Self::Acc, c: &Self::Corners, k: usize, x: Self::T) -> Self::Acc;
     /// The output element of a finished sum.
@@ -399,19 +399,14 @@ impl GatherPolicy for GatherF32 {
     type Corners = TrilinearCorners;
     type T = f32;
     type Acc = f32;
-    #[inline(always)]
     fn index(c: &TrilinearCorners) -> [u32; 8] {
         c.index
     }
-    #[inline(always)]
-    fn zero(&self) -> f32 {
-        0.0
-    }
+    const ZERO: f32 = 0.0;
     #[inline(always)]
     fn mac(&self, acc: f32, c: &TrilinearCorners, k: usize, x: f32) -> f32 {
         acc + c.weight[k] * x
     }
-    #[inline(always)]
     fn finish(&self, acc: f32) -> f32 {
         acc
     }
@@ -421,20 +416,15 @@ impl GatherPolicy for TrilinearI8 {
     type Corners = TrilinearCornersQ15;
     type T = i8;
     type Acc = i32;
-    #[inline(always)]
     fn index(c: &TrilinearCornersQ15) -> [u32; 8] {
         c.index
     }
-    #[inline(always)]
-    fn zero(&self) -> i32 {
-        0
-    }
+    const ZERO: i32 = 0;
     #[inline(always)]
     fn mac(&self, acc: i32, c: &TrilinearCornersQ15, k: usize, x: i8) -> i32 {
         // Q17.15, |acc| < 8 x 2^16 x 255 < 2^27.
         acc + c.weight[k] as i32 * (x as i32 - self.zp_in)
     }
-    #[inline(always)]
     fn finish(&self, acc: i32) -> i8 {
         requantize_i8(acc, self.rq, self.zp_out)
     }
@@ -467,7 +457,7 @@ fn gather<P: GatherPolicy>(
             let index = P::index(t);
             let row = &mut part.out[j * c_n..(j + 1) * c_n];
             for (c, o) in row.iter_mut().enumerate() {
-                let mut acc = policy.zero();
+                let mut acc = P::ZERO;
                 for (k, &v) in index.iter().enumerate() {
                     if v != NO_VOXEL {
                         // v < n_voxels (checked), c < channels.
