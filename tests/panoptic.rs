@@ -784,30 +784,22 @@ fn bad_shapes_and_params() {
             max: 1
         })
     );
-    let mut short = OutBufs::<f32>::new(3);
-    short.instance.pop();
-    assert_eq!(
-        call(&masks, 3, &qc, &qsf, &thing, &ids, &mut short),
-        sm("panoptic.out.instance", 3, 2)
-    );
-    let mut short = OutBufs::<f32>::new(3);
-    short.confidence.pop();
-    assert_eq!(
-        call(&masks, 3, &qc, &qsf, &thing, &ids, &mut short),
-        sm("panoptic.out.confidence", 3, 2)
-    );
-    let mut short = OutBufs::<f32>::new(3);
-    short.query.pop();
-    assert_eq!(
-        call(&masks, 3, &qc, &qsf, &thing, &ids, &mut short),
-        sm("panoptic.out.query", 3, 2)
-    );
-    let mut short = OutBufs::<f32>::new(3);
-    short.class.pop();
-    assert_eq!(
-        call(&masks, 3, &qc, &qsf, &thing, &ids, &mut short),
-        sm("panoptic.out.class", 3, 2)
-    );
+    // Each output one short.
+    type Cut = fn(&mut OutBufs<f32>);
+    let cuts: [(&str, Cut); 4] = [
+        ("panoptic.out.instance", |o| o.instance.truncate(2)),
+        ("panoptic.out.confidence", |o| o.confidence.truncate(2)),
+        ("panoptic.out.query", |o| o.query.truncate(2)),
+        ("panoptic.out.class", |o| o.class.truncate(2)),
+    ];
+    for (what, cut) in cuts {
+        let mut short = OutBufs::<f32>::new(3);
+        cut(&mut short);
+        assert_eq!(
+            call(&masks, 3, &qc, &qsf, &thing, &ids, &mut short),
+            sm(what, 3, 2)
+        );
+    }
     let mut empty = OutBufs::<f32>::new(0);
     assert_eq!(call(&[], 0, &qc, &qsf, &thing, &ids, &mut empty), Ok(()));
 

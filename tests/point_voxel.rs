@@ -565,47 +565,27 @@ fn point(points: &[f32], stride: usize, i: usize) -> [f32; 3] {
     ]
 }
 
-fn table_f32(
-    exec: &impl Executor,
-    points: &[f32],
-    stride: usize,
-    s: f32,
-    grid: &Grid,
-) -> Vec<TrilinearCorners> {
-    let mut t = vec![TrilinearCorners::EMPTY; points.len() / stride];
-    trilinear_weights_f32(
-        exec,
-        points,
-        stride,
-        s,
-        grid.n_voxels(),
-        &grid.lookup(),
-        &mut t,
-    )
-    .unwrap();
-    t
+/// `fn $name(exec, points, stride, s, grid) -> Vec<$ty>`: the corner table
+/// of every point by `$fill` (f32 or Q0.15), unwrapped.
+macro_rules! corner_table {
+    ($name:ident, $ty:ty, $fill:ident) => {
+        fn $name(
+            exec: &impl Executor,
+            points: &[f32],
+            stride: usize,
+            s: f32,
+            grid: &Grid,
+        ) -> Vec<$ty> {
+            let mut t = vec![<$ty>::EMPTY; points.len() / stride];
+            let lookup = grid.lookup();
+            $fill(exec, points, stride, s, grid.n_voxels(), &lookup, &mut t).unwrap();
+            t
+        }
+    };
 }
 
-fn table_q15(
-    exec: &impl Executor,
-    points: &[f32],
-    stride: usize,
-    s: f32,
-    grid: &Grid,
-) -> Vec<TrilinearCornersQ15> {
-    let mut t = vec![TrilinearCornersQ15::EMPTY; points.len() / stride];
-    trilinear_weights_q15(
-        exec,
-        points,
-        stride,
-        s,
-        grid.n_voxels(),
-        &grid.lookup(),
-        &mut t,
-    )
-    .unwrap();
-    t
-}
+corner_table!(table_f32, TrilinearCorners, trilinear_weights_f32);
+corner_table!(table_q15, TrilinearCornersQ15, trilinear_weights_q15);
 
 fn gather_f32(
     exec: &impl Executor,

@@ -384,15 +384,15 @@ fn bad_cameras_are_rejected() {
         })
     );
 
-    let mut k = K0;
-    k[0][0] = 0.0;
-    assert!(new(k, E0).is_err_and(invalid("camera.intrinsic.fx")));
-    let mut k = K0;
-    k[1][1] = -500.0;
-    assert!(new(k, E0).is_err_and(invalid("camera.intrinsic.fy")));
-    let mut k = K0;
-    k[2][1] = 0.5;
-    assert!(new(k, E0).is_err_and(invalid("camera.intrinsic")));
+    // K0 with one entry changed, and the parameter it must name.
+    let bad_k = |(r, c, v): (usize, usize, f32), what: &str| {
+        let mut k = K0;
+        k[r][c] = v;
+        assert!(new(k, E0).is_err_and(invalid(what)), "K[{r}][{c}] = {v}");
+    };
+    bad_k((0, 0, 0.0), "camera.intrinsic.fx");
+    bad_k((1, 1, -500.0), "camera.intrinsic.fy");
+    bad_k((2, 1, 0.5), "camera.intrinsic");
     // Singular K: last row zero (fx, fy > 0, but det = fx fy K22 = 0).
     let mut k = K0;
     k[2][2] = 0.0;
@@ -402,9 +402,7 @@ fn bad_cameras_are_rejected() {
             what: "camera.intrinsic"
         })
     );
-    let mut k = K0;
-    k[2][2] = -1.0;
-    assert!(new(k, E0).is_err_and(invalid("camera.intrinsic")));
+    bad_k((2, 2, -1.0), "camera.intrinsic");
 
     // Non-rigid: a 1% scale, a shear, a reflection, a projective last row.
     let mut e = E0;
@@ -412,15 +410,14 @@ fn bad_cameras_are_rejected() {
         row[i] = 1.01;
     }
     assert!(new(K0, e).is_err_and(invalid("camera.extrinsic.rotation")));
-    let mut e = E0;
-    e[0][1] = 0.01;
-    assert!(new(K0, e).is_err_and(invalid("camera.extrinsic.rotation")));
-    let mut e = E0;
-    e[2][2] = -1.0;
-    assert!(new(K0, e).is_err_and(invalid("camera.extrinsic.rotation")));
-    let mut e = E0;
-    e[3][2] = 1e-3;
-    assert!(new(K0, e).is_err_and(invalid("camera.extrinsic")));
+    let bad_e = |(r, c, v): (usize, usize, f32), what: &str| {
+        let mut e = E0;
+        e[r][c] = v;
+        assert!(new(K0, e).is_err_and(invalid(what)), "E[{r}][{c}] = {v}");
+    };
+    bad_e((0, 1, 0.01), "camera.extrinsic.rotation");
+    bad_e((2, 2, -1.0), "camera.extrinsic.rotation");
+    bad_e((3, 2, 1e-3), "camera.extrinsic");
     // Just inside the tolerance (|R R^T - I| = 2 * 4e-4 + tiny < 1e-3).
     let mut e = E0;
     e[0][0] = 1.0004;

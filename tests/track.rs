@@ -572,6 +572,21 @@ fn mem(c: &TrackBankConfig) -> Mem {
     }
 }
 
+/// A fresh bank of config `$c` in its own storage (`$bank`) and the
+/// per-call scratch arena (`$sc`).
+macro_rules! bank {
+    ($c:expr => $bank:ident, $sc:ident) => {
+        let mut m = mem(&$c);
+        let mut st = m.store.arena();
+        let mut $bank = TrackBank::new(&mut st, $c).unwrap();
+        let mut $sc = m.scratch.arena();
+    };
+}
+
+fn tl<'a>(queries: &'a [f32], centroids: &'a [[f32; 3]]) -> Tracklets<'a> {
+    Tracklets { queries, centroids }
+}
+
 fn tracklets_of(q: &[f32], c: &[[f32; 3]]) -> (Vec<f32>, Vec<[f32; 3]>) {
     (q.to_vec(), c.to_vec())
 }
@@ -591,15 +606,9 @@ fn simple(n: usize) -> (Vec<f32>, Vec<[f32; 3]>) {
 #[test]
 fn bank_association_new_ids_and_updates() {
     let c = cfg(8, 4);
-    let mut m = mem(&c);
-    let mut st = m.store.arena();
-    let mut bank = TrackBank::new(&mut st, c).unwrap();
-    let mut sc = m.scratch.arena();
+    bank!(c => bank, sc);
     let (q, ce) = simple(3);
-    let t = Tracklets {
-        queries: &q,
-        centroids: &ce,
-    };
+    let t = tl(&q, &ce);
     let mut ids = [0u32; 3];
     let sum = bank.step(0, &t, &[], &mut ids, &mut sc).unwrap();
     assert_eq!(ids, [1, 2, 3]);
@@ -610,10 +619,7 @@ fn bank_association_new_ids_and_updates() {
     // Frame 1: tracklet 0 <- track 3, 1 <- track 1, 2 unmatched (below
     // threshold everywhere), 3 <- track 2.
     let (q1, c1) = simple(4);
-    let t1 = Tracklets {
-        queries: &q1,
-        centroids: &c1,
-    };
+    let t1 = tl(&q1, &c1);
     #[rustfmt::skip]
     let s = [
         0.1, 0.9, 0.4, 0.2,
@@ -640,19 +646,10 @@ fn bank_association_new_ids_and_updates() {
 #[test]
 fn bank_expiry_after_t_hist_and_ids_never_reused() {
     let c = cfg(8, 2);
-    let mut m = mem(&c);
-    let mut st = m.store.arena();
-    let mut bank = TrackBank::new(&mut st, c).unwrap();
-    let mut sc = m.scratch.arena();
+    bank!(c => bank, sc);
     let (q, ce) = simple(1);
-    let one = Tracklets {
-        queries: &q,
-        centroids: &ce,
-    };
-    let none = Tracklets {
-        queries: &[],
-        centroids: &[],
-    };
+    let one = tl(&q, &ce);
+    let none = tl(&[], &[]);
     let mut id = [0u32; 1];
     bank.step(10, &one, &[], &mut id, &mut sc).unwrap();
     assert_eq!(id, [1]);
@@ -687,15 +684,9 @@ fn bank_expiry_after_t_hist_and_ids_never_reused() {
 #[test]
 fn bank_capacity_errors_leave_bank_unchanged() {
     let c = cfg(2, 3);
-    let mut m = mem(&c);
-    let mut st = m.store.arena();
-    let mut bank = TrackBank::new(&mut st, c).unwrap();
-    let mut sc = m.scratch.arena();
+    bank!(c => bank, sc);
     let (q, ce) = simple(3);
-    let three = Tracklets {
-        queries: &q,
-        centroids: &ce,
-    };
+    let three = tl(&q, &ce);
     let mut ids = [0u32; 3];
     assert_eq!(
         bank.step(0, &three, &[], &mut ids, &mut sc),
@@ -709,10 +700,7 @@ fn bank_capacity_errors_leave_bank_unchanged() {
         (bank.len(), bank.next_id(), bank.last_step_frame()),
         (0, 1, None)
     );
-    let two = Tracklets {
-        queries: &q[..2 * D],
-        centroids: &ce[..2],
-    };
+    let two = tl(&q[..2 * D], &ce[..2]);
     bank.step(0, &two, &[], &mut ids[..2], &mut sc).unwrap();
     assert_eq!(&ids[..2], &[1, 2]);
     // 2 matched + 1 new = 3 > 2.
@@ -739,10 +727,7 @@ fn bank_capacity_errors_leave_bank_unchanged() {
     assert_eq!(&ids[..2], &[1, 2]);
     // Too many tracklets for max_tracklets.
     let (q4, c4) = simple(4);
-    let four = Tracklets {
-        queries: &q4,
-        centroids: &c4,
-    };
+    let four = tl(&q4, &c4);
     assert_eq!(
         bank.step(2, &four, &[0.0; 8], &mut [0; 4], &mut sc),
         Err(Error::CapacityExceeded {
@@ -771,15 +756,9 @@ fn bank_capacity_errors_leave_bank_unchanged() {
 #[test]
 fn bank_bad_input() {
     let c = cfg(4, 2);
-    let mut m = mem(&c);
-    let mut st = m.store.arena();
-    let mut bank = TrackBank::new(&mut st, c).unwrap();
-    let mut sc = m.scratch.arena();
+    bank!(c => bank, sc);
     let (q, ce) = simple(2);
-    let t = Tracklets {
-        queries: &q,
-        centroids: &ce,
-    };
+    let t = tl(&q, &ce);
     let mut ids = [0u32; 2];
     bank.step(5, &t, &[], &mut ids, &mut sc).unwrap();
     for f in [4, 5] {
@@ -807,10 +786,7 @@ fn bank_bad_input() {
             got: 1
         })
     );
-    let bad_q = Tracklets {
-        queries: &q[..7],
-        centroids: &ce,
-    };
+    let bad_q = tl(&q[..7], &ce);
     assert_eq!(
         bank.step(6, &bad_q, &[0.0; 4], &mut ids, &mut sc),
         Err(Error::ShapeMismatch {
@@ -821,16 +797,7 @@ fn bank_bad_input() {
     );
     let nan_c = [[0.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0]];
     assert_eq!(
-        bank.step(
-            6,
-            &Tracklets {
-                queries: &q,
-                centroids: &nan_c
-            },
-            &[0.0; 4],
-            &mut ids,
-            &mut sc
-        ),
+        bank.step(6, &tl(&q, &nan_c), &[0.0; 4], &mut ids, &mut sc),
         Err(Error::NonFinite {
             what: "track_bank.tracklet_centroids",
             index: 1
@@ -839,16 +806,7 @@ fn bank_bad_input() {
     let mut q_inf = q.clone();
     q_inf[5] = f32::INFINITY;
     assert_eq!(
-        bank.step(
-            6,
-            &Tracklets {
-                queries: &q_inf,
-                centroids: &ce
-            },
-            &[0.0; 4],
-            &mut ids,
-            &mut sc
-        ),
+        bank.step(6, &tl(&q_inf, &ce), &[0.0; 4], &mut ids, &mut sc),
         Err(Error::NonFinite {
             what: "track_bank.tracklet_queries",
             index: 5
@@ -909,15 +867,9 @@ fn bank_bad_input() {
 #[test]
 fn bank_mask_iou_shared_frame_only() {
     let c = cfg(8, 3);
-    let mut m = mem(&c);
-    let mut st = m.store.arena();
-    let mut bank = TrackBank::new(&mut st, c).unwrap();
-    let mut sc = m.scratch.arena();
+    bank!(c => bank, sc);
     let (q, ce) = simple(2);
-    let t = Tracklets {
-        queries: &q,
-        centroids: &ce,
-    };
+    let t = tl(&q, &ce);
     let mut ids = [0u32; 2];
     bank.step(0, &t, &[], &mut ids, &mut sc).unwrap(); // tracks 1, 2 at frame 0
     bank.step(1, &t, &[0.9, 0.0, 0.0, 0.0], &mut ids, &mut sc)
@@ -957,15 +909,9 @@ fn bank_mask_iou_shared_frame_only() {
 #[test]
 fn bank_score_pairs_skips_non_live_rows() {
     let c = cfg(8, 2);
-    let mut m = mem(&c);
-    let mut st = m.store.arena();
-    let mut bank = TrackBank::new(&mut st, c).unwrap();
-    let mut sc = m.scratch.arena();
+    bank!(c => bank, sc);
     let (q, ce) = simple(2);
-    let t = Tracklets {
-        queries: &q,
-        centroids: &ce,
-    };
+    let t = tl(&q, &ce);
     let mut ids = [0u32; 2];
     bank.step(0, &t, &[], &mut ids, &mut sc).unwrap();
     bank.step(3, &t, &[0.9, 0.0, 0.0, 0.0], &mut ids, &mut sc)
@@ -1029,10 +975,7 @@ fn bank_sequence_keeps_ids_through_occlusion() {
     };
     let d = c.d;
     let run = || {
-        let mut m = mem(&c);
-        let mut st = m.store.arena();
-        let mut bank = TrackBank::new(&mut st, c).unwrap();
-        let mut sc = m.scratch.arena();
+        bank!(c => bank, sc);
         let mut rng = Rng::new(5);
         let base: Vec<Vec<f32>> = (0..3).map(|_| rng.vec_f32(d, -1.0, 1.0)).collect();
         let visible = |o: usize, f: u64| match o {
@@ -1056,10 +999,7 @@ fn bank_sequence_keeps_ids_through_occlusion() {
                 q.extend(base[o].iter().map(|x| x + rng.uniform(-0.05, 0.05)));
                 ce.push([10.0 * o as f32 + f as f32, 0.0, 0.0]);
             }
-            let t = Tracklets {
-                queries: &q,
-                centroids: &ce,
-            };
+            let t = tl(&q, &ce);
             // Current clip's tracklet labels on scan f-1 (object visible then).
             let cur: Vec<u32> = (0..40)
                 .map(|p| match owner(p) {
