@@ -326,6 +326,23 @@ pub fn check_capacity(what: &'static str, capacity: usize, requested: usize) -> 
     }
 }
 
+/// `OutOfRange` naming element `index` unless `value < len`: `value`
+/// indexes something of `len` elements (`[0, len - 1]`).
+#[inline]
+pub fn check_index(what: &'static str, index: usize, value: usize, len: usize) -> Result<()> {
+    if value < len {
+        Ok(())
+    } else {
+        Err(Error::OutOfRange {
+            what,
+            index,
+            value: value as i64,
+            min: 0,
+            max: len as i64 - 1,
+        })
+    }
+}
+
 /// `a * b`, or `CapacityExceeded` naming `what` when it overflows `usize`.
 #[inline]
 pub fn checked_mul(what: &'static str, a: usize, b: usize) -> Result<usize> {

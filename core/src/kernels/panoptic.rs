@@ -64,7 +64,7 @@
 //! - confidence **u16 Q0.16**: `min(65535, round_half_up(prod / 2^14))`
 //!   (within `E_P + 2^-16` of the f64 product).
 
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{split_range, Executor, MAX_PARTS};
 use crate::fmath;
 use crate::kernels::argmax::{argmax_f32, argmax_i8};
@@ -440,14 +440,8 @@ fn check_point_step<C>(
 
 fn check_query_classes(query_class: &[u16], classes: usize) -> Result<()> {
     for (q, &c) in query_class.iter().enumerate() {
-        if c != PANOPTIC_VOID && c as usize >= classes {
-            return Err(Error::OutOfRange {
-                what: "panoptic.query_class",
-                index: q,
-                value: c as i64,
-                min: 0,
-                max: classes as i64 - 1,
-            });
+        if c != PANOPTIC_VOID {
+            check_index("panoptic.query_class", q, c as usize, classes)?;
         }
     }
     Ok(())
@@ -672,14 +666,8 @@ pub fn panoptic_instances<E: Executor>(
     check_len("panoptic.out.instance", point_query.len(), instance.len())?;
     check_query_classes(query_class, is_thing.len())?;
     for (i, &q) in point_query.iter().enumerate() {
-        if q != PANOPTIC_NO_QUERY && q as usize >= t {
-            return Err(Error::OutOfRange {
-                what: "panoptic.point_query",
-                index: i,
-                value: q as i64,
-                min: 0,
-                max: t as i64 - 1,
-            });
+        if q != PANOPTIC_NO_QUERY {
+            check_index("panoptic.point_query", i, q as usize, t)?;
         }
     }
     let n = point_query.len();

@@ -26,7 +26,7 @@
 //! its error bound.
 
 use crate::arena::Arena;
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::quant::{sat_i32, sat_i8, QuantParams, Requant};
 
@@ -96,14 +96,8 @@ impl<'a> VoxelPoints<'a> {
         check_capacity("scatter_mean.scratch", scratch.len(), need)?;
         // Validate every index before any is used.
         for (p, &v) in point_voxel.iter().enumerate() {
-            if v != NOT_VOXELISED && v as usize >= n_voxels {
-                return Err(Error::OutOfRange {
-                    what: "scatter_mean.point_voxel",
-                    index: p,
-                    value: v as i64,
-                    min: 0,
-                    max: n_voxels as i64 - 1,
-                });
+            if v != NOT_VOXELISED {
+                check_index("scatter_mean.point_voxel", p, v as usize, n_voxels)?;
             }
         }
         let (offsets, rest) = scratch[..need].split_at_mut(n_voxels + 1);

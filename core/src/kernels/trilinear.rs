@@ -38,7 +38,7 @@
 //! propagates into every point that has that voxel as a present
 //! (non-zero-weight) corner, f32 only (int8 has no NaN).
 
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor, MAX_PARTS};
 use crate::fmath;
 use crate::quant::{requantize_i8, QuantParams, Requant};
@@ -358,14 +358,8 @@ fn check_gather(
     )?;
     for (p, idx) in indices.enumerate() {
         for i in idx {
-            if i != NO_VOXEL && i as usize >= n_voxels {
-                return Err(Error::OutOfRange {
-                    what: "trilinear.corners",
-                    index: p,
-                    value: i as i64,
-                    min: 0,
-                    max: n_voxels as i64 - 1,
-                });
+            if i != NO_VOXEL {
+                check_index("trilinear.corners", p, i as usize, n_voxels)?;
             }
         }
     }

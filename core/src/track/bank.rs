@@ -29,7 +29,7 @@
 //! so the next frame works.
 
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::track::encode::{pair_feature_len, pair_features};
 use crate::track::hungarian::{assign_max_by, assign_scratch_bytes, MAX_ABS_SCORE, UNMATCHED};
 use crate::track::iou::{mask_iou, mask_iou_scratch_bytes};
@@ -390,24 +390,8 @@ impl<'a> TrackBank<'a> {
     ) -> Result<()> {
         self.check_frame(frame)?;
         let n = self.check_tracklets(tracklets)?;
-        if i >= self.len {
-            return Err(Error::OutOfRange {
-                what: "track_bank.track",
-                index: 0,
-                value: i as i64,
-                min: 0,
-                max: self.len as i64 - 1,
-            });
-        }
-        if j >= n {
-            return Err(Error::OutOfRange {
-                what: "track_bank.tracklet",
-                index: 0,
-                value: j as i64,
-                min: 0,
-                max: n as i64 - 1,
-            });
-        }
+        check_index("track_bank.track", 0, i, self.len)?;
+        check_index("track_bank.tracklet", 0, j, n)?;
         self.pair_row_unchecked(frame, i, tracklets, j, iou, row)
     }
 

@@ -13,7 +13,7 @@
 //! [`mask_iou_scratch_bytes`].
 
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 
 /// Current-tracklet label of a point that belongs to no thing tracklet.
 pub const NO_TRACKLET: u32 = u32::MAX;
@@ -79,16 +79,9 @@ pub fn mask_iou(
     for (p, (&id, &t)) in prev_ids.iter().zip(cur_tracklets.iter()).enumerate() {
         let c = if t == NO_TRACKLET {
             n_cols
-        } else if (t as usize) < n_cols {
-            t as usize
         } else {
-            return Err(Error::OutOfRange {
-                what: "mask_iou.cur_tracklets",
-                index: p,
-                value: t as i64,
-                min: 0,
-                max: n_cols as i64 - 1,
-            });
+            check_index("mask_iou.cur_tracklets", p, t as usize, n_cols)?;
+            t as usize
         };
         let r = if id == 0 {
             n_rows

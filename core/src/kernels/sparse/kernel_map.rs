@@ -21,7 +21,7 @@
 //! further checks.
 
 use crate::arena::ArenaPlan;
-use crate::error::{check_len, Error, Result};
+use crate::error::{check_index, check_len, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::sparse::hash::{CoordHash, MAX_VOXELS};
 use crate::kernels::sparse::voxelize::{child_offset, parent_coord};
@@ -108,15 +108,7 @@ impl<'a> KernelMap<'a> {
                 if i == NONE {
                     continue;
                 }
-                if i as usize >= n_in {
-                    return Err(Error::OutOfRange {
-                        what: "kernel_map.table",
-                        index: k,
-                        value: i as i64,
-                        min: 0,
-                        max: n_in as i64 - 1,
-                    });
-                }
+                check_index("kernel_map.table", k, i as usize, n_in)?;
                 pairs[k] += 1;
             }
         }
@@ -138,24 +130,8 @@ impl<'a> KernelMap<'a> {
         check_counts(parent.len())?;
         let mut pairs = [0usize; SUBM3_VOLUME];
         for (o, (&p, &k)) in parent.iter().zip(offset).enumerate() {
-            if p as usize >= n_in {
-                return Err(Error::OutOfRange {
-                    what: "kernel_map.parent",
-                    index: o,
-                    value: p as i64,
-                    min: 0,
-                    max: n_in as i64 - 1,
-                });
-            }
-            if k as usize >= K2_VOLUME {
-                return Err(Error::OutOfRange {
-                    what: "kernel_map.offset",
-                    index: o,
-                    value: k as i64,
-                    min: 0,
-                    max: K2_VOLUME as i64 - 1,
-                });
-            }
+            check_index("kernel_map.parent", o, p as usize, n_in)?;
+            check_index("kernel_map.offset", o, k as usize, K2_VOLUME)?;
             pairs[k as usize] += 1;
         }
         Ok(KernelMap {
