@@ -217,13 +217,10 @@ impl Config {
             heads: 8,
             ffn: 1024,
             backbone: ImageBackbone::ResNet50,
-            classes: ClassSet::NuScenes,
-            t_hist: 4,
-            voxel_size: 0.1,
-            max_range: 80.0,
-            score_threshold: 0.3,
-            tam_threshold: 0.5,
             capacities: capacities(131_072, 6, (856, 480), 400),
+            // nuScenes classes, T_hist 4, 0.1 m voxels, 80 m, thresholds
+            // 0.3 / 0.5: as every preset.
+            ..Self::embedded()
         }
     }
 
@@ -298,19 +295,14 @@ impl Config {
             queries: 8,
             heads: 2,
             ffn: 32,
-            backbone: ImageBackbone::ResNet18,
-            classes: ClassSet::NuScenes,
-            t_hist: 4,
-            voxel_size: 0.1,
-            max_range: 80.0,
-            score_threshold: 0.3,
-            tam_threshold: 0.5,
             capacities: Capacities {
                 // Small sparse scenes: nearly one voxel per point at the
                 // fine strides (a clip holds two scans).
                 max_voxels: [8192; 5],
                 ..capacities(4096, 1, (64, 48), 32)
             },
+            // ResNet-18 and the rest: as `embedded`.
+            ..Self::embedded()
         }
     }
 

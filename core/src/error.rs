@@ -240,6 +240,16 @@ pub enum BlobProblem {
     DuplicateTensor,
 }
 
+impl Error {
+    /// `Error::Tensor` naming `name` (cut to [`TENSOR_NAME_MAX`] bytes).
+    pub fn tensor(name: &str, problem: TensorProblem) -> Error {
+        Error::Tensor {
+            name: TensorName::new(name),
+            problem,
+        }
+    }
+}
+
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {

@@ -139,6 +139,32 @@ pub trait TensorSource {
     fn tensor(&self, want: &TensorWant<'_>) -> Option<TensorData<'_>>;
 }
 
+/// An element type a tensor is stored in, and its slice in [`TensorData`].
+trait Stored: Sized + 'static {
+    /// Its [`DType`].
+    const DTYPE: DType;
+    /// The slice, when `t` holds this type.
+    fn pick(t: TensorData<'_>) -> Option<&[Self]>;
+}
+
+macro_rules! stored {
+    ($t:ty, $v:ident) => {
+        impl Stored for $t {
+            const DTYPE: DType = DType::$v;
+            fn pick(t: TensorData<'_>) -> Option<&[$t]> {
+                match t {
+                    TensorData::$v(x) => Some(x),
+                    _ => None,
+                }
+            }
+        }
+    };
+}
+
+stored!(f32, F32);
+stored!(i8, I8);
+stored!(i32, I32);
+
 /// Where a [`Model`]'s tensors come from.
 // The blob variant carries its Config (~300 bytes); without alloc it
 // cannot be boxed, and a Model already holds a Config of that size.
@@ -251,56 +277,37 @@ impl<'m> Model<'m> {
         Ok(t)
     }
 
-    /// The f32 tensor `name` of `shape`.
-    pub fn f32(&self, name: &str, shape: &[usize]) -> Result<&'m [f32]> {
+    /// The tensor `name` of `shape` as a slice of `T` (`BadValue` when the
+    /// source returned another element type).
+    fn typed<T: Stored>(
+        &self,
+        name: &str,
+        shape: &[usize],
+        input_scale: Option<f32>,
+    ) -> Result<&'m [T]> {
         let want = TensorWant {
             name,
-            dtype: DType::F32,
+            dtype: T::DTYPE,
             shape,
-            input_scale: None,
+            input_scale,
         };
-        match self.get(&want)? {
-            TensorData::F32(x) => Ok(x),
-            _ => Err(Error::Tensor {
-                name: TensorName::new(name),
-                problem: TensorProblem::BadValue,
-            }),
-        }
+        T::pick(self.get(&want)?).ok_or(Error::tensor(name, TensorProblem::BadValue))
+    }
+
+    /// The f32 tensor `name` of `shape`.
+    pub fn f32(&self, name: &str, shape: &[usize]) -> Result<&'m [f32]> {
+        self.typed(name, shape, None)
     }
 
     /// The int8 tensor `name` of `shape`.
     pub fn i8(&self, name: &str, shape: &[usize]) -> Result<&'m [i8]> {
-        let want = TensorWant {
-            name,
-            dtype: DType::I8,
-            shape,
-            input_scale: None,
-        };
-        match self.get(&want)? {
-            TensorData::I8(x) => Ok(x),
-            _ => Err(Error::Tensor {
-                name: TensorName::new(name),
-                problem: TensorProblem::BadValue,
-            }),
-        }
+        self.typed(name, shape, None)
     }
 
     /// The int32 bias `name` (`[c_out]`) quantised against input scale
     /// `input_scale`.
     pub fn bias_i32(&self, name: &str, c_out: usize, input_scale: f32) -> Result<&'m [i32]> {
-        let want = TensorWant {
-            name,
-            dtype: DType::I32,
-            shape: &[c_out],
-            input_scale: Some(input_scale),
-        };
-        match self.get(&want)? {
-            TensorData::I32(x) => Ok(x),
-            _ => Err(Error::Tensor {
-                name: TensorName::new(name),
-                problem: TensorProblem::BadValue,
-            }),
-        }
+        self.typed(name, &[c_out], Some(input_scale))
     }
 
     /// The activation parameters of tensor `tensor` (stored as
@@ -309,10 +316,7 @@ impl<'m> Model<'m> {
     /// `[-128, 127]` is `BadValue`.
     pub fn qparams(&self, tensor: &str) -> Result<QuantParams> {
         let mut name: heapless::String<{ TENSOR_NAME_MAX + 8 }> = heapless::String::new();
-        let bad = || Error::Tensor {
-            name: TensorName::new(tensor),
-            problem: TensorProblem::BadValue,
-        };
+        let bad = || Error::tensor(tensor, TensorProblem::BadValue);
         name.push_str(tensor).map_err(|_| bad())?;
         name.push_str(".qparams").map_err(|_| bad())?;
         let v = self.f32(&name, &[2])?;
@@ -343,10 +347,7 @@ impl Model<'_> {
         let name = join(layer, FLOAT_MARKER)?;
         match self.f32(&name, &[1]) {
             Ok([v]) if *v == 1.0 => Ok(true),
-            Ok(_) => Err(Error::Tensor {
-                name: TensorName::new(&name),
-                problem: TensorProblem::BadValue,
-            }),
+            Ok(_) => Err(Error::tensor(&name, TensorProblem::BadValue)),
             Err(Error::Tensor {
                 problem: TensorProblem::Missing,
                 ..
@@ -360,10 +361,7 @@ impl Model<'_> {
 /// an [`Error::Tensor`] `BadValue` naming the prefix).
 pub fn join(prefix: &str, leaf: &str) -> Result<heapless::String<{ TENSOR_NAME_MAX + 32 }>> {
     let mut s = heapless::String::new();
-    let err = || Error::Tensor {
-        name: TensorName::new(prefix),
-        problem: TensorProblem::BadValue,
-    };
+    let err = || Error::tensor(prefix, TensorProblem::BadValue);
     s.push_str(prefix).map_err(|_| err())?;
     if !leaf.is_empty() {
         s.push('.').map_err(|_| err())?;
