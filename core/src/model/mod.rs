@@ -50,21 +50,14 @@ pub mod blob;
 use core::fmt;
 
 pub use blob::{AlignedBlob, BlobProblem, BlobSource, BlobTensor};
+// Defined with the error type (which names them) so that `error` imports
+// nothing of the crate but the leaf `dtype`; re-exported where they belong.
+pub use crate::dtype::DType;
+pub use crate::error::{TensorName, TensorProblem, TENSOR_NAME_MAX};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::quant::QuantParams;
-
-/// Element type of a stored tensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DType {
-    /// IEEE f32.
-    F32,
-    /// int8.
-    I8,
-    /// int32.
-    I32,
-}
 
 /// The arithmetic a model runs in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -146,76 +139,31 @@ pub trait TensorSource {
     fn tensor(&self, want: &TensorWant<'_>) -> Option<TensorData<'_>>;
 }
 
-/// Longest tensor name an [`Error::Tensor`] keeps (longer ones are cut).
-pub const TENSOR_NAME_MAX: usize = 64;
-
-/// A tensor name kept inside an error (`Copy`, no allocation).
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub struct TensorName {
-    bytes: [u8; TENSOR_NAME_MAX],
-    len: u8,
+/// An element type a tensor is stored in, and its slice in [`TensorData`].
+trait Stored: Sized + 'static {
+    /// Its [`DType`].
+    const DTYPE: DType;
+    /// The slice, when `t` holds this type.
+    fn pick(t: TensorData<'_>) -> Option<&[Self]>;
 }
 
-impl TensorName {
-    /// `name`, cut to [`TENSOR_NAME_MAX`] bytes at a char boundary.
-    pub fn new(name: &str) -> Self {
-        let mut len = name.len().min(TENSOR_NAME_MAX);
-        while !name.is_char_boundary(len) {
-            len -= 1;
+macro_rules! stored {
+    ($t:ty, $v:ident) => {
+        impl Stored for $t {
+            const DTYPE: DType = DType::$v;
+            fn pick(t: TensorData<'_>) -> Option<&[$t]> {
+                match t {
+                    TensorData::$v(x) => Some(x),
+                    _ => None,
+                }
+            }
         }
-        let mut bytes = [0u8; TENSOR_NAME_MAX];
-        bytes[..len].copy_from_slice(&name.as_bytes()[..len]);
-        TensorName {
-            bytes,
-            len: len as u8,
-        }
-    }
-
-    /// The name.
-    pub fn as_str(&self) -> &str {
-        // Built from a &str cut at a char boundary: always valid UTF-8.
-        core::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")
-    }
+    };
 }
 
-impl fmt::Debug for TensorName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{:?}", self.as_str())
-    }
-}
-
-impl fmt::Display for TensorName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// What was wrong with a tensor ([`Error::Tensor`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TensorProblem {
-    /// The source has no tensor of that name.
-    Missing,
-    /// It has another element type.
-    WrongDType {
-        /// Expected.
-        expected: DType,
-        /// Stored.
-        got: DType,
-    },
-    /// It has another element count.
-    WrongLen {
-        /// Expected.
-        expected: usize,
-        /// Stored.
-        got: usize,
-    },
-    /// Its values are not valid for its role (non-finite scale, zero point
-    /// out of range, ...).
-    BadValue,
-    /// It has the expected element count but another shape (only sources
-    /// that store shapes, i.e. a model blob, can tell).
-    WrongShape,
-}
+stored!(f32, F32);
+stored!(i8, I8);
+stored!(i32, I32);
 
 /// Where a [`Model`]'s tensors come from.
 // The blob variant carries its Config (~300 bytes); without alloc it
@@ -329,56 +277,37 @@ impl<'m> Model<'m> {
         Ok(t)
     }
 
-    /// The f32 tensor `name` of `shape`.
-    pub fn f32(&self, name: &str, shape: &[usize]) -> Result<&'m [f32]> {
+    /// The tensor `name` of `shape` as a slice of `T` (`BadValue` when the
+    /// source returned another element type).
+    fn typed<T: Stored>(
+        &self,
+        name: &str,
+        shape: &[usize],
+        input_scale: Option<f32>,
+    ) -> Result<&'m [T]> {
         let want = TensorWant {
             name,
-            dtype: DType::F32,
+            dtype: T::DTYPE,
             shape,
-            input_scale: None,
+            input_scale,
         };
-        match self.get(&want)? {
-            TensorData::F32(x) => Ok(x),
-            _ => Err(Error::Tensor {
-                name: TensorName::new(name),
-                problem: TensorProblem::BadValue,
-            }),
-        }
+        T::pick(self.get(&want)?).ok_or(Error::tensor(name, TensorProblem::BadValue))
+    }
+
+    /// The f32 tensor `name` of `shape`.
+    pub fn f32(&self, name: &str, shape: &[usize]) -> Result<&'m [f32]> {
+        self.typed(name, shape, None)
     }
 
     /// The int8 tensor `name` of `shape`.
     pub fn i8(&self, name: &str, shape: &[usize]) -> Result<&'m [i8]> {
-        let want = TensorWant {
-            name,
-            dtype: DType::I8,
-            shape,
-            input_scale: None,
-        };
-        match self.get(&want)? {
-            TensorData::I8(x) => Ok(x),
-            _ => Err(Error::Tensor {
-                name: TensorName::new(name),
-                problem: TensorProblem::BadValue,
-            }),
-        }
+        self.typed(name, shape, None)
     }
 
     /// The int32 bias `name` (`[c_out]`) quantised against input scale
     /// `input_scale`.
     pub fn bias_i32(&self, name: &str, c_out: usize, input_scale: f32) -> Result<&'m [i32]> {
-        let want = TensorWant {
-            name,
-            dtype: DType::I32,
-            shape: &[c_out],
-            input_scale: Some(input_scale),
-        };
-        match self.get(&want)? {
-            TensorData::I32(x) => Ok(x),
-            _ => Err(Error::Tensor {
-                name: TensorName::new(name),
-                problem: TensorProblem::BadValue,
-            }),
-        }
+        self.typed(name, &[c_out], Some(input_scale))
     }
 
     /// The activation parameters of tensor `tensor` (stored as
@@ -387,10 +316,7 @@ impl<'m> Model<'m> {
     /// `[-128, 127]` is `BadValue`.
     pub fn qparams(&self, tensor: &str) -> Result<QuantParams> {
         let mut name: heapless::String<{ TENSOR_NAME_MAX + 8 }> = heapless::String::new();
-        let bad = || Error::Tensor {
-            name: TensorName::new(tensor),
-            problem: TensorProblem::BadValue,
-        };
+        let bad = || Error::tensor(tensor, TensorProblem::BadValue);
         name.push_str(tensor).map_err(|_| bad())?;
         name.push_str(".qparams").map_err(|_| bad())?;
         let v = self.f32(&name, &[2])?;
@@ -421,10 +347,7 @@ impl Model<'_> {
         let name = join(layer, FLOAT_MARKER)?;
         match self.f32(&name, &[1]) {
             Ok([v]) if *v == 1.0 => Ok(true),
-            Ok(_) => Err(Error::Tensor {
-                name: TensorName::new(&name),
-                problem: TensorProblem::BadValue,
-            }),
+            Ok(_) => Err(Error::tensor(&name, TensorProblem::BadValue)),
             Err(Error::Tensor {
                 problem: TensorProblem::Missing,
                 ..
@@ -438,10 +361,7 @@ impl Model<'_> {
 /// an [`Error::Tensor`] `BadValue` naming the prefix).
 pub fn join(prefix: &str, leaf: &str) -> Result<heapless::String<{ TENSOR_NAME_MAX + 32 }>> {
     let mut s = heapless::String::new();
-    let err = || Error::Tensor {
-        name: TensorName::new(prefix),
-        problem: TensorProblem::BadValue,
-    };
+    let err = || Error::tensor(prefix, TensorProblem::BadValue);
     s.push_str(prefix).map_err(|_| err())?;
     if !leaf.is_empty() {
         s.push('.').map_err(|_| err())?;
