@@ -5,19 +5,19 @@
 use fourd_core::Error;
 
 /// An error, or the error of a `Result` (panics on `Ok`).
-pub trait AsErr {
+pub trait IntoErr {
     /// The error.
-    fn as_err(self) -> Error;
+    fn into_err(self) -> Error;
 }
 
-impl AsErr for Error {
-    fn as_err(self) -> Error {
+impl IntoErr for Error {
+    fn into_err(self) -> Error {
         self
     }
 }
 
-impl<T> AsErr for Result<T, Error> {
-    fn as_err(self) -> Error {
+impl<T> IntoErr for Result<T, Error> {
+    fn into_err(self) -> Error {
         self.err().expect("an error")
     }
 }
@@ -26,7 +26,7 @@ impl<T> AsErr for Result<T, Error> {
 /// `$what`.
 macro_rules! assert_err {
     ($e:expr, $kind:ident, $what:literal) => {{
-        let e = $crate::asserts::AsErr::as_err($e);
+        let e = $crate::asserts::IntoErr::into_err($e);
         assert!(
             matches!(e, fourd_core::Error::$kind { what: $what, .. }),
             "{e:?}"

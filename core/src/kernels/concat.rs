@@ -49,17 +49,13 @@ fn check_shapes(
 }
 
 /// The one loop of every precision: `out[r] = [fa(a[r]), fb(b[r])]`
-/// elementwise, shapes checked, output rows split through `exec`.
-#[allow(clippy::too_many_arguments)]
+/// elementwise (`a` is `rows x ca`, `b` `rows x cb`), shapes checked, output rows split through `exec`.
 fn concat_run<E, T, FA, FB>(
     exec: &E,
     rows: usize,
-    a: &[T],
-    ca: usize,
-    b: &[T],
-    cb: usize,
+    (a, ca, fa): (&[T], usize, FA),
+    (b, cb, fb): (&[T], usize, FB),
     out: &mut [T],
-    (fa, fb): (FA, FB),
 ) -> Result<()>
 where
     E: Executor,
@@ -103,7 +99,7 @@ pub fn concat_f32<E: Executor>(
 ) -> Result<()> {
     // Exact copies (NaN bits included).
     let copy = |x: f32| x;
-    concat_run(exec, rows, a, ca, b, cb, out, (copy, copy))
+    concat_run(exec, rows, (a, ca, copy), (b, cb, copy), out)
 }
 
 /// Prepared int8 concat: the requantisation of each input into the output
@@ -163,6 +159,6 @@ pub fn concat_i8<E: Executor>(
     cb: usize,
     out: &mut [i8],
 ) -> Result<()> {
-    let maps = (|x| p.map_a(x), |x| p.map_b(x));
-    concat_run(exec, rows, a, ca, b, cb, out, maps)
+    let (fa, fb) = (|x| p.map_a(x), |x| p.map_b(x));
+    concat_run(exec, rows, (a, ca, fa), (b, cb, fb), out)
 }

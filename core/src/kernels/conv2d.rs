@@ -305,7 +305,7 @@ impl<'a> Conv2dF32<'a> {
 /// [`DotPolicy::bias`] (or [`DotPolicy::zero`]), then kernel rows `ky`
 /// ascending, each one [`DotPolicy::dot`] over the contiguous valid columns
 /// and channels (padding taps skipped), then [`DotPolicy::finish`].
-pub(crate) fn conv2d_run<P, E>(
+pub(crate) fn conv2d_run<P: DotPolicy, E: Executor>(
     exec: &E,
     pol: &P,
     (s, d): (&Conv2dShape, &Conv2dDims),
@@ -313,14 +313,7 @@ pub(crate) fn conv2d_run<P, E>(
     input: &[P::In],
     residual: Option<&[P::In]>,
     out: &mut [P::Out],
-) -> Result<()>
-where
-    P: DotPolicy + Sync,
-    P::In: Sync,
-    P::Weight: Sync,
-    P::Out: Send,
-    E: Executor,
-{
+) -> Result<()> {
     check_len("conv2d.input", d.input_len, input.len())?;
     if let Some(r) = residual {
         check_len("conv2d.residual", d.output_len, r.len())?;

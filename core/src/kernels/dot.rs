@@ -28,15 +28,17 @@ use crate::kernels::epilogue::EpilogueI8;
 use crate::quant::Activation;
 
 /// What one precision does inside a dot-product op. See the module docs.
-pub trait DotPolicy {
+/// `Sync` / `Send` because the skeletons run output parts on the
+/// executor's threads, all reading the policy, inputs and weights.
+pub trait DotPolicy: Sync {
     /// An input (and residual) element.
-    type In: Copy;
+    type In: Copy + Sync;
     /// A weight element.
-    type Weight: Copy;
+    type Weight: Copy + Sync;
     /// The accumulator (`Default` is the empty sum: `+0.0`, `0`).
     type Acc: Copy + Default + core::ops::Add<Output = Self::Acc>;
     /// An output element.
-    type Out: Copy;
+    type Out: Copy + Send;
 
     /// The empty sum.
     #[inline(always)]

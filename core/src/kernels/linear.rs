@@ -190,7 +190,7 @@ fn check_io<T, U>(
 /// dot product over `c = 0, 1, ...` from [`DotPolicy::zero`], then the
 /// bias, then [`DotPolicy::finish`] (residual, activation / output stage).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn linear_run<P, E>(
+pub(crate) fn linear_run<P: DotPolicy, E: Executor>(
     exec: &E,
     pol: &P,
     c_in: usize,
@@ -200,14 +200,7 @@ pub(crate) fn linear_run<P, E>(
     x: &[P::In],
     residual: Option<&[P::In]>,
     out: &mut [P::Out],
-) -> Result<()>
-where
-    P: DotPolicy + Sync,
-    P::In: Sync,
-    P::Weight: Sync,
-    P::Out: Send,
-    E: Executor,
-{
+) -> Result<()> {
     check_io(c_in, c_out, rows, x, residual, out.len())?;
     let mut no_scratch: [u8; 0] = [];
     for_each_row_part(exec, rows, c_out, out, &mut no_scratch, 0, |p| {
