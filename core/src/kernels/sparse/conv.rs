@@ -214,6 +214,12 @@ impl<P: DotPolicy> Call<'_, P> {
     }
 }
 
+/// A policy whose calls can be split across executor parts (shared
+/// policy and inputs, outputs sent to the parts).
+pub(crate) trait PartPolicy: DotPolicy<In: Sync, Weight: Sync, Out: Send> + Sync {}
+
+impl<P: DotPolicy<In: Sync, Weight: Sync, Out: Send> + Sync> PartPolicy for P {}
+
 /// The direct skeleton: per output row, per offset ascending, a dot
 /// product. No scratch.
 pub(crate) fn run_direct<P>(
@@ -284,18 +290,12 @@ pub(crate) trait GatherPolicy: DotPolicy {
 
 /// The gather-GEMM-scatter skeleton (see the module docs). Scratch:
 /// `(TILE_ROWS x c_in [+ TILE_ROWS x c_out]) x parts` tile elements.
-pub(crate) fn run_gathered<P>(
+pub(crate) fn run_gathered<P: GatherPolicy + PartPolicy>(
     call: Call<'_, P>,
     out: &mut [P::Out],
     arena: &mut Arena<'_>,
     exec: &impl Executor,
-) -> Result<()>
-where
-    P: GatherPolicy + Sync,
-    P::In: Sync,
-    P::Weight: Sync,
-    P::Out: Send,
-{
+) -> Result<()> {
     if !call.check(out.len())? {
         return Ok(());
     }
