@@ -8,7 +8,7 @@
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 fourd="${1:-$root/target/release/fourd}"
-kitti="${FOURD_DATA:-$root/../shared/data/semantickitti/sequences/00}"
+kitti="${FOURD_DATA:-$root/../shared/data}/semantickitti/sequences/00"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 h() { sha256sum "$1" | cut -d" " -f1; }
