@@ -9,9 +9,9 @@ use fourd_core::engine::Engine;
 use fourd_core::exec::Sequential;
 use fourd_core::graph::backend::I8Backend;
 use fourd_core::model::Model;
-use fourd_harness::quantise_cmd::{
-    calibrate, config_by_name, init_model, method_by_name, read_calib_data, CalibrateArgs,
-};
+use fourd_harness::calibrate::{calibrate, read_calib_data, CalibrateOptions};
+use fourd_harness::models::init_model;
+use fourd_harness::options::{config_by_name, method_by_name};
 use fourd_quant::{AlignedBytes, RangeMethod};
 use fourd_testkit::data::data_dir;
 
@@ -25,7 +25,7 @@ fn init_model_then_calibrate_gives_a_loadable_blob_and_a_report() {
     assert!(msg.contains("448 tensors"), "{msg}");
     let kitti = data_dir().join("semantickitti/sequences/00");
     let (blob, report) = (dir.join("model.fdm"), dir.join("report.json"));
-    let out = calibrate(&CalibrateArgs {
+    let out = calibrate(&CalibrateOptions {
         model: &float,
         config: cfg,
         data: &kitti,
@@ -128,7 +128,7 @@ fn bad_arguments_say_what_to_fix() {
     std::fs::create_dir_all(&dir).unwrap();
     let float = dir.join("kitti.safetensors");
     init_model(&cfg.with_classes(ClassSet::SemanticKitti), 1, &float).unwrap();
-    let e = calibrate(&CalibrateArgs {
+    let e = calibrate(&CalibrateOptions {
         model: &float,
         config: cfg,
         data: &data_dir().join("semantickitti/sequences/00"),
@@ -153,7 +153,7 @@ fn bad_arguments_say_what_to_fix() {
     init_model(&cfg, 1, &good).unwrap();
     let kitti = data_dir().join("semantickitti/sequences/00");
     let out_blob = dir.join("m.fdm");
-    let args = |keep_float, layers: Vec<String>, sweep_points| CalibrateArgs {
+    let args = |keep_float, layers: Vec<String>, sweep_points| CalibrateOptions {
         model: &good,
         config: cfg,
         data: &kitti,

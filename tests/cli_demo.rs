@@ -5,10 +5,10 @@
 
 use fourd_core::config::Config;
 use fourd_core::model::Precision;
-use fourd_harness::demo_cmd::{demo, parse_demo_args, run_demo};
+use fourd_harness::cmd::demo::{demo, parse as parse_demo_args, run as run_demo};
+use fourd_harness::cmd::eval::{eval, parse as parse_eval_args, run as run_eval};
 use fourd_harness::eval::sources::simulate_sequence;
 use fourd_harness::eval::{seeded_config, seeded_models};
-use fourd_harness::eval_cmd::{eval, parse_eval_args, run_eval};
 use fourd_harness::labels::read_labels;
 use fourd_quant::RangeMethod;
 use fourd_testkit::data::data_dir;

@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
+use fourd_harness::cmd::metrics::{run as run_metrics, MetricsArgs};
 use fourd_harness::labels::{pack, read_labels, write_labels};
 use fourd_harness::metrics::METRIC_KEYS;
-use fourd_harness::metrics_cmd::{run_metrics, MetricsArgs};
 use fourd_testkit::data::data_dir;
 
 fn kitti_labels_dir() -> PathBuf {

@@ -462,7 +462,7 @@ fn the_written_drive_is_independent_of_the_thread_count() {
 
 #[test]
 fn fourd_eval_takes_a_written_drive_with_its_cameras_and_classes() {
-    use fourd_harness::eval_cmd::{eval, EvalArgs};
+    use fourd_harness::cmd::eval::{eval, EvalArgs};
     // The tiny preset: one 64 x 48 camera, nuScenes classes.
     let cfg = SimConfig {
         image: (64, 48),
@@ -472,7 +472,7 @@ fn fourd_eval_takes_a_written_drive_with_its_cameras_and_classes() {
     write(&cfg, &dir);
     let out = tmp("eval_out");
     let mut args = EvalArgs::new(out.clone());
-    args.semantickitti = Some(dir.clone());
+    args.source.semantickitti = Some(dir.clone());
     args.config = Some("tiny".into());
     let (_, json, _) = eval(&args, false).unwrap();
     let src = json["source"].as_str().unwrap_or_default().to_string();

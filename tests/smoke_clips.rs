@@ -22,7 +22,7 @@ use fourd_core::model::{Model, Precision};
 use fourd_core::quant::QuantParams;
 use fourd_core::track::StepSummary;
 use fourd_core::Error;
-use fourd_harness::firmware_cmd::run_smoke;
+use fourd_harness::firmware::run_smoke;
 use proptest::prelude::*;
 
 /// Frames 0..n of the smoke sequence: points and RGB.

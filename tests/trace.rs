@@ -13,10 +13,11 @@ use fourd_core::engine::Engine;
 use fourd_core::exec::SingleThread;
 use fourd_core::graph::backend::{F32Backend, Observer, TensorView};
 use fourd_core::model::{Model, Precision};
-use fourd_harness::quantise_cmd::{camera_inputs, CalibData};
-use fourd_harness::trace::{
-    parse_trace_args, record_trace, run_trace, trace_inputs, write_trace, TraceArgs, TRACE_FORMAT,
+use fourd_harness::clips::{camera_inputs, CalibData};
+use fourd_harness::cmd::trace::{
+    parse as parse_trace_args, run as run_trace, trace_inputs, TraceArgs,
 };
+use fourd_harness::trace::{record_trace, write_trace, TRACE_FORMAT};
 use fourd_testkit::data::data_dir;
 use safetensors::tensor::{Dtype, SafeTensors};
 
@@ -232,7 +233,7 @@ fn nuscenes_keeps_the_source_image() {
     let nusc = data_dir().join("nuscenes");
     let mut args = TraceArgs::new(out.clone());
     args.config = "tiny".into();
-    args.nuscenes = Some(nusc);
+    args.source.nuscenes = Some(nusc);
     let inputs = trace_inputs(&args).unwrap();
     assert_eq!(inputs.seq.scans.len(), 1);
     let cam = &inputs.seq.cameras[0][0];
@@ -290,7 +291,7 @@ fn bad_arguments_name_the_problem() {
     assert!(e.contains("--model /nonexistent/m.safetensors"), "{e}");
     // A model of the other class set: the class head does not fit.
     let m = tmp("kitti_model.safetensors");
-    fourd_harness::quantise_cmd::init_model(
+    fourd_harness::models::init_model(
         &fourd_core::config::Config::tiny()
             .with_classes(fourd_core::config::ClassSet::SemanticKitti),
         1,

@@ -9,9 +9,9 @@
 //! map, it gives the figures the model card states (the domain gap).
 
 use fourd_core::track::Association;
-use fourd_harness::demo_cmd::{read_float_model, shipped_model_path};
 use fourd_harness::eval::sources::{read_semantickitti, simulate_sequence, Sequence};
 use fourd_harness::eval::{calibrated_int8, run_pipeline, PipelineArgs};
+use fourd_harness::models::{read_float_model, shipped_model_path};
 use fourd_quant::RangeMethod;
 use fourd_testkit::data::data_dir;
 

@@ -15,8 +15,10 @@
 //! same f32 (`0.1`, not `0.10000000149011612`), so Python reads the value
 //! the Rust preset was written with.
 
-use fourd_core::config::{ClassSet, Config, ImageBackbone};
+use fourd_core::config::{Config, ImageBackbone};
 use serde::Serialize;
+
+use crate::options::{class_set_name, config_with_classes};
 
 #[derive(Serialize)]
 struct CapacitiesJson {
@@ -49,31 +51,11 @@ struct ConfigJson<'a> {
     capacities: CapacitiesJson,
 }
 
-/// The schema name of a class set (`nuscenes`, `semantickitti`).
-pub const fn class_set_name(set: ClassSet) -> &'static str {
-    match set {
-        ClassSet::NuScenes => "nuscenes",
-        ClassSet::SemanticKitti => "semantickitti",
-    }
-}
-
 /// The schema name of an image backbone (`resnet18`, `resnet50`).
 pub const fn backbone_name(b: ImageBackbone) -> &'static str {
     match b {
         ImageBackbone::ResNet18 => "resnet18",
         ImageBackbone::ResNet50 => "resnet50",
-    }
-}
-
-/// A class set by its schema name, or an error listing the names (`what`
-/// names the option, e.g. `--classes`).
-pub fn class_set_by_name(what: &str, name: &str) -> Result<ClassSet, String> {
-    match name {
-        "nuscenes" => Ok(ClassSet::NuScenes),
-        "semantickitti" => Ok(ClassSet::SemanticKitti),
-        _ => Err(format!(
-            "{what} {name:?}: unknown class set; use nuscenes or semantickitti"
-        )),
     }
 }
 
@@ -120,10 +102,7 @@ pub fn config_json(cfg: &Config) -> Result<String, String> {
 /// `json` one `key: value` line per field in schema order (capacities
 /// prefixed `capacities.`).
 pub fn run_config(name: &str, classes: Option<&str>, json: bool) -> Result<String, String> {
-    let mut cfg = crate::quantise_cmd::config_by_name(name)?;
-    if let Some(set) = classes {
-        cfg = cfg.with_classes(class_set_by_name("--classes", set)?);
-    }
+    let cfg = config_with_classes(name, classes)?;
     if json {
         // The CLI prints with println!, which adds the newline.
         return Ok(config_json(&cfg)?.trim_end().to_string());

@@ -13,48 +13,7 @@ use std::path::Path;
 use fourd_core::config::ClassSet;
 use fourd_core::engine::clip::{invert_rigid as inv_rigid, mul4 as mul};
 
-/// One owned scan: points, sensor-to-world pose, time.
-#[derive(Clone, Debug)]
-pub struct OwnedScan {
-    /// `[x, y, z, intensity]`.
-    pub points: Vec<[f32; 4]>,
-    /// Sensor-to-world pose.
-    pub pose: [[f32; 4]; 4],
-    /// Seconds.
-    pub time: f64,
-}
-
-/// One owned camera: intrinsics for the resized image, extrinsic, RGB.
-#[derive(Clone, Debug)]
-pub struct OwnedCamera {
-    /// Name (`CAM_FRONT`, ...).
-    pub name: String,
-    /// Intrinsic matrix of the resized image.
-    pub intrinsic: [[f32; 3]; 3],
-    /// LiDAR-to-camera.
-    pub lidar_to_camera: [[f32; 4]; 4],
-    /// Width.
-    pub width: u32,
-    /// Height.
-    pub height: u32,
-    /// RGB bytes, `height x width x 3`.
-    pub rgb: Vec<u8>,
-    /// The decoded image before the resize to `width x height`, when the
-    /// reader was asked to keep it (`fourd trace`); `None` otherwise and
-    /// for rendered (simulated) cameras.
-    pub source: Option<SourceImage>,
-}
-
-/// A decoded camera image at its file's size.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct SourceImage {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// RGB bytes, `height x width x 3`.
-    pub rgb: Vec<u8>,
-}
+pub use crate::clips::{OwnedCamera, OwnedScan, SourceImage};
 
 fn parse_row(line: &str) -> Result<Vec<f64>, String> {
     line.split_whitespace()

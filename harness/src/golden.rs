@@ -86,11 +86,12 @@ use fourd_quant::{RangeMethod, TensorMap};
 use safetensors::tensor::{Dtype, SafeTensors};
 use serde_json::{json, Value};
 
+use crate::clips::{camera_inputs, CalibData};
 use crate::eval::pipeline::{evaluate_sequence, to_labels};
 use crate::eval::sources::{read_semantickitti, simulate_sequence};
 use crate::eval::{calibrated_int8, seeded_config, Sequence};
 use crate::metrics::MetricsReport;
-use crate::quantise_cmd::{camera_inputs, CalibData};
+use crate::options::class_set_name;
 use crate::threads::StdThreads;
 
 /// The parity bound: largest difference of a layer's f32 mean or RMS from
@@ -238,7 +239,7 @@ pub static CASES: [GoldenCase; 4] = [
     GoldenCase {
         name: "trained_sim",
         config: Config::small().with_classes(ClassSet::NuScenes),
-        weights: CaseWeights::Shipped(crate::demo_cmd::SHIPPED_MODEL),
+        weights: CaseWeights::Shipped(crate::models::SHIPPED_MODEL),
         source: CaseSource::Sim {
             seed: 1001,
             frames: 3,
@@ -269,14 +270,6 @@ pub fn case_by_name(name: &str) -> Result<&'static GoldenCase, String> {
     })
 }
 
-/// The name `fourd` and `fourd_torch` give a class set.
-pub fn class_set_name(set: ClassSet) -> &'static str {
-    match set {
-        ClassSet::NuScenes => "nuscenes",
-        ClassSet::SemanticKitti => "semantickitti",
-    }
-}
-
 impl GoldenCase {
     /// The config the engines run: the seeded score threshold for a seeded
     /// model, the config's own for a shipped one.
@@ -300,8 +293,8 @@ impl GoldenCase {
                 ))
             }
             CaseWeights::Shipped(rel) => {
-                let path = crate::demo_cmd::repo_file(rel);
-                let (cfg, float) = crate::demo_cmd::read_float_model(&path)?;
+                let path = crate::models::repo_file(rel);
+                let (cfg, float) = crate::models::read_float_model(&path)?;
                 let differs = if cfg.name != self.config.name {
                     Some("the config preset")
                 } else {
@@ -1496,56 +1489,35 @@ pub fn check_files(r: &CaseResult, f: &GoldenFiles, exact_int8: bool) -> Result<
     }
 }
 
-/// `fourd golden` arguments.
-#[derive(clap::Args, Debug, Clone)]
-pub struct GoldenArgs {
-    /// Compare the current f32 path with PyTorch's (torch.json,
-    /// torch.safetensors) and the int8 path with golden.json.
-    #[arg(long, conflicts_with = "update")]
-    pub check: bool,
-    /// Regenerate golden.json (needs the torch files: run `python -m
-    /// fourd_torch.golden --update` first; then review and commit golden/).
-    #[arg(long)]
-    pub update: bool,
-    /// The golden folder.
-    #[arg(long, default_value = "golden")]
-    pub dir: PathBuf,
-    /// The shared data folder (SemanticKITTI frames).
-    #[arg(long, default_value = "../shared/data")]
-    pub data: PathBuf,
-    /// Only this case (sim, kitti, tiny_sim, trained_sim); default all.
-    #[arg(long)]
-    pub case: Option<String>,
-    /// Executor threads (1 or 2).
-    #[arg(long, default_value_t = 2)]
-    pub threads: usize,
-    /// Also require bit-identical int8 outputs (cross-target check).
-    #[arg(long)]
-    pub exact_int8: bool,
-}
-
-/// Runs `fourd golden`; the printed summary, or every drift.
-pub fn run_golden(a: &GoldenArgs) -> Result<String, String> {
-    if a.check == a.update {
-        return Err("give exactly one of --check (compare) or --update (regenerate)".into());
-    }
-    let cases: Vec<&'static GoldenCase> = match &a.case {
+/// Checks (`update` false) or regenerates the golden results of `cases`
+/// (all when `None`) in folder `dir`, running them on the frames under
+/// `data` with `threads` executor threads; the summary lines, or every
+/// drift.
+pub fn check_or_update(
+    cases: Option<&str>,
+    dir: &Path,
+    data: &Path,
+    threads: usize,
+    update: bool,
+    exact_int8: bool,
+) -> Result<String, String> {
+    let cases: Vec<&'static GoldenCase> = match cases {
         Some(c) => vec![case_by_name(c)?],
         None => CASES.iter().collect(),
     };
     // Read every case's files first: a missing one fails before any run.
     let files = cases
         .iter()
-        .map(|c| load_files(&a.dir, c.name, a.check))
+        .map(|c| load_files(dir, c.name, !update))
         .collect::<Result<Vec<_>, String>>()?;
     let mut lines = Vec::new();
     let mut failed = Vec::new();
     for (c, f) in cases.into_iter().zip(&files) {
-        let r = run_golden_case(c, &a.data, a.threads)?;
-        if a.update {
+        let r = run_golden_case(c, data, threads)?;
+        if update {
             lines.push(update_files(&r, f)?);
         } else {
-            match check_files(&r, f, a.exact_int8) {
+            match check_files(&r, f, exact_int8) {
                 Ok(l) => lines.push(l),
                 Err(e) => failed.push(e),
             }

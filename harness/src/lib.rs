@@ -1,30 +1,37 @@
 //! fourd-harness: data readers, simulator, metrics, golden comparison and the
-//! `fourd` CLI: readers ([`data`]), the f32-vs-int8 lockstep comparison
-//! ([`compare`]), `fourd init-model` / `fourd calibrate`
-//! ([`quantise_cmd`]), the simulator ([`sim`]; `fourd sim` writes a drive,
-//! [`sim_cmd`]), metrics ([`metrics`]),
-//! `fourd eval` / `fourd demo` / `fourd golden`, `fourd config` (a preset
-//! as JSON, [`mod@config_json`]) and `fourd trace` (reference traces of the f32
-//! engine for the PyTorch implementation, [`trace`]).
+//! `fourd` CLI.
+//!
+//! - [`cmd`]: one module per `fourd` subcommand (its options and `run`),
+//!   on top of the library modules below, which never import it;
+//! - inputs: readers ([`data`]), owned scans and the clips borrowing them
+//!   ([`clips`]), the simulator ([`sim`]), label files ([`labels`]);
+//! - models: model files ([`models`]), calibration into the int8 blob
+//!   ([`mod@calibrate`]), the firmware's smoke run ([`firmware`]);
+//! - comparisons: the f32-vs-int8 lockstep ([`compare`]), the eval
+//!   pipeline and report ([`eval`]), the devkit metrics ([`metrics`]), the
+//!   golden results ([`golden`]), reference traces for the PyTorch
+//!   implementation ([`trace`]), pictures ([`render`]);
+//! - leaves: option names ([`options`]), a config as JSON
+//!   ([`mod@config_json`]), the std-thread executor ([`threads`]).
 
 pub use fourd_core as core;
 
 pub use config_json::config_json;
 
+pub mod calibrate;
+pub mod clips;
+pub mod cmd;
 pub mod compare;
 pub mod config_json;
 pub mod data;
-pub mod demo_cmd;
 pub mod eval;
-pub mod eval_cmd;
-pub mod firmware_cmd;
+pub mod firmware;
 pub mod golden;
 pub mod labels;
 pub mod metrics;
-pub mod metrics_cmd;
-pub mod quantise_cmd;
+pub mod models;
+pub mod options;
 pub mod render;
 pub mod sim;
-pub mod sim_cmd;
 pub mod threads;
 pub mod trace;

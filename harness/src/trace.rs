@@ -19,10 +19,11 @@
 //! `--max-points` (default the config's capacity) with
 //! [`Sequence::thin_to`]. Clip `k` is (scan `k`, scan `k - 1`) with scan
 //! `k`'s cameras, built as `fourd calibrate` / eval / golden build them
-//! ([`CalibData::clips`]). The model is `--model` (float safetensors,
+//! ([`CalibData::clips`]); `fourd trace` ([`crate::cmd::trace`]) reads
+//! the options into [`TraceInputs`]. The model is `--model` (float safetensors,
 //! checked against the network) or the seeded model of the config
 //! (`--seed`, default 0). The score threshold defaults to what eval uses
-//! for the seeded model, [`SEEDED_SCORE_THRESHOLD`] (0.05), with or without
+//! for the seeded model, [`crate::eval::SEEDED_SCORE_THRESHOLD`] (0.05), with or without
 //! `--model` (traces are mostly of untrained models; pass 0.3 for a trained
 //! one); the value used is in the metadata.
 //!
@@ -53,9 +54,9 @@
 //!   `s{i}.out.confidence` F32: per input point, scan t first.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use fourd_core::config::{ClassSet, Config};
+use fourd_core::config::Config;
 use fourd_core::engine::{Engine, StepOutput, DEFAULT_PARTS};
 use fourd_core::graph::backend::{F32Backend, Observer, TensorView};
 use fourd_core::model::{Model, Precision};
@@ -63,94 +64,15 @@ use fourd_quant::TensorMap;
 use safetensors::tensor::Dtype;
 use serde::Serialize;
 
-use crate::config_json::{class_set_by_name, config_json};
-use crate::eval::sources::{
-    read_nuscenes_with, read_semantickitti_with, sequence_class_set, simulate_sequence,
-};
-use crate::eval::{Sequence, SEEDED_SCORE_THRESHOLD};
-use crate::quantise_cmd::{camera_inputs, config_by_name, CalibData};
+use crate::clips::{camera_inputs, CalibData};
+use crate::config_json::config_json;
+use crate::eval::Sequence;
 use crate::threads::StdThreads;
 
 /// `fourd.format` of a trace file.
 pub const TRACE_FORMAT: &str = "fourd-trace/1";
 /// Steps when `--frames` is not given (the nuScenes folder holds one).
 pub const DEFAULT_TRACE_FRAMES: usize = 2;
-
-/// Arguments of `fourd trace`.
-#[derive(clap::Args, Clone, Debug)]
-#[command(group(
-    clap::ArgGroup::new("source").required(true).args(["semantickitti", "nuscenes", "sim"])
-))]
-pub struct TraceArgs {
-    /// SemanticKITTI sequence folder (velodyne/, calib.txt, poses.txt,
-    /// times.txt).
-    #[arg(long, value_name = "SEQ_DIR")]
-    pub semantickitti: Option<PathBuf>,
-    /// nuScenes sample folder (calib.json, samples/): one step.
-    #[arg(long, value_name = "DIR")]
-    pub nuscenes: Option<PathBuf>,
-    /// A simulated drive from this seed (the config's cameras).
-    #[arg(long, value_name = "SEED")]
-    pub sim: Option<u64>,
-    /// Float model (safetensors). Default: the seeded model of --config
-    /// with --seed.
-    #[arg(long, value_name = "FILE")]
-    pub model: Option<PathBuf>,
-    /// Seed of the seeded model (without --model).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Config preset: paper, embedded, small, tiny.
-    #[arg(long, default_value = "embedded")]
-    pub config: String,
-    /// Class set: nuscenes or semantickitti (default: semantickitti for
-    /// --semantickitti, else nuscenes).
-    #[arg(long, value_name = "SET")]
-    pub classes: Option<String>,
-    /// Steps (consecutive frames); default 2 (1 for --nuscenes).
-    #[arg(long, value_name = "K")]
-    pub frames: Option<usize>,
-    /// Thin every scan evenly to at most this many points (default: the
-    /// config's max_points).
-    #[arg(long, value_name = "N")]
-    pub max_points: Option<usize>,
-    /// Cameras (default: the config's most; for --semantickitti, the
-    /// folder's image_N cameras up to that).
-    #[arg(long, value_name = "C")]
-    pub cameras: Option<usize>,
-    /// Panoptic score threshold (default 0.05, what eval uses for the
-    /// seeded model: an untrained model would predict void everywhere at
-    /// the configs' 0.3; give 0.3 for a trained model).
-    #[arg(long, value_name = "X")]
-    pub score_threshold: Option<f32>,
-    /// Write only the step inputs (points, poses, times, cameras): no
-    /// engine run, no layers, no outputs (golden inputs for PyTorch).
-    #[arg(long)]
-    pub inputs_only: bool,
-    /// Output trace file (safetensors).
-    #[arg(long, value_name = "FILE")]
-    pub out: PathBuf,
-}
-
-impl TraceArgs {
-    /// The CLI defaults with output `out` and no source chosen yet.
-    pub fn new(out: PathBuf) -> Self {
-        TraceArgs {
-            semantickitti: None,
-            nuscenes: None,
-            sim: None,
-            model: None,
-            seed: 0,
-            config: "embedded".into(),
-            classes: None,
-            frames: None,
-            max_points: None,
-            cameras: None,
-            score_threshold: None,
-            inputs_only: false,
-            out,
-        }
-    }
-}
 
 /// Everything a trace runs: the config (with the score threshold used),
 /// the float model and the sequence (thinned, `K` frames).
@@ -163,138 +85,6 @@ pub struct TraceInputs {
     pub model_desc: String,
     /// The frames, in order.
     pub seq: Sequence,
-}
-
-/// Reads the config, the model and the sequence `args` name.
-pub fn trace_inputs(args: &TraceArgs) -> Result<TraceInputs, String> {
-    let picked = [
-        args.semantickitti.is_some(),
-        args.nuscenes.is_some(),
-        args.sim.is_some(),
-    ];
-    if picked.iter().filter(|&&x| x).count() != 1 {
-        return Err(
-            "give exactly one of --semantickitti SEQ_DIR, --nuscenes DIR, --sim SEED".into(),
-        );
-    }
-    let mut cfg = config_by_name(&args.config)?;
-    let classes = match &args.classes {
-        Some(name) => class_set_by_name("--classes", name)?,
-        None => match &args.semantickitti {
-            Some(dir) => sequence_class_set(dir)?,
-            None => ClassSet::NuScenes,
-        },
-    };
-    cfg = cfg.with_classes(classes);
-    let threshold = args.score_threshold.unwrap_or(SEEDED_SCORE_THRESHOLD);
-    if !(0.0..=1.0).contains(&threshold) {
-        return Err(format!("--score-threshold {threshold}: must be in [0, 1]"));
-    }
-    cfg.score_threshold = threshold;
-    let cap = cfg.capacities.max_points;
-    let max_points = args.max_points.unwrap_or(cap);
-    if max_points == 0 || max_points > cap {
-        return Err(format!(
-            "--max-points {max_points}: the {} config takes 1..={cap} points per scan",
-            cfg.name
-        ));
-    }
-    let frames = args.frames.unwrap_or(if args.nuscenes.is_some() {
-        1
-    } else {
-        DEFAULT_TRACE_FRAMES
-    });
-    if frames == 0 {
-        return Err("--frames 0: trace at least 1 step".into());
-    }
-    let max_cams = cfg.capacities.max_cameras;
-    if let Some(c) = args.cameras.filter(|&c| c > max_cams) {
-        return Err(format!(
-            "--cameras {c}: the {} config takes at most {max_cams}",
-            cfg.name
-        ));
-    }
-    let (w, h) = cfg.capacities.max_image;
-    let image = (w as u32, h as u32);
-    let mut seq = if let Some(dir) = &args.semantickitti {
-        let cams = args.cameras.unwrap_or(max_cams);
-        let seq = read_semantickitti_with(dir, Some(frames), Some(image), cams)?;
-        if args.cameras.is_some_and(|c| seq.cameras[0].len() < c) {
-            return Err(format!(
-                "--cameras {} with --semantickitti {}: the folder has {} camera(s)",
-                args.cameras.unwrap_or(0),
-                dir.display(),
-                seq.cameras[0].len()
-            ));
-        }
-        if seq.scans.len() < frames {
-            return Err(format!(
-                "--semantickitti {}: {} frames, fewer than --frames {frames}",
-                dir.display(),
-                seq.scans.len()
-            ));
-        }
-        seq
-    } else if let Some(dir) = &args.nuscenes {
-        if frames != 1 {
-            return Err(format!(
-                "--frames {frames} with --nuscenes {}: the folder holds one sample, give \
-                 --frames 1",
-                dir.display()
-            ));
-        }
-        read_nuscenes_with(dir, image, args.cameras.unwrap_or(max_cams), true)?
-    } else {
-        let seed = args.sim.unwrap_or(0);
-        simulate_sequence(seed, frames, args.cameras.unwrap_or(max_cams), image)
-            .map_err(|e| format!("--sim {seed}: {e}"))?
-    };
-    seq.thin_to(max_points);
-    seq.validate()?;
-    let (model, model_desc) = match &args.model {
-        Some(path) => (read_float_model(path, &cfg)?, path.display().to_string()),
-        None => (
-            fourd_quant::seeded_engine_model(&cfg, args.seed).map_err(|e| e.to_string())?,
-            format!(
-                "seeded float model (config {}, {} classes, seed {}, not trained)",
-                cfg.name,
-                crate::config_json::class_set_name(cfg.classes),
-                args.seed
-            ),
-        ),
-    };
-    Ok(TraceInputs {
-        config: cfg,
-        model,
-        model_desc,
-        seq,
-    })
-}
-
-/// The float model at `path`, checked against the network of `cfg`.
-fn read_float_model(path: &Path, cfg: &Config) -> Result<TensorMap, String> {
-    let (map, meta) = fourd_quant::read_safetensors_with_meta(path)
-        .map_err(|e| format!("--model {}: {e}", path.display()))?;
-    meta.check_config(cfg)
-        .map_err(|e| format!("--model {}: {e}", path.display()))?;
-    if let Err(problems) = fourd_quant::check_float_model(cfg, &map) {
-        let list: Vec<String> = problems.iter().take(8).map(|p| format!("  {p}")).collect();
-        let hint = if list.iter().any(|p| p.contains("class_logits")) {
-            " (a class head of another size: check --classes)"
-        } else {
-            ""
-        };
-        return Err(format!(
-            "--model {} does not match the {} network with {} classes ({} problems{hint}, first \
-             ones):\n{}",
-            path.display(),
-            cfg.name,
-            crate::config_json::class_set_name(cfg.classes),
-            problems.len(),
-            list.join("\n")
-        ));
-    }
-    Ok(map)
 }
 
 /// One tensor of a trace: safetensors dtype, shape, little-endian bytes.
@@ -614,45 +404,4 @@ fn sort_metadata_in_place(path: &Path, meta: &BTreeMap<String, String>) -> Resul
         f.write_all(sorted.as_bytes()).map_err(io)?;
     }
     Ok(())
-}
-
-/// `fourd trace`: reads the inputs, records the trace, writes `--out`;
-/// returns the summary line.
-pub fn run_trace(args: &TraceArgs) -> Result<String, String> {
-    let inputs = trace_inputs(args)?;
-    let trace = record_trace(&inputs, args.inputs_only)?;
-    write_trace(&trace, &args.out)?;
-    let bytes = std::fs::metadata(&args.out).map_or(0, |m| m.len());
-    let layers: usize = trace.layers.iter().map(Vec::len).sum();
-    Ok(format!(
-        "wrote {} ({} steps, {} tensors of which {layers} layer outputs, {bytes} bytes); {}; \
-         model: {}; config {} ({} classes), score threshold {}{}",
-        args.out.display(),
-        trace.layers.len(),
-        trace.tensors.len(),
-        inputs.seq.source,
-        inputs.model_desc,
-        inputs.config.name,
-        crate::config_json::class_set_name(inputs.config.classes),
-        inputs.config.score_threshold,
-        if inputs.seq.notes.is_empty() {
-            String::new()
-        } else {
-            format!("; {}", inputs.seq.notes.join("; "))
-        }
-    ))
-}
-
-/// Parses `fourd trace`'s arguments (`argv` without the program and
-/// subcommand names), with clap's message on an error.
-pub fn parse_trace_args(argv: &[&str]) -> Result<TraceArgs, String> {
-    #[derive(clap::Parser)]
-    #[command(name = "fourd trace")]
-    struct P {
-        #[command(flatten)]
-        args: TraceArgs,
-    }
-    <P as clap::Parser>::try_parse_from(std::iter::once("fourd trace").chain(argv.iter().copied()))
-        .map(|p| p.args)
-        .map_err(|e| e.to_string())
 }

@@ -4,24 +4,20 @@
 //! ([`fourd_core::engine::load_network`]), so the tensor lists cannot drift
 //! from the graph.
 
-use fourd_core::arena::{Arena, ARENA_ALIGN};
+use fourd_core::arena::Arena;
 use fourd_core::config::Config;
-use fourd_core::engine::{load_network, network_load_bytes, Clip, Engine};
+use fourd_core::engine::{load_network, network_load_bytes, Clip};
 use fourd_core::exec::Executor;
 use fourd_core::graph::backend::{F32Backend, I8Backend, Observer};
 use fourd_core::model::{Model, Precision};
 
 use std::collections::{BTreeMap, BTreeSet};
 
+pub use crate::engine_run::arena_buffer;
+use crate::engine_run::observe_engine;
 use crate::quantise::quantise_mixed;
 use crate::recorder::record_mixed;
-use crate::sensitivity::observe_tam_pairs;
 use crate::{seeded_float_model, MinMax, Result, TensorMap};
-
-/// A zeroed buffer of `bytes` usable as an arena of that many aligned bytes.
-pub fn arena_buffer(bytes: usize) -> Vec<u8> {
-    vec![0u8; bytes + ARENA_ALIGN]
-}
 
 /// The engine's float loader ([`load_network`] on the f32 backend into a
 /// scratch arena): the loader whose requests define the float model's
@@ -57,14 +53,8 @@ pub fn calibrate_engine<E: Executor>(
     clips: &[Clip<'_>],
     exec: &E,
 ) -> Result<MinMax> {
-    let model = Model::new(*cfg, Precision::F32, float)?;
-    let mut buf = arena_buffer(Engine::<F32Backend>::arena_bytes(cfg));
-    let mut engine = Engine::<F32Backend>::new(&model, &mut buf)?;
     let mut ranges = MinMax::default();
-    for clip in clips {
-        engine.step_observed(clip, exec, &mut ranges)?;
-        observe_tam_pairs(&engine, cfg.d_model, &mut ranges)?;
-    }
+    observe_engine(cfg, float, clips, exec, &mut ranges)?;
     Ok(ranges)
 }
 

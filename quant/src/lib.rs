@@ -33,6 +33,7 @@ pub mod blob;
 pub mod bn_fold;
 pub mod calibrate;
 pub mod engine_models;
+pub mod engine_run;
 pub mod error;
 pub mod observe;
 pub mod quantise;

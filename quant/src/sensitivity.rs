@@ -29,14 +29,13 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use fourd_core::config::Config;
-use fourd_core::engine::{Clip, Engine, NetBackend};
+use fourd_core::engine::{Clip, Engine};
 use fourd_core::exec::Executor;
 use fourd_core::graph::backend::{I8Backend, Observer, TensorView};
-use fourd_core::graph::tam::tam_score_observed;
 use fourd_core::model::{Model, Precision, TensorData, TensorSource, TensorWant};
-use fourd_core::track::{pair_feature_len, pair_features};
 
-use crate::engine_models::{arena_buffer, float_candidates, quantise_engine_mixed};
+use crate::engine_models::{float_candidates, quantise_engine_mixed};
+use crate::engine_run::{arena_buffer, observe_tam_pairs};
 use crate::{MinMax, Result, TensorMap};
 
 /// The tensors whose degradation ranks layers (those that exist in a run:
@@ -154,28 +153,6 @@ fn run<E: Executor>(
         observe_tam_pairs(&engine, cfg.d_model, &mut cap)?;
     }
     Ok(cap)
-}
-
-/// Scores every ordered pair of the bank's tracks with the TAM (IoU 1 for
-/// a track with itself, else 0; time gap 1), observed by `obs`.
-pub fn observe_tam_pairs<B: NetBackend, O: Observer>(
-    engine: &Engine<'_, B>,
-    d_model: usize,
-    obs: &mut O,
-) -> Result<()> {
-    let tracks: Vec<(Vec<f32>, [f32; 3])> = engine
-        .tracks()
-        .map(|t| (t.query.to_vec(), t.centroid))
-        .collect();
-    let mut row = vec![0.0f32; pair_feature_len(d_model)];
-    for (i, a) in tracks.iter().enumerate() {
-        for (j, b) in tracks.iter().enumerate() {
-            let iou = if i == j { 1.0 } else { 0.0 };
-            pair_features(a.1, b.1, &a.0, &b.0, 1.0, iou, &mut row)?;
-            tam_score_observed(&engine.network().tam, &row, obs)?;
-        }
-    }
-    Ok(())
 }
 
 /// Signal energy, noise energy and dot product of `b` against `a`.

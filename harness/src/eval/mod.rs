@@ -44,86 +44,29 @@ pub mod sources;
 use std::path::{Path, PathBuf};
 
 use fourd_core::config::Config;
-use fourd_core::track::Association;
 use fourd_quant::{RangeMethod, TensorMap};
 
 pub use pipeline::{run_pipeline, to_labels, EvalRun, PipelineArgs};
 pub use report::{EvalReport, FrameRow, LayerRow};
 pub use sources::Sequence;
 
-use crate::quantise_cmd::{camera_inputs, CalibData};
+use crate::clips::{camera_inputs, CalibData};
+use crate::options::bar;
 use crate::threads::StdThreads;
 
-/// `Ok` when `float` holds exactly the tensors of `cfg`'s network, else
-/// "`what` does not match `whose` NAME network" with the first problems.
-pub fn check_float_network(
-    cfg: &Config,
-    float: &TensorMap,
-    what: &str,
-    whose: &str,
-) -> Result<(), String> {
-    fourd_quant::check_float_model(cfg, float).map_err(|problems| {
-        let list: Vec<String> = problems.iter().take(8).map(|p| format!("  {p}")).collect();
-        format!(
-            "{what} does not match {whose} {} network ({} problems, first ones):\n{}",
-            cfg.name,
-            problems.len(),
-            list.join("\n")
-        )
-    })
-}
-
-/// The CLI / report name of an association mode.
-pub fn association_name(a: Association) -> &'static str {
-    match a {
-        Association::Learned => "tam",
-        Association::MaskIou => "iou",
+/// [`run_pipeline`] on `seq`, with the times of the two stages before it
+/// (reading or simulating the data, the models) first in the report's
+/// stages.
+pub fn run_pipeline_after(
+    seq: &Sequence,
+    args: &PipelineArgs<'_>,
+    before: [(&str, f64); 2],
+) -> Result<EvalRun, String> {
+    let mut run = run_pipeline(seq, args)?;
+    for (k, (name, s)) in before.into_iter().enumerate() {
+        run.report.stages.insert(k, (name.to_string(), s));
     }
-}
-
-/// `--association tam|iou`.
-pub fn association_by_name(name: &str) -> Result<Association, String> {
-    match name {
-        "tam" => Ok(Association::Learned),
-        "iou" => Ok(Association::MaskIou),
-        _ => Err(format!(
-            "--association {name}: use tam (the learned TAM) or iou (mask IoU on the shared \
-             scan, the paper's ablation baseline)"
-        )),
-    }
-}
-
-/// `Ok` for a thread count the engines take (1..=`exec::MAX_PARTS`).
-pub fn check_threads(threads: usize) -> Result<(), String> {
-    let max = fourd_core::exec::MAX_PARTS;
-    if threads == 0 || threads > max {
-        return Err(format!("--threads {threads}: use 1..={max}"));
-    }
-    Ok(())
-}
-
-/// A progress bar of `len` steps (a spinner for 0), hidden unless `show`.
-pub fn bar(len: usize, msg: &str, show: bool) -> indicatif::ProgressBar {
-    if !show {
-        return indicatif::ProgressBar::hidden();
-    }
-    let pb = if len == 0 {
-        let s = indicatif::ProgressBar::new_spinner();
-        s.enable_steady_tick(std::time::Duration::from_millis(200));
-        s
-    } else {
-        indicatif::ProgressBar::new(len as u64)
-    };
-    let template = if len == 0 {
-        "{spinner} {msg} {elapsed}"
-    } else {
-        "{msg} {bar:30} {pos}/{len} {elapsed}"
-    };
-    if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
-        pb.set_style(style);
-    }
-    pb.set_message(msg.to_string());
-    pb
+    Ok(run)
 }
 
 /// Score threshold used with the seeded (untrained) model: its class

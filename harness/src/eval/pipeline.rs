@@ -12,10 +12,11 @@ use fourd_core::track::Association;
 use fourd_quant::TensorMap;
 
 use super::report::{EvalReport, FrameRow, LayerRow};
-use super::{bar, Sequence};
+use super::Sequence;
+use crate::clips::{camera_inputs, CalibData};
 use crate::compare::{lockstep_tensors_with, sqnr_from, LayerStat, Out};
 use crate::metrics::{classes, Evaluator, MetricsReport};
-use crate::quantise_cmd::{camera_inputs, CalibData};
+use crate::options::{association_name, bar, check_threads};
 use crate::threads::StdThreads;
 
 /// A comparison's report and the per-frame predictions (packed labels of
@@ -183,12 +184,37 @@ pub struct PipelineArgs<'a> {
     pub progress: bool,
 }
 
+impl<'a> PipelineArgs<'a> {
+    /// The comparison of `float` with `int8` (`model` says where they came
+    /// from) on `threads` threads: the learned TAM association, per-layer
+    /// errors included.
+    pub fn new(
+        config: Config,
+        float: &'a TensorMap,
+        int8: &'a TensorMap,
+        model: String,
+        threads: usize,
+        progress: bool,
+    ) -> Self {
+        PipelineArgs {
+            config,
+            float,
+            int8,
+            model,
+            threads,
+            association: Association::Learned,
+            per_layer: true,
+            progress,
+        }
+    }
+}
+
 /// Runs the comparison on `seq` (clip k = scan k with scan k-1, one
 /// sequence). Scans must fit the config ([`Sequence::thin_to`]).
 pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, String> {
     let cfg = a.config;
     seq.validate()?;
-    super::check_threads(a.threads)?;
+    check_threads(a.threads)?;
     let cap = cfg.capacities.max_points;
     if let Some((k, s)) = seq
         .scans
@@ -351,7 +377,7 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         config: cfg,
         source: seq.source.clone(),
         model: a.model.clone(),
-        association: super::association_name(a.association),
+        association: association_name(a.association),
         threads: a.threads,
         notes,
         frames,

@@ -48,7 +48,7 @@ pub struct EvalReport {
     /// Where the two models came from.
     pub model: String,
     /// Tracklet association of both engines: "tam" or "iou" (see
-    /// [`crate::eval::association_name`]).
+    /// [`crate::options::association_name`]).
     pub association: &'static str,
     /// Threads of the timed runs (`StdThreads`) and executor parts.
     pub threads: usize,

@@ -4,7 +4,7 @@
 //! nuScenes sample (no per-point ground truth), or a simulated drive (with
 //! ground truth), and the even thinning that fits scans into a config.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use fourd_core::config::ClassSet;
 
@@ -107,6 +107,52 @@ impl Sequence {
 /// `classes` for a simulated drive, SemanticKITTI for a real sequence.
 pub fn sequence_class_set(dir: &Path) -> Result<ClassSet, String> {
     Ok(read_sim_json(dir)?.map_or(ClassSet::SemanticKitti, |m| m.classes))
+}
+
+/// Where a sequence comes from (`--semantickitti`, `--nuscenes`, `--sim`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Source {
+    /// A SemanticKITTI sequence folder, real or written by `fourd sim`.
+    SemanticKitti(PathBuf),
+    /// A nuScenes sample folder (one frame).
+    NuScenes(PathBuf),
+    /// A simulated drive from this seed.
+    Sim(u64),
+}
+
+impl Source {
+    /// The one source of the three options, or the error asking for
+    /// exactly one.
+    pub fn from_options(
+        semantickitti: Option<&Path>,
+        nuscenes: Option<&Path>,
+        sim: Option<u64>,
+    ) -> Result<Source, String> {
+        match (semantickitti, nuscenes, sim) {
+            (Some(d), None, None) => Ok(Source::SemanticKitti(d.to_path_buf())),
+            (None, Some(d), None) => Ok(Source::NuScenes(d.to_path_buf())),
+            (None, None, Some(s)) => Ok(Source::Sim(s)),
+            _ => Err(
+                "give exactly one of --semantickitti SEQ_DIR, --nuscenes DIR, --sim SEED".into(),
+            ),
+        }
+    }
+}
+
+/// `cfg`'s most cameras, after checking that `--cameras` (when given) is
+/// not more.
+pub fn max_cameras(
+    cfg: &fourd_core::config::Config,
+    asked: Option<usize>,
+) -> Result<usize, String> {
+    let max = cfg.capacities.max_cameras;
+    match asked {
+        Some(c) if c > max => Err(format!(
+            "--cameras {c}: the {} config takes at most {max}",
+            cfg.name
+        )),
+        _ => Ok(max),
+    }
 }
 
 /// The first `frames` frames (all when `None`) of the SemanticKITTI

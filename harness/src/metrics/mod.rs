@@ -22,6 +22,7 @@
 //! points).
 
 pub mod classes;
+pub mod folders;
 pub mod frame;
 pub mod id_keeping;
 pub mod lstq;
@@ -33,6 +34,7 @@ pub mod tracking;
 use fourd_core::config::ClassSet;
 
 pub use classes::{dataset_by_name, dataset_name, default_min_points};
+pub use folders::evaluate_dirs;
 pub use id_keeping::{id_keeping, IdKeeping};
 pub use report::{ClassMetrics, MetricsReport, METRIC_KEYS};
 

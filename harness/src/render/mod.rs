@@ -14,6 +14,7 @@
 mod bev;
 mod chart;
 pub mod palette;
+pub mod pictures;
 
 pub use bev::{
     bev_panel_png, screen_axes, Panel, GAP, LEGEND_W, MARGIN, MAX_PANEL_PX, MIN_PANEL_PX, TITLE_H,

@@ -62,7 +62,7 @@ pub mod world;
 
 use fourd_core::engine::clip::{invert_rigid, mul4};
 
-use crate::data::{OwnedCamera, OwnedScan};
+use crate::clips::{OwnedCamera, OwnedScan};
 pub use lidar::LidarModel;
 pub use scene::Scene;
 use world::World;

@@ -4,10 +4,9 @@
 use std::collections::BTreeSet;
 
 use fourd_core::config::Config;
-use fourd_core::engine::{Clip, Engine};
+use fourd_core::engine::Clip;
 use fourd_core::exec::Executor;
-use fourd_core::graph::backend::{F32Backend, Observer};
-use fourd_core::model::{Model, Precision};
+use fourd_core::model::Precision;
 
 use super::histogram::HistogramObserver;
 use fourd_core::graph::image::IMAGE_INPUT;
@@ -16,30 +15,8 @@ use fourd_core::graph::tam::TAM_INPUT;
 
 use super::methods::{ranges, tensor_range, RangeMethod};
 use super::CalibWarning;
-use crate::engine_models::arena_buffer;
+pub use crate::engine_run::observe_engine;
 use crate::{record_wants, MinMax, Result, TensorMap};
-
-/// Runs `clips` (one sequence, in order) through the f32 engine of
-/// `float`, every named layer into `obs`, plus the TAM layers on all
-/// ordered pairs of the bank's tracks after every step (so TAM is
-/// observed even when a clip scores no pair): exactly what
-/// [`calibrate_engine`](crate::calibrate_engine) observes.
-pub fn observe_engine<E: Executor, O: Observer>(
-    cfg: &Config,
-    float: &TensorMap,
-    clips: &[Clip<'_>],
-    exec: &E,
-    obs: &mut O,
-) -> Result<()> {
-    let model = Model::new(*cfg, Precision::F32, float)?;
-    let mut buf = arena_buffer(Engine::<F32Backend>::arena_bytes(cfg));
-    let mut engine = Engine::<F32Backend>::new(&model, &mut buf)?;
-    for clip in clips {
-        engine.step_observed(clip, exec, obs)?;
-        crate::sensitivity::observe_tam_pairs(&engine, cfg.d_model, obs)?;
-    }
-    Ok(())
-}
 
 /// The histograms of every named layer over `clips` ([`observe_engine`]).
 pub fn histogram_engine<E: Executor>(

@@ -1,11 +1,12 @@
 //! `fourd sim --seed S --frames N --out DIR [--lidar hdl32|hdl64]
 //! [--cameras K] [--image WxH] [--threads T]`: a simulated drive written
 //! as a SemanticKITTI sequence folder ([`crate::sim::files`] has the
-//! layout), with a progress bar.
+//! layout, [`files::write_drive`] writes it), with a progress bar.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crate::options::{bar, check_threads};
 use crate::sim::{files, LidarModel, SimConfig};
 
 /// Arguments of `fourd sim`.
@@ -61,12 +62,11 @@ pub fn sim_config(args: &SimArgs) -> Result<SimConfig, String> {
     Ok(cfg)
 }
 
-/// Runs `fourd sim`, with a progress bar when `progress`; returns the
-/// line to print.
-pub fn run_sim(args: &SimArgs, progress: bool) -> Result<String, String> {
+/// `fourd sim`: writes the drive with a progress bar; the line to print.
+pub fn run(args: &SimArgs) -> Result<String, String> {
     let cfg = sim_config(args)?;
-    crate::eval::check_threads(args.threads)?;
-    let bar = crate::eval::bar(cfg.frames, "sim", progress);
+    check_threads(args.threads)?;
+    let bar = bar(cfg.frames, "sim", true);
     let t0 = Instant::now();
     let summary = files::write_drive(&cfg, &args.out, args.threads, &bar)?;
     bar.finish_and_clear();

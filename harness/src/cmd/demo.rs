@@ -7,24 +7,26 @@
 //! `--config`), its int8 model calibrated on another simulated drive (a
 //! training seed, MSE ranges), both through [`crate::eval::run_pipeline`],
 //! the comparison table, and a report folder (`report.json` in the shape of
-//! `fourd eval`'s, the int8 `NNNNNN.label` files, and the pictures from
-//! `crate::render` at the marked call site in [`demo`]).
+//! `fourd eval`'s, the int8 `NNNNNN.label` files, and the pictures of
+//! [`crate::render::pictures`]).
 //!
 //! The simulated HDL-32E sweeps (~32k points) are thinned evenly to
 //! [`DEFAULT_POINTS`] per scan, [`DEFAULT_FRAMES`] frames.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
-use fourd_core::config::{ClassSet, Config};
-use fourd_quant::{RangeMethod, TensorMap};
+use fourd_core::config::ClassSet;
+use fourd_quant::RangeMethod;
 
 use crate::eval::sources::simulate_sequence;
 use crate::eval::{
-    calibrated_int8, run_pipeline, seeded_config, seeded_models, write_outputs, EvalReport,
-    EvalRun, PipelineArgs, Sequence,
+    calibrated_int8, run_pipeline_after, seeded_config, seeded_models, write_outputs, EvalRun,
+    PipelineArgs, Sequence,
 };
-use crate::quantise_cmd::config_by_name;
+use crate::models::{read_float_model, shipped_model_path};
+use crate::options::{bar, check_threads, config_by_name};
+use crate::render::pictures::write_pictures;
 
 /// Frames of the default drive.
 pub const DEFAULT_FRAMES: usize = 3;
@@ -37,27 +39,6 @@ pub const DEFAULT_SEED: u64 = 1001;
 pub const DEFAULT_CALIB_SEED: u64 = 1;
 /// Frames of the calibration drive.
 pub const DEFAULT_CALIB_FRAMES: usize = 4;
-/// The shipped model, relative to the repository root.
-pub const SHIPPED_MODEL: &str = "models/small.safetensors";
-
-/// The shipped model: `models/small.safetensors` under the current
-/// directory if it is there, else under the repository this binary was
-/// built from.
-pub fn shipped_model_path() -> PathBuf {
-    repo_file(SHIPPED_MODEL)
-}
-
-/// The file `rel` (a path relative to the repository root): under the
-/// current directory if it is there, else under the repository this binary
-/// was built from.
-pub fn repo_file(rel: &str) -> PathBuf {
-    let here = PathBuf::from(rel);
-    if here.exists() {
-        return here;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
-
 /// Arguments of `fourd demo`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct DemoArgs {
@@ -120,23 +101,6 @@ impl Default for DemoArgs {
     }
 }
 
-/// The float model of `path` and the preset its metadata names; errors
-/// name the file and what is wrong with it.
-pub fn read_float_model(path: &Path) -> Result<(Config, TensorMap), String> {
-    let (float, meta) = fourd_quant::read_safetensors_with_meta(path)
-        .map_err(|e| format!("--model {}: {e}", path.display()))?;
-    let name = meta.config.as_deref().ok_or_else(|| {
-        format!(
-            "--model {}: no fourd.config in the metadata (export it with python -m \
-             fourd_torch.export)",
-            path.display()
-        )
-    })?;
-    let cfg = config_by_name(name).map_err(|e| format!("--model {}: {e}", path.display()))?;
-    crate::eval::check_float_network(&cfg, &float, &format!("--model {}", path.display()), "the")?;
-    Ok((cfg, float))
-}
-
 /// What the demo produced.
 pub struct Demo {
     /// The simulated (thinned) drive.
@@ -151,74 +115,13 @@ pub struct Demo {
     pub wall_s: f64,
 }
 
-/// One bird's-eye-view panel: title, points `[x, y, z, i]`, packed labels
-/// (the shape `render::bev_panel_png` takes).
-pub type Panel<'a> = (&'static str, &'a [[f32; 4]], &'a [u32]);
-
-/// The bird's-eye-view panels of frame `k`: ground truth (when the drive
-/// has it), float and int8 predictions, each the frame's points
-/// `[x, y, z, i]` (sensor frame) with packed labels in the file encoding of
-/// the config's class set.
-pub fn frame_panels<'a>(seq: &'a Sequence, run: &'a EvalRun, k: usize) -> Vec<Panel<'a>> {
-    let pts: &[[f32; 4]] = &seq.scans[k].points;
-    let mut v = Vec::new();
-    if let Some(g) = seq.gt.as_ref().and_then(|g| g.get(k)) {
-        v.push(("ground truth", pts, g.as_slice()));
-    }
-    v.push(("float", pts, run.float_labels[k].as_slice()));
-    v.push(("int8", pts, run.int8_labels[k].as_slice()));
-    v
-}
-
-/// Per layer `(name, SQNR dB)` for the SQNR chart (infinite: identical).
-pub fn sqnr_series(report: &EvalReport) -> Vec<(String, f64)> {
-    report
-        .layers
-        .iter()
-        .map(|l| (l.name.clone(), l.sqnr_db))
-        .collect()
-}
-
-/// Metres each side of the sensor in the bird's-eye views.
-pub const BEV_EXTENT_M: f32 = 40.0;
-/// Pixels per bird's-eye-view panel side.
-pub const BEV_PANEL_PX: u32 = 512;
-/// The SQNR chart's threshold line (the engine tests' per-layer bound).
-pub const SQNR_THRESHOLD_DB: f64 = 10.0;
-
-/// Writes `bev_NNN.png` per frame (ground truth | float | int8) and
-/// `sqnr.png` (per-layer SQNR) into `dir`; returns the paths.
-pub fn write_pictures(dir: &Path, seq: &Sequence, run: &EvalRun) -> Result<Vec<PathBuf>, String> {
-    let set = run.report.config.classes;
-    let mut out = Vec::new();
-    let mut write = |name: String, png: Vec<u8>| -> Result<(), String> {
-        let p = dir.join(name);
-        std::fs::write(&p, png).map_err(|e| format!("writing {}: {e}", p.display()))?;
-        out.push(p);
-        Ok(())
-    };
-    for k in 0..seq.scans.len() {
-        let panels = frame_panels(seq, run, k);
-        let png = crate::render::bev_panel_png(&panels, set, BEV_EXTENT_M, BEV_PANEL_PX)
-            .map_err(|e| format!("frame {k} picture: {e}"))?;
-        write(format!("bev_{k:03}.png"), png)?;
-    }
-    let series = sqnr_series(&run.report);
-    if !series.is_empty() {
-        let png = crate::render::sqnr_chart_png(&series, SQNR_THRESHOLD_DB, 1600, 640)
-            .map_err(|e| format!("SQNR chart: {e}"))?;
-        write("sqnr.png".into(), png)?;
-    }
-    Ok(out)
-}
-
 /// Runs the demo and writes its folder.
 pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
     let start = Instant::now();
     if args.frames == 0 {
         return Err("--frames 0: the drive needs at least 1 frame".into());
     }
-    crate::eval::check_threads(args.threads)?;
+    check_threads(args.threads)?;
     if args.points == 0 {
         return Err("--points 0: keep at least 1 point per scan".into());
     }
@@ -242,7 +145,7 @@ pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
     let (w, h) = cfg.capacities.max_image;
     let cams = cfg.capacities.max_cameras.min(1);
     let points = args.points.min(cfg.capacities.max_points);
-    let pb = crate::eval::bar(0, "simulating the drive", progress);
+    let pb = bar(0, "simulating the drive", progress);
     let mut seq = simulate_sequence(args.seed, args.frames, cams, (w as u32, h as u32))?;
     pb.finish_and_clear();
     seq.thin_to(points);
@@ -278,23 +181,11 @@ pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
         }
     };
     let calib_s = t0.elapsed().as_secs_f64();
-    let mut run = run_pipeline(
+    let run = run_pipeline_after(
         &seq,
-        &PipelineArgs {
-            config: cfg,
-            float: &float,
-            int8: &int8,
-            model,
-            threads: args.threads,
-            association: fourd_core::track::Association::Learned,
-            per_layer: true,
-            progress,
-        },
+        &PipelineArgs::new(cfg, &float, &int8, model, args.threads, progress),
+        [("simulate", sim_s), ("model + calibration", calib_s)],
     )?;
-    run.report.stages.insert(0, ("simulate".into(), sim_s));
-    run.report
-        .stages
-        .insert(1, ("model + calibration".into(), calib_s));
     let wall_s = start.elapsed().as_secs_f64();
     let mut json = run.report.to_json();
     json["wall_s"] = serde_json::json!(wall_s);
@@ -311,7 +202,7 @@ pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
 
 /// `fourd demo`: the table and what was written (or with `--json` the
 /// report JSON alone).
-pub fn run_demo(args: &DemoArgs) -> Result<String, String> {
+pub fn run(args: &DemoArgs) -> Result<String, String> {
     let d = demo(args, !args.json)?;
     if args.json {
         return serde_json::to_string(&d.json).map_err(|e| e.to_string());
@@ -333,15 +224,8 @@ pub fn run_demo(args: &DemoArgs) -> Result<String, String> {
 }
 
 /// Parses `fourd demo`'s arguments (`argv` without the program and
-/// subcommand names), with clap's message on an error.
-pub fn parse_demo_args(argv: &[&str]) -> Result<DemoArgs, String> {
-    #[derive(clap::Parser)]
-    #[command(name = "fourd demo")]
-    struct P {
-        #[command(flatten)]
-        args: DemoArgs,
-    }
-    <P as clap::Parser>::try_parse_from(std::iter::once("fourd demo").chain(argv.iter().copied()))
-        .map(|p| p.args)
-        .map_err(|e| e.to_string())
+/// subcommand names), with clap's message on an error (what the CLI
+/// prints).
+pub fn parse(argv: &[&str]) -> Result<DemoArgs, String> {
+    super::parse_args("demo", argv)
 }

@@ -1,11 +1,9 @@
-//! `fourd firmware-expect --blob model.fdm [--config tiny]`: what the
-//! Cortex-M4F smoke firmware (`firmware/`) must print. Runs the smoke
+//! What the Cortex-M4F smoke firmware (`firmware/`) must print (`fourd
+//! firmware-expect`). Runs the smoke
 //! clips of [`fourd_core::engine::smoke`] through the host int8 engine
 //! with the same blob, the same engine setup (config check, one executor
 //! part, `SingleThread`) and prints the same `checksum ...` lines, so
 //! `firmware/run.sh` can compare them byte for byte.
-
-use std::path::{Path, PathBuf};
 
 use fourd_core::arena::ARENA_ALIGN;
 use fourd_core::config::Config;
@@ -20,21 +18,8 @@ use fourd_core::graph::backend::I8Backend;
 use fourd_core::model::Model;
 use fourd_quant::AlignedBytes;
 
-use crate::quantise_cmd::config_by_name;
-
 /// Executor parts the firmware plans for (one core).
 pub const FIRMWARE_PARTS: usize = 1;
-
-/// Arguments of `fourd firmware-expect`.
-#[derive(clap::Args, Clone, Debug)]
-pub struct FirmwareExpectArgs {
-    /// The int8 model blob the firmware embeds.
-    #[arg(long)]
-    pub blob: PathBuf,
-    /// Config the firmware is built for (its arena is sized for it).
-    #[arg(long, default_value = "tiny")]
-    pub config: String,
-}
 
 /// The smoke run's results.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -111,20 +96,4 @@ pub fn run_smoke(bytes: &[u8], cfg: &Config, what: &str) -> Result<SmokeRun, Str
         layers,
         arena_bytes,
     })
-}
-
-/// `fourd firmware-expect`: the checksum lines for `args.blob`, after a
-/// line with the arena bytes.
-pub fn firmware_expect(args: &FirmwareExpectArgs) -> Result<String, String> {
-    let cfg = config_by_name(&args.config)?;
-    let path: &Path = &args.blob;
-    let bytes =
-        std::fs::read(path).map_err(|e| format!("cannot read blob {}: {e}", path.display()))?;
-    let run = run_smoke(&bytes, &cfg, &path.display().to_string())?;
-    Ok(format!(
-        "fourd-expect: arena {} bytes (config {}, {FIRMWARE_PARTS} part)\n{}",
-        run.arena_bytes,
-        cfg.name,
-        run.checksum_lines()
-    ))
 }

@@ -1,5 +1,7 @@
-//! `fourd init-model` and `fourd calibrate`: a seeded float model as
-//! safetensors, and its calibration into the int8 model blob with a report.
+//! Calibration of a float model into the int8 model blob, with a report
+//! (what `fourd calibrate` runs): the calibration data, the ranges, the
+//! optional sensitivity sweep and layers kept in f32, the blob, and the
+//! layer-by-layer comparison of the int8 engine with the f32 one.
 
 use std::path::{Path, PathBuf};
 
@@ -7,88 +9,11 @@ use fourd_core::config::Config;
 use fourd_core::engine::Clip;
 use fourd_core::exec::Sequential;
 use fourd_core::model::Precision;
-use fourd_quant::{RangeMethod, TensorMap};
+use fourd_quant::RangeMethod;
 
+use crate::clips::{camera_inputs, scan, CalibData, OwnedCamera, OwnedScan};
 use crate::compare::lockstep_tensors;
-use crate::data::{read_kitti_drive, read_nuscenes_sample, OwnedCamera, OwnedScan};
-
-/// A config preset by name, or an error listing the names.
-pub fn config_by_name(name: &str) -> Result<Config, String> {
-    Config::preset(name)
-        .ok_or_else(|| format!("unknown config {name:?}: use one of paper, embedded, small, tiny"))
-}
-
-/// `fourd init-model`: writes the seeded float model of `cfg` to `out`.
-pub fn init_model(cfg: &Config, seed: u64, out: &Path) -> Result<String, String> {
-    let map = fourd_quant::seeded_engine_model(cfg, seed).map_err(|e| e.to_string())?;
-    fourd_quant::write_safetensors(&map, cfg, out).map_err(|e| e.to_string())?;
-    Ok(format!(
-        "wrote {} ({} tensors, {} bytes of weights, config {}, {} classes, seed {seed})",
-        out.display(),
-        map.len(),
-        map.total_bytes(),
-        cfg.name,
-        crate::config_json::class_set_name(cfg.classes)
-    ))
-}
-
-/// A range method by CLI name.
-pub fn method_by_name(name: &str, percentile: f64) -> Result<RangeMethod, String> {
-    match name {
-        "minmax" => Ok(RangeMethod::MinMax),
-        "percentile" => Ok(RangeMethod::Percentile(percentile)),
-        "entropy" => Ok(RangeMethod::Entropy),
-        "mse" => Ok(RangeMethod::Mse),
-        _ => Err(format!(
-            "unknown method {name:?}: use one of minmax, percentile, entropy, mse"
-        )),
-    }
-}
-
-/// Calibration data: owned scans (one sequence) and the cameras of each.
-pub struct CalibData {
-    /// Scans in order.
-    pub scans: Vec<OwnedScan>,
-    /// Cameras per scan (empty for SemanticKITTI).
-    pub cameras: Vec<Vec<OwnedCamera>>,
-}
-
-impl CalibData {
-    /// The clips: clip k = (scan k, scan k-1) with scan k's cameras.
-    pub fn clips<'a>(
-        &'a self,
-        cams: &'a [Vec<fourd_core::engine::CameraInput<'a>>],
-    ) -> Vec<Clip<'a>> {
-        (0..self.scans.len())
-            .map(|k| Clip {
-                current: scan(&self.scans[k]),
-                previous: k.checked_sub(1).map(|p| scan(&self.scans[p])),
-                cameras: &cams[k],
-            })
-            .collect()
-    }
-}
-
-fn scan(s: &OwnedScan) -> fourd_core::engine::Scan<'_> {
-    fourd_core::engine::Scan {
-        points: &s.points,
-        pose: s.pose,
-        time: s.time,
-    }
-}
-
-/// Camera inputs borrowing `cams`.
-pub fn camera_inputs(cams: &[OwnedCamera]) -> Vec<fourd_core::engine::CameraInput<'_>> {
-    cams.iter()
-        .map(|c| fourd_core::engine::CameraInput {
-            intrinsic: c.intrinsic,
-            lidar_to_camera: c.lidar_to_camera,
-            width: c.width,
-            height: c.height,
-            data: fourd_core::engine::CameraData::Rgb(&c.rgb),
-        })
-        .collect()
-}
+use crate::data::{read_kitti_drive, read_nuscenes_sample};
 
 /// Reads up to `clips` scans from `data`: a SemanticKITTI sequence folder
 /// (has `velodyne/`) or a nuScenes sample folder (has `calib.json`).
@@ -149,9 +74,8 @@ pub fn read_calib_data(
     Ok((CalibData { scans, cameras }, note))
 }
 
-/// Everything `fourd calibrate` does, returning the report JSON and a
-/// printable table.
-pub struct CalibrateArgs<'a> {
+/// What [`calibrate`] calibrates, on what, and where it writes.
+pub struct CalibrateOptions<'a> {
     /// The float model (safetensors).
     pub model: &'a Path,
     /// Config.
@@ -214,8 +138,9 @@ fn sweep_clip<'a>(
         .collect()
 }
 
-/// Runs `fourd calibrate`; returns the printed summary.
-pub fn calibrate(a: &CalibrateArgs<'_>) -> Result<String, String> {
+/// Calibrates, writes the blob (and the JSON report when asked); returns
+/// the per-layer table and summary `fourd calibrate` prints.
+pub fn calibrate(a: &CalibrateOptions<'_>) -> Result<String, String> {
     let cfg = a.config;
     let (float, meta) =
         fourd_quant::read_safetensors_with_meta(a.model).map_err(|e| e.to_string())?;
@@ -377,6 +302,3 @@ pub fn calibrate(a: &CalibrateArgs<'_>) -> Result<String, String> {
         if note.is_empty() { String::new() } else { format!("; {note}") },
     ))
 }
-
-/// `TensorMap` is re-exported for callers of [`init_model`].
-pub type FloatModel = TensorMap;

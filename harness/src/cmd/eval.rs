@@ -1,7 +1,7 @@
 //! `fourd eval (--semantickitti SEQ_DIR | --nuscenes DIR | --sim SEED)
 //! [--model BLOB --float FLOAT] [--config C] [--frames N] [--threads N]
 //! --out DIR [--json]`: one sequence through the f32 reference and the
-//! int8 engine ([`crate::eval`]); the int8 predictions go to `DIR` as
+//! int8 engine ([`crate::eval::run_pipeline`]); the int8 predictions go to `DIR` as
 //! `NNNNNN.label` files, with `DIR/report.json`.
 //!
 //! Without `--model` the float model is the seeded one (seed 0, not
@@ -14,38 +14,28 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use fourd_core::config::Config;
-use fourd_core::model::Precision;
-use fourd_quant::TensorMap;
 
+use super::SourceArgs;
 use crate::eval::sources::{
-    read_nuscenes, read_semantickitti_with, sequence_class_set, simulate_sequence,
+    max_cameras, read_nuscenes, read_semantickitti_with, sequence_class_set, simulate_sequence,
+    Source,
 };
 use crate::eval::{
-    run_pipeline, seeded_config, seeded_models, write_outputs, EvalRun, PipelineArgs, Sequence,
+    run_pipeline_after, seeded_config, seeded_models, write_outputs, EvalRun, PipelineArgs,
+    Sequence,
 };
-use crate::quantise_cmd::{config_by_name, method_by_name};
+use crate::models::read_blob_models;
+use crate::options::{association_by_name, check_threads, config_by_name, method_by_name};
 
 /// Frames of a simulated drive when `--frames` is not given.
 pub const DEFAULT_SIM_FRAMES: usize = 4;
 
 /// Arguments of `fourd eval`.
 #[derive(clap::Args, Clone, Debug)]
-#[command(group(
-    clap::ArgGroup::new("source").required(true).args(["semantickitti", "nuscenes", "sim"])
-))]
 pub struct EvalArgs {
-    /// SemanticKITTI sequence folder (velodyne/, calib.txt, poses.txt,
-    /// times.txt; labels/ for ground truth; image_N/ cameras), real or
-    /// written by `fourd sim` (its sim.json gives the class set).
-    #[arg(long, value_name = "SEQ_DIR")]
-    pub semantickitti: Option<PathBuf>,
-    /// nuScenes sample folder (calib.json, samples/); no per-point ground
-    /// truth.
-    #[arg(long, value_name = "DIR")]
-    pub nuscenes: Option<PathBuf>,
-    /// A simulated drive from this seed (with ground truth).
-    #[arg(long, value_name = "SEED")]
-    pub sim: Option<u64>,
+    /// The data (exactly one source).
+    #[command(flatten)]
+    pub source: SourceArgs,
     /// Int8 model blob (`fourd calibrate`); needs --float. Default: the
     /// seeded model, calibrated on the same frames.
     #[arg(long, value_name = "BLOB")]
@@ -92,9 +82,7 @@ impl EvalArgs {
     /// The CLI defaults with output folder `out` and no data chosen yet.
     pub fn new(out: PathBuf) -> Self {
         EvalArgs {
-            semantickitti: None,
-            nuscenes: None,
-            sim: None,
+            source: SourceArgs::default(),
             model: None,
             float: None,
             config: None,
@@ -110,67 +98,34 @@ impl EvalArgs {
     }
 }
 
-/// The two models of `--model BLOB --float FLOAT`, the blob's config.
-fn read_models(blob: &Path, float: &Path) -> Result<(Config, TensorMap, TensorMap), String> {
-    let bytes =
-        std::fs::read(blob).map_err(|e| format!("reading --model {}: {e}", blob.display()))?;
-    let (cfg, precision, int8) = fourd_quant::read_blob(&bytes).map_err(|e| {
-        format!(
-            "--model {}: not a fourd model blob ({e}); give a `fourd calibrate` output",
-            blob.display()
-        )
-    })?;
-    if precision != Precision::Int8 {
-        return Err(format!(
-            "--model {}: a {precision:?} blob; give the int8 blob `fourd calibrate` writes",
-            blob.display()
-        ));
-    }
-    let (f, meta) = fourd_quant::read_safetensors_with_meta(float)
-        .map_err(|e| format!("--float {}: {e}", float.display()))?;
-    meta.check_config(&cfg).map_err(|e| {
-        format!(
-            "--float {}: {e} (the blob is for config {})",
-            float.display(),
-            cfg.name
-        )
-    })?;
-    crate::eval::check_float_network(
-        &cfg,
-        &f,
-        &format!("--float {}", float.display()),
-        "the blob's",
-    )?;
-    Ok((cfg, f, int8))
-}
-
-/// Reads the sequence `args` names for `cfg` (not yet thinned).
-fn read_sequence(args: &EvalArgs, cfg: &Config) -> Result<Sequence, String> {
+/// Reads the sequence of `source` for `cfg` (not yet thinned).
+fn read_sequence(args: &EvalArgs, source: &Source, cfg: &Config) -> Result<Sequence, String> {
     let (w, h) = cfg.capacities.max_image;
     let image = (w as u32, h as u32);
-    let max_cams = cfg.capacities.max_cameras;
-    if let Some(c) = args.cameras.filter(|&c| c > max_cams) {
-        return Err(format!(
-            "--cameras {c}: the {} config takes at most {max_cams}",
-            cfg.name
-        ));
-    }
-    if let Some(dir) = &args.semantickitti {
-        let cams = args.cameras.unwrap_or(max_cams);
-        read_semantickitti_with(dir, args.frames, Some(image), cams)
-    } else if let Some(dir) = &args.nuscenes {
-        let mut seq = read_nuscenes(dir, image, args.cameras.unwrap_or(max_cams))?;
-        if let Some(n) = args.frames.filter(|&n| n > 1) {
-            seq.notes.push(format!(
-                "--frames {n}: the nuScenes folder holds one sample, ran 1 frame"
-            ));
+    let max_cams = max_cameras(cfg, args.cameras)?;
+    match source {
+        Source::SemanticKitti(dir) => {
+            let cams = args.cameras.unwrap_or(max_cams);
+            read_semantickitti_with(dir, args.frames, Some(image), cams)
         }
-        Ok(seq)
-    } else if let Some(seed) = args.sim {
-        let cams = args.cameras.unwrap_or(max_cams.min(1));
-        simulate_sequence(seed, args.frames.unwrap_or(DEFAULT_SIM_FRAMES), cams, image)
-    } else {
-        Err("give the data: --semantickitti SEQ_DIR, --nuscenes DIR or --sim SEED".into())
+        Source::NuScenes(dir) => {
+            let mut seq = read_nuscenes(dir, image, args.cameras.unwrap_or(max_cams))?;
+            if let Some(n) = args.frames.filter(|&n| n > 1) {
+                seq.notes.push(format!(
+                    "--frames {n}: the nuScenes folder holds one sample, ran 1 frame"
+                ));
+            }
+            Ok(seq)
+        }
+        Source::Sim(seed) => {
+            let cams = args.cameras.unwrap_or(max_cams.min(1));
+            simulate_sequence(
+                *seed,
+                args.frames.unwrap_or(DEFAULT_SIM_FRAMES),
+                cams,
+                image,
+            )
+        }
     }
 }
 
@@ -183,25 +138,16 @@ pub fn eval(
     if args.frames == Some(0) {
         return Err("--frames 0: run at least 1 frame".into());
     }
-    crate::eval::check_threads(args.threads)?;
-    let association = crate::eval::association_by_name(&args.association)?;
-    let sources = [
-        args.semantickitti.is_some(),
-        args.nuscenes.is_some(),
-        args.sim.is_some(),
-    ];
-    if sources.iter().filter(|&&x| x).count() != 1 {
-        return Err(
-            "give exactly one of --semantickitti SEQ_DIR, --nuscenes DIR, --sim SEED".into(),
-        );
-    }
+    check_threads(args.threads)?;
+    let association = association_by_name(&args.association)?;
+    let source = args.source.source()?;
     // A sequence folder's class set: sim.json's, SemanticKITTI for real.
-    let folder_set = match &args.semantickitti {
-        Some(dir) => Some(sequence_class_set(dir)?),
-        None => None,
+    let folder_set = match &source {
+        Source::SemanticKitti(dir) => Some(sequence_class_set(dir)?),
+        _ => None,
     };
     let models = match (&args.model, &args.float) {
-        (Some(b), Some(f)) => Some(read_models(b, f)?),
+        (Some(b), Some(f)) => Some(read_blob_models(b, f)?),
         (Some(_), None) => {
             return Err(
                 "--model BLOB holds only the int8 model: give the float reference it was \
@@ -246,7 +192,7 @@ pub fn eval(
     };
     let method = method_by_name(&args.method, 99.99)?;
     let t0 = Instant::now();
-    let mut seq = read_sequence(args, &cfg)?;
+    let mut seq = read_sequence(args, &source, &cfg)?;
     seq.thin_to(cfg.capacities.max_points);
     seq.notes.extend(threshold_note);
     let read_s = t0.elapsed().as_secs_f64();
@@ -263,30 +209,25 @@ pub fn eval(
         None => seeded_models(&cfg, 0, &seq, method, args.threads, progress)?,
     };
     let calib_s = t0.elapsed().as_secs_f64();
-    let mut run = run_pipeline(
+    let run = run_pipeline_after(
         &seq,
         &PipelineArgs {
-            config: cfg,
-            float: &float,
-            int8: &int8,
-            model,
-            threads: args.threads,
             association,
             per_layer: !args.no_layers,
-            progress,
+            ..PipelineArgs::new(cfg, &float, &int8, model, args.threads, progress)
         },
+        [
+            ("read data", read_s),
+            ("models (seeded + calibration)", calib_s),
+        ],
     )?;
-    run.report.stages.insert(0, ("read data".into(), read_s));
-    run.report
-        .stages
-        .insert(1, ("models (seeded + calibration)".into(), calib_s));
     let json = run.report.to_json();
     let written = write_outputs(&args.out, &run, &json)?;
     Ok((run, json, written))
 }
 
 /// `fourd eval`: the table (or with `--json` the report JSON) to print.
-pub fn run_eval(args: &EvalArgs) -> Result<String, String> {
+pub fn run(args: &EvalArgs) -> Result<String, String> {
     let (run, json, written) = eval(args, !args.json)?;
     if args.json {
         return serde_json::to_string_pretty(&json).map_err(|e| e.to_string());
@@ -302,14 +243,6 @@ pub fn run_eval(args: &EvalArgs) -> Result<String, String> {
 /// Parses `fourd eval`'s arguments (`argv` without the program and
 /// subcommand names), with clap's message on an error (what the CLI
 /// prints).
-pub fn parse_eval_args(argv: &[&str]) -> Result<EvalArgs, String> {
-    #[derive(clap::Parser)]
-    #[command(name = "fourd eval")]
-    struct P {
-        #[command(flatten)]
-        args: EvalArgs,
-    }
-    <P as clap::Parser>::try_parse_from(std::iter::once("fourd eval").chain(argv.iter().copied()))
-        .map(|p| p.args)
-        .map_err(|e| e.to_string())
+pub fn parse(argv: &[&str]) -> Result<EvalArgs, String> {
+    super::parse_args("eval", argv)
 }
