@@ -23,7 +23,7 @@ use crate::kernels::attention::{
     AttentionInputs, AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
 };
 use crate::kernels::dq::{dequant_table, lookup};
-use crate::kernels::linear::check_quant_params;
+use crate::kernels::epilogue::check_quant_params;
 use crate::quant::QuantParams;
 
 /// Exact scratch bytes of [`attention_dq`]: `parts * nk` f32 logits.

@@ -22,7 +22,7 @@
 
 use crate::error::{check_len, checked_mul, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::kernels::linear::check_quant_params;
+use crate::kernels::epilogue::check_quant_params;
 use crate::quant::{requantize_i8, QuantParams, Requant};
 
 /// Checks `a` (`rows x ca`), `b` (`rows x cb`) and `out` (`rows x (ca +

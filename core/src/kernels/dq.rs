@@ -28,8 +28,8 @@
 //! less, since float layers derive no multipliers).
 
 use crate::error::Result;
+use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::check_residual_presence;
-use crate::kernels::linear::check_quant_params;
 use crate::quant::QuantParams;
 
 /// The int8 interface of a float layer: parameters of its input, of its

@@ -119,6 +119,19 @@ pub fn check_zero_point(what: &'static str, zp: i32) -> Result<()> {
     }
 }
 
+/// Checks that a per-tensor quantisation parameter set is valid: scale finite
+/// and `> 0`, zero point in `[-128, 127]`. `what` names the tensor (shared
+/// by every int8 kernel's prepare).
+pub fn check_quant_params(what: &'static str, p: QuantParams) -> Result<()> {
+    if !(p.scale.is_finite() && p.scale > 0.0) {
+        return Err(Error::InvalidParameter {
+            what,
+            reason: "scale must be finite and > 0",
+        });
+    }
+    check_zero_point(what, p.zero_point)
+}
+
 // ---------------------------------------------------------------------------
 // Activation
 // ---------------------------------------------------------------------------

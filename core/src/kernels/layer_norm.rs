@@ -52,7 +52,7 @@
 use crate::error::{check_capacity, check_len, Error, Result};
 use crate::exec::Executor;
 use crate::fmath;
-use crate::kernels::linear::check_quant_params;
+use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::softmax::{check_rows, map_rows};
 use crate::quant::{sat_i32, sat_i8, QuantParams, Requant};
 

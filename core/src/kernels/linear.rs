@@ -60,7 +60,8 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
-use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
+pub use crate::kernels::epilogue::check_quant_params;
+use crate::kernels::epilogue::{ActI8, EpilogueI8};
 use crate::quant::{Activation, QuantParams, Requant};
 
 /// Largest magnitude of an int8 activation (`-128`).
@@ -80,19 +81,6 @@ pub(crate) fn row<T>(s: &[T], r: usize, len: usize) -> &[T] {
 #[inline(always)]
 pub(crate) fn row_mut<T>(s: &mut [T], r: usize, len: usize) -> &mut [T] {
     s.get_mut(r * len..(r + 1) * len).unwrap_or(&mut [])
-}
-
-/// Checks that a per-tensor quantisation parameter set is valid: scale finite
-/// and `> 0`, zero point in `[-128, 127]`. `what` names the tensor (shared
-/// helper for the dense kernels).
-pub fn check_quant_params(what: &'static str, p: QuantParams) -> Result<()> {
-    if !(p.scale.is_finite() && p.scale > 0.0) {
-        return Err(Error::InvalidParameter {
-            what,
-            reason: "scale must be finite and > 0",
-        });
-    }
-    check_zero_point(what, p.zero_point)
 }
 
 // ---------------------------------------------------------------------------
