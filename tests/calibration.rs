@@ -10,7 +10,7 @@ use fourd_core::config::{ClassSet, Config};
 use fourd_core::exec::Sequential;
 use fourd_core::quant::QuantParams;
 use fourd_quant::calibrate::{
-    entropy_threshold, histogram_engine, network_ranges, ranges, tensor_range, CalibWarning,
+    entropy_threshold, network_ranges, observed, ranges, tensor_range, CalibWarning,
     HistogramObserver, MovingMinMax, RangeMethod, TensorHistogram, HIST_BINS,
 };
 use fourd_quant::{calibrate_engine, quantise_engine_model, seeded_engine_model, MinMax};
@@ -394,7 +394,7 @@ fn calibrated_tiny_network_vs_naive_minmax_on_kitti() {
     let clips = tk::lidar_clips(&seq);
     let exec = Sequential(2);
     let float = seeded_engine_model(&cfg, 3).unwrap();
-    let h = histogram_engine(&cfg, &float, &clips, &exec).unwrap();
+    let h: HistogramObserver = observed(&cfg, &float, &clips, &exec).unwrap();
     // The histogram observer's min/max is calibrate_engine's, exactly.
     let naive = calibrate_engine(&cfg, &float, &clips, &exec).unwrap();
     assert_eq!(

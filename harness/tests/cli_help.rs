@@ -5,33 +5,28 @@
 use clap::CommandFactory;
 use fourd_harness::cmd::Cli;
 
+/// Some help text that is not blank.
+fn has_text(help: Option<&clap::builder::StyledStr>) -> bool {
+    help.is_some_and(|h| !h.to_string().trim().is_empty())
+}
+
 /// `path: what` for every subcommand (recursively) or argument of `cmd`
 /// without help text.
 fn missing_help(cmd: &clap::Command, path: &str, out: &mut Vec<String>) {
-    for arg in cmd.get_arguments() {
-        let id = arg.get_id().as_str();
-        // clap's own --help / --version carry their help.
-        if id == "help" || id == "version" {
-            continue;
-        }
-        let text = arg
-            .get_help()
-            .or(arg.get_long_help())
-            .map(|h| h.to_string());
-        if text.as_deref().is_none_or(|t| t.trim().is_empty()) {
-            out.push(format!("{path}: argument {id} has no help text"));
+    // clap's own --help / --version (and the help subcommand) carry theirs.
+    let own = |id: &str| id == "help" || id == "version";
+    let args = cmd.get_arguments().filter(|a| !own(a.get_id().as_str()));
+    for arg in args {
+        if !has_text(arg.get_help().or(arg.get_long_help())) {
+            out.push(format!(
+                "{path}: argument {} has no help text",
+                arg.get_id()
+            ));
         }
     }
-    for sub in cmd.get_subcommands() {
+    for sub in cmd.get_subcommands().filter(|s| !own(s.get_name())) {
         let name = format!("{path} {}", sub.get_name());
-        if sub.get_name() == "help" {
-            continue;
-        }
-        let about = sub
-            .get_about()
-            .or(sub.get_long_about())
-            .map(|h| h.to_string());
-        if about.as_deref().is_none_or(|t| t.trim().is_empty()) {
+        if !has_text(sub.get_about().or(sub.get_long_about())) {
             out.push(format!("{name}: subcommand has no help text"));
         }
         missing_help(sub, &name, out);

@@ -14,7 +14,7 @@ use fourd_core::model::{Model, Precision};
 use std::collections::{BTreeMap, BTreeSet};
 
 pub use crate::engine_run::arena_buffer;
-use crate::engine_run::observe_engine;
+use crate::engine_run::observed;
 use crate::quantise::quantise_mixed;
 use crate::recorder::record_mixed;
 use crate::{seeded_float_model, MinMax, Result, TensorMap};
@@ -53,9 +53,7 @@ pub fn calibrate_engine<E: Executor>(
     clips: &[Clip<'_>],
     exec: &E,
 ) -> Result<MinMax> {
-    let mut ranges = MinMax::default();
-    observe_engine(cfg, float, clips, exec, &mut ranges)?;
-    Ok(ranges)
+    observed(cfg, float, clips, exec)
 }
 
 /// The per-tensor int8 model of `float` at `ranges`, and the tensors whose

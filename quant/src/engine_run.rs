@@ -42,6 +42,18 @@ pub fn observe_engine<E: Executor, O: Observer>(
     Ok(())
 }
 
+/// [`observe_engine`] into a fresh observer `O`, returned.
+pub fn observed<O: Observer + Default, E: Executor>(
+    cfg: &Config,
+    float: &TensorMap,
+    clips: &[Clip<'_>],
+    exec: &E,
+) -> Result<O> {
+    let mut obs = O::default();
+    observe_engine(cfg, float, clips, exec, &mut obs)?;
+    Ok(obs)
+}
+
 /// Scores every ordered pair of the bank's tracks with the TAM (IoU 1 for
 /// a track with itself, else 0; time gap 1), observed by `obs`.
 pub fn observe_tam_pairs<B: NetBackend, O: Observer>(

@@ -38,34 +38,28 @@ impl Sequence {
     /// list per scan, one label per point), naming the first frame that
     /// does not.
     pub fn validate(&self) -> Result<(), String> {
-        if self.scans.is_empty() {
-            return Err(format!("{}: no frames", self.source));
+        let bad = |what: String| Err(format!("{}: {what}", self.source));
+        let scans = self.scans.len();
+        if scans == 0 {
+            return bad("no frames".into());
         }
-        if self.cameras.len() != self.scans.len() {
-            return Err(format!(
-                "{}: {} camera lists for {} scans",
-                self.source,
-                self.cameras.len(),
-                self.scans.len()
+        if self.cameras.len() != scans {
+            return bad(format!(
+                "{} camera lists for {scans} scans",
+                self.cameras.len()
             ));
         }
         if let Some(gt) = &self.gt {
-            if gt.len() != self.scans.len() {
-                return Err(format!(
-                    "{}: ground truth for {} frames, but {} scans",
-                    self.source,
-                    gt.len(),
-                    self.scans.len()
+            if gt.len() != scans {
+                return bad(format!(
+                    "ground truth for {} frames, but {scans} scans",
+                    gt.len()
                 ));
             }
             for (k, (g, s)) in gt.iter().zip(&self.scans).enumerate() {
                 if g.len() != s.points.len() {
-                    return Err(format!(
-                        "{}: frame {k} has {} labels for {} points",
-                        self.source,
-                        g.len(),
-                        s.points.len()
-                    ));
+                    let n = s.points.len();
+                    return bad(format!("frame {k} has {} labels for {n} points", g.len()));
                 }
             }
         }

@@ -26,46 +26,29 @@ pub struct CameraSpec {
     pub focal: f64,
 }
 
+impl CameraSpec {
+    /// The camera `name` at `position` looking `yaw_deg` with focal length
+    /// `focal` (the fields in order, so the rig reads as a table).
+    pub const fn new(name: &'static str, position: V3, yaw_deg: f64, focal: f64) -> Self {
+        CameraSpec {
+            name,
+            position,
+            yaw_deg,
+            focal,
+        }
+    }
+}
+
 /// The rig, idealised from `../shared/data/nuscenes/calib.json` (positions
 /// and focal lengths rounded, optical axes level), in the order cameras
 /// are taken: `cameras = n` uses the first `n`.
 pub const RIG: [CameraSpec; 6] = [
-    CameraSpec {
-        name: "CAM_FRONT",
-        position: [1.70, 0.02, 1.51],
-        yaw_deg: 0.0,
-        focal: 1266.4,
-    },
-    CameraSpec {
-        name: "CAM_FRONT_LEFT",
-        position: [1.52, 0.49, 1.51],
-        yaw_deg: 55.2,
-        focal: 1272.6,
-    },
-    CameraSpec {
-        name: "CAM_FRONT_RIGHT",
-        position: [1.55, -0.49, 1.50],
-        yaw_deg: -56.4,
-        focal: 1260.8,
-    },
-    CameraSpec {
-        name: "CAM_BACK_LEFT",
-        position: [1.04, 0.48, 1.59],
-        yaw_deg: 108.6,
-        focal: 1256.7,
-    },
-    CameraSpec {
-        name: "CAM_BACK_RIGHT",
-        position: [1.02, -0.48, 1.56],
-        yaw_deg: -110.8,
-        focal: 1259.5,
-    },
-    CameraSpec {
-        name: "CAM_BACK",
-        position: [0.03, 0.0, 1.58],
-        yaw_deg: 180.0,
-        focal: 809.2,
-    },
+    CameraSpec::new("CAM_FRONT", [1.70, 0.02, 1.51], 0.0, 1266.4),
+    CameraSpec::new("CAM_FRONT_LEFT", [1.52, 0.49, 1.51], 55.2, 1272.6),
+    CameraSpec::new("CAM_FRONT_RIGHT", [1.55, -0.49, 1.50], -56.4, 1260.8),
+    CameraSpec::new("CAM_BACK_LEFT", [1.04, 0.48, 1.59], 108.6, 1256.7),
+    CameraSpec::new("CAM_BACK_RIGHT", [1.02, -0.48, 1.56], -110.8, 1259.5),
+    CameraSpec::new("CAM_BACK", [0.03, 0.0, 1.58], 180.0, 809.2),
 ];
 
 /// Farthest surface a camera renders; beyond it, haze.

@@ -155,29 +155,29 @@ impl Slot {
     }
 }
 
+/// A seeded part model of a thing ([`super::models`]).
+type PartModel = fn(&mut SplitMix64) -> Vec<Part>;
+
 /// Fills the parking slot starting at `s` on `side`.
 fn park(p: &mut Placer, road: &Road, slot: Slot, s: f64, side: f64) {
     let park_d = side * (LANE + (road.half_width - LANE) / 2.0);
     let yaw = if side > 0.0 { PI } else { 0.0 };
     let mid = s + slot.length() / 2.0;
+    // One parked vehicle: its class and part model.
+    let vehicle: Option<(u8, PartModel)> = match slot {
+        Slot::Car => Some((CAR, car)),
+        Slot::Truck => Some((TRUCK, truck)),
+        Slot::Bus => Some((BUS, bus)),
+        Slot::Trailer => Some((TRAILER, trailer)),
+        _ => None,
+    };
+    if let Some((class, model)) = vehicle {
+        let parts = model(&mut p.rng);
+        p.add(class, mid, park_d, 0.0, yaw, parts);
+        return;
+    }
     match slot {
-        Slot::Empty => {}
-        Slot::Car => {
-            let parts = car(&mut p.rng);
-            p.add(CAR, mid, park_d, 0.0, yaw, parts);
-        }
-        Slot::Truck => {
-            let parts = truck(&mut p.rng);
-            p.add(TRUCK, mid, park_d, 0.0, yaw, parts);
-        }
-        Slot::Bus => {
-            let parts = bus(&mut p.rng);
-            p.add(BUS, mid, park_d, 0.0, yaw, parts);
-        }
-        Slot::Trailer => {
-            let parts = trailer(&mut p.rng);
-            p.add(TRAILER, mid, park_d, 0.0, yaw, parts);
-        }
+        Slot::Empty | Slot::Car | Slot::Truck | Slot::Bus | Slot::Trailer => {}
         Slot::Motorcycles => {
             // Two motorcycles parked at an angle to the curb.
             for k in [-1.0, 1.0] {

@@ -16,19 +16,8 @@ use fourd_core::graph::tam::TAM_INPUT;
 use super::methods::{ranges, tensor_range, RangeMethod};
 use super::CalibWarning;
 pub use crate::engine_run::observe_engine;
+pub use crate::engine_run::observed;
 use crate::{record_wants, MinMax, Result, TensorMap};
-
-/// The histograms of every named layer over `clips` ([`observe_engine`]).
-pub fn histogram_engine<E: Executor>(
-    cfg: &Config,
-    float: &TensorMap,
-    clips: &[Clip<'_>],
-    exec: &E,
-) -> Result<HistogramObserver> {
-    let mut h = HistogramObserver::new();
-    observe_engine(cfg, float, clips, exec, &mut h)?;
-    Ok(h)
-}
 
 /// The network's graph inputs: calibrated by min / max whatever the
 /// method. Each packs several physical quantities into one per-tensor
@@ -78,7 +67,7 @@ pub fn calibrate_engine_with<E: Executor>(
     exec: &E,
     method: RangeMethod,
 ) -> Result<(MinMax, Vec<CalibWarning>)> {
-    let h = histogram_engine(cfg, float, clips, exec)?;
+    let h: HistogramObserver = observed(cfg, float, clips, exec)?;
     let (m, mut warnings) = network_ranges(&h, method)?;
     let wants = record_wants(*cfg, Precision::Int8, None, crate::load_i8)?;
     let never: BTreeSet<&str> = wants

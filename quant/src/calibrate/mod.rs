@@ -60,9 +60,7 @@ pub mod histogram;
 pub mod methods;
 pub mod moving;
 
-pub use engine::{
-    calibrate_engine_with, histogram_engine, network_ranges, observe_engine, GRAPH_INPUTS,
-};
+pub use engine::{calibrate_engine_with, network_ranges, observe_engine, observed, GRAPH_INPUTS};
 pub use histogram::{HistogramObserver, SideHistogram, TensorHistogram, HIST_BINS, MIN_BIN_EXP};
 pub use methods::{
     entropy_threshold, method_range, mse_range, percentile_threshold, ranges, tensor_range,
