@@ -29,6 +29,7 @@ use fourd_core::engine::{CameraData, CameraInput, Clip, Engine, NetBackend};
 use fourd_core::exec::SingleThread;
 use fourd_core::graph::backend::{F32Backend, I8Backend, Observer, TensorView};
 use fourd_core::graph::image::{image_encoder, image_encoder_macs, ImageInput, ImageOutputs};
+use fourd_core::graph::Ctx;
 use fourd_core::model::{Model, Precision};
 use fourd_quant::TensorMap;
 use fourd_testkit::clips::nuscenes_sample;
@@ -225,12 +226,14 @@ fn embedded_one_camera(c: &mut Criterion) {
                 bch.iter(|| {
                     let mut arena = fourd_core::arena::Arena::new(&mut scratch);
                     image_encoder::<$b, _, _>(
-                        &SingleThread,
+                        &mut Ctx::new(
+                            &SingleThread,
+                            &mut arena,
+                            &mut fourd_core::graph::backend::NoObserver,
+                        ),
                         &cfg,
                         &net.image,
                         ImageInput { data: &img, h, w },
-                        &mut arena,
-                        &mut fourd_core::graph::backend::NoObserver,
                         ImageOutputs {
                             i4: &mut i4,
                             i8: &mut i8,

@@ -24,6 +24,7 @@ use fourd_core::graph::decoder::{
     fusion_block, fusion_block_scratch_bytes, AttentionWeights, FfnWeights, FusionBlockInputs,
     FusionBlockWeights,
 };
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::add::AddI8;
 use fourd_core::kernels::attention::{AttentionConfig, AttentionQuant};
 use fourd_core::kernels::epilogue::ActI8;
@@ -365,7 +366,7 @@ fn run<Bk: Backend, O: Observer>(
     let mut buf = vec![0u8; bytes + ARENA_ALIGN];
     let mut arena = Arena::new(&mut buf);
     let mut out = vec![Bk::Elem::default(); T * D];
-    fusion_block::<Bk, _, _>(be, B, w, x, &mut arena, obs, &mut out)?;
+    fusion_block::<Bk, _, _>(&mut Ctx::new(be, &mut arena, obs), B, w, x, &mut out)?;
     assert_eq!(arena.used(), 0);
     Ok(out)
 }
@@ -469,18 +470,22 @@ fn arena_and_bad_shapes() {
     let mut out = vec![0.0f32; T * D];
     {
         let mut a = Arena::new(&mut buf[start..start + bytes - 1]);
-        let e = fusion_block(&be, B, &fw, &as_inputs(&x, true), &mut a, obs, &mut out);
+        let e = fusion_block(
+            &mut Ctx::new(&be, &mut a, obs),
+            B,
+            &fw,
+            &as_inputs(&x, true),
+            &mut out,
+        );
         assert!(matches!(e, Err(Error::ArenaTooSmall { .. })), "{e:?}");
     }
     let mut a = Arena::new(&mut buf[start..start + bytes]);
     let mut rec = Record::default();
     fusion_block(
-        &be,
+        &mut Ctx::new(&be, &mut a, &mut rec),
         B,
         &fw,
         &as_inputs(&x, true),
-        &mut a,
-        &mut rec,
         &mut out,
     )
     .unwrap();
@@ -490,7 +495,7 @@ fn arena_and_bad_shapes() {
         let mut a = Arena::new(&mut buf);
         let mut out = vec![0.0f32; out_len];
         let mut r = Record::default();
-        let e = fusion_block(&be, B, &fw, &xi, &mut a, &mut r, &mut out);
+        let e = fusion_block(&mut Ctx::new(&be, &mut a, &mut r), B, &fw, &xi, &mut out);
         assert!(r.order.is_empty(), "no layer runs before the checks");
         e
     };
@@ -552,12 +557,10 @@ fn arena_and_bad_shapes() {
     bad_w.sattn1.q = LinearF32::new(FFN, D, w, Some(&b[..D]), Activation::Identity).unwrap();
     let mut buf2 = vec![0u8; bytes + ARENA_ALIGN];
     let e = fusion_block(
-        &be,
+        &mut Ctx::new(&be, &mut Arena::new(&mut buf2), obs),
         B,
         &bad_w,
         &ok,
-        &mut Arena::new(&mut buf2),
-        obs,
         &mut out,
     );
     assert!(matches!(e, Err(Error::ShapeMismatch { .. })), "{e:?}");
@@ -565,12 +568,10 @@ fn arena_and_bad_shapes() {
     let mut no_qpos = f32_weights(p);
     no_qpos.sattn2.qpos = None;
     let e = fusion_block(
-        &be,
+        &mut Ctx::new(&be, &mut Arena::new(&mut buf2), obs),
         B,
         &no_qpos,
         &ok,
-        &mut Arena::new(&mut buf2),
-        obs,
         &mut out,
     );
     assert!(matches!(e, Err(Error::InvalidParameter { .. })), "{e:?}");
@@ -582,12 +583,10 @@ fn arena_and_bad_shapes() {
         ..ok
     };
     fusion_block(
-        &be,
+        &mut Ctx::new(&be, &mut Arena::new(&mut buf2), obs),
         B,
         &fw,
         &plain,
-        &mut Arena::new(&mut buf2),
-        obs,
         &mut out,
     )
     .unwrap();
@@ -602,12 +601,10 @@ fn arena_and_bad_shapes() {
     };
     let mut none: Vec<f32> = vec![];
     fusion_block(
-        &be,
+        &mut Ctx::new(&be, &mut Arena::new(&mut buf2), obs),
         B,
         &fw,
         &empty,
-        &mut Arena::new(&mut buf2),
-        obs,
         &mut none,
     )
     .unwrap();

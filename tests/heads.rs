@@ -17,6 +17,7 @@ use fourd_core::graph::heads::{
     HeadBackend, MaskHeadF32, MaskHeadI8, MaskHeadI8Config, MaskPoolF32, MaskPoolI8,
     MASK_HEAD_I8_MAX_D,
 };
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::linear::{LinearF32, LinearI8, LinearI8Config};
 use fourd_core::kernels::scatter_mean::{scatter_mean_scratch_len, VoxelPoints, NOT_VOXELISED};
@@ -119,10 +120,29 @@ fn run<B: HeadBackend, O: Observer>(
         cls: vec![B::Elem::default(); T * C1],
         mv: vec![B::Elem::default(); T * NV],
     };
-    mask_logits::<B, _, _>(be, &w.mask, P, N, &x.z, &x.q, &mut arena, obs, &mut o.mp).unwrap();
-    class_logits::<B, _, _>(be, &w.class, P, T, &x.q, obs, &mut o.cls).unwrap();
+    mask_logits::<B, _, _>(
+        &mut Ctx::new(be, &mut arena, obs),
+        (P, &w.mask),
+        N,
+        (&x.z, &x.q),
+        &mut o.mp,
+    )
+    .unwrap();
+    class_logits::<B, _, _>(
+        &mut Ctx::new(be, &mut Arena::new(&mut []), obs),
+        (P, &w.class),
+        T,
+        &x.q,
+        &mut o.cls,
+    )
+    .unwrap();
     mask_pool::<B, _, _>(
-        be, &w.pool, P, STRIDE, vp, T, &o.mp, &mut arena, obs, &mut o.mv,
+        &mut Ctx::new(be, &mut arena, obs),
+        (P, &w.pool),
+        (STRIDE, vp),
+        T,
+        &o.mp,
+        &mut o.mv,
     )
     .unwrap();
     assert_eq!(arena.used(), 0);
@@ -382,24 +402,35 @@ fn arena_and_bad_shapes() {
     let mut mp = vec![0.0f32; N * T];
     let mut mv = vec![0.0f32; T * NV];
     mask_logits::<Fb, _, _>(
-        be,
-        &w.mask,
-        P,
+        &mut Ctx::new(be, &mut Arena::new(&mut []), obs),
+        (P, &w.mask),
         N,
-        &x.z,
-        &x.q,
-        &mut Arena::new(&mut []),
-        obs,
+        (&x.z, &x.q),
         &mut mp,
     )
     .unwrap();
     {
         let mut a = Arena::new(&mut buf[start..start + bytes - 1]);
-        let e = mask_pool::<Fb, _, _>(be, &w.pool, P, STRIDE, &vp, T, &mp, &mut a, obs, &mut mv);
+        let e = mask_pool::<Fb, _, _>(
+            &mut Ctx::new(be, &mut a, obs),
+            (P, &w.pool),
+            (STRIDE, &vp),
+            T,
+            &mp,
+            &mut mv,
+        );
         assert!(matches!(e, Err(Error::ArenaTooSmall { .. })), "{e:?}");
     }
     let mut a = Arena::new(&mut buf[start..start + bytes]);
-    mask_pool::<Fb, _, _>(be, &w.pool, P, STRIDE, &vp, T, &mp, &mut a, obs, &mut mv).unwrap();
+    mask_pool::<Fb, _, _>(
+        &mut Ctx::new(be, &mut a, obs),
+        (P, &w.pool),
+        (STRIDE, &vp),
+        T,
+        &mp,
+        &mut mv,
+    )
+    .unwrap();
 
     // int8: exact mask-logit scratch.
     let mut ranges = Ranges::default();
@@ -415,11 +446,24 @@ fn arena_and_bad_shapes() {
     let mut mpq = vec![0i8; N * T];
     {
         let mut a = Arena::new(&mut ibuf[istart..istart + ib_bytes - 1]);
-        let e = mask_logits::<Ib, _, _>(ib, &iw.mask, P, N, &xq.z, &xq.q, &mut a, obs, &mut mpq);
+        let e = mask_logits::<Ib, _, _>(
+            &mut Ctx::new(ib, &mut a, obs),
+            (P, &iw.mask),
+            N,
+            (&xq.z, &xq.q),
+            &mut mpq,
+        );
         assert!(matches!(e, Err(Error::ArenaTooSmall { .. })), "{e:?}");
     }
     let mut a = Arena::new(&mut ibuf[istart..istart + ib_bytes]);
-    mask_logits::<Ib, _, _>(ib, &iw.mask, P, N, &xq.z, &xq.q, &mut a, obs, &mut mpq).unwrap();
+    mask_logits::<Ib, _, _>(
+        &mut Ctx::new(ib, &mut a, obs),
+        (P, &iw.mask),
+        N,
+        (&xq.z, &xq.q),
+        &mut mpq,
+    )
+    .unwrap();
 
     // Shapes, checked before anything is observed.
     let shape_err = |e: Result<(), Error>, what: &str| match e {
@@ -430,70 +474,94 @@ fn arena_and_bad_shapes() {
     let mut r = Record::default();
     let mut ar = Arena::new(&mut big);
     shape_err(
-        mask_logits::<Fb, _, _>(be, &w.mask, P, N, &x.z[1..], &x.q, &mut ar, &mut r, &mut mp),
+        mask_logits::<Fb, _, _>(
+            &mut Ctx::new(be, &mut ar, &mut r),
+            (P, &w.mask),
+            N,
+            (&x.z[1..], &x.q),
+            &mut mp,
+        ),
         "decoder.mask_logits.points",
     );
     shape_err(
-        mask_logits::<Fb, _, _>(be, &w.mask, P, N, &x.z, &x.q[1..], &mut ar, &mut r, &mut mp),
+        mask_logits::<Fb, _, _>(
+            &mut Ctx::new(be, &mut ar, &mut r),
+            (P, &w.mask),
+            N,
+            (&x.z, &x.q[1..]),
+            &mut mp,
+        ),
         "decoder.mask_logits.queries",
     );
     shape_err(
-        mask_logits::<Fb, _, _>(be, &w.mask, P, N, &x.z, &x.q, &mut ar, &mut r, &mut mp[1..]),
+        mask_logits::<Fb, _, _>(
+            &mut Ctx::new(be, &mut ar, &mut r),
+            (P, &w.mask),
+            N,
+            (&x.z, &x.q),
+            &mut mp[1..],
+        ),
         "decoder.mask_logits.out",
     );
     shape_err(
-        mask_logits::<Fb, _, _>(be, &w.mask, P, N + 1, &x.z, &x.q, &mut ar, &mut r, &mut mp),
+        mask_logits::<Fb, _, _>(
+            &mut Ctx::new(be, &mut ar, &mut r),
+            (P, &w.mask),
+            N + 1,
+            (&x.z, &x.q),
+            &mut mp,
+        ),
         "decoder.mask_logits.points",
     );
     let mut cls = vec![0.0f32; T * C1];
     shape_err(
-        class_logits::<Fb, _, _>(be, &w.class, P, T, &x.q[1..], &mut r, &mut cls),
+        class_logits::<Fb, _, _>(
+            &mut Ctx::new(be, &mut Arena::new(&mut []), &mut r),
+            (P, &w.class),
+            T,
+            &x.q[1..],
+            &mut cls,
+        ),
         "decoder.class_logits.queries",
     );
     shape_err(
-        class_logits::<Fb, _, _>(be, &w.class, P, T, &x.q, &mut r, &mut cls[1..]),
+        class_logits::<Fb, _, _>(
+            &mut Ctx::new(be, &mut Arena::new(&mut []), &mut r),
+            (P, &w.class),
+            T,
+            &x.q,
+            &mut cls[1..],
+        ),
         "decoder.class_logits.out",
     );
     shape_err(
         mask_pool::<Fb, _, _>(
-            be,
-            &w.pool,
-            P,
-            STRIDE,
-            &vp,
+            &mut Ctx::new(be, &mut ar, &mut r),
+            (P, &w.pool),
+            (STRIDE, &vp),
             T,
             &mp[1..],
-            &mut ar,
-            &mut r,
             &mut mv,
         ),
         "decoder.mask_pool.logits",
     );
     shape_err(
         mask_pool::<Fb, _, _>(
-            be,
-            &w.pool,
-            P,
-            STRIDE,
-            &vp,
+            &mut Ctx::new(be, &mut ar, &mut r),
+            (P, &w.pool),
+            (STRIDE, &vp),
             T,
             &mp,
-            &mut ar,
-            &mut r,
             &mut mv[1..],
         ),
         "decoder.mask_pool.out",
     );
     shape_err(
         mask_logits::<Ib, _, _>(
-            ib,
-            &iw.mask,
-            P,
+            &mut Ctx::new(ib, &mut ar, &mut r),
+            (P, &iw.mask),
             N,
-            &xq.z,
-            &xq.q[1..],
-            &mut ar,
-            &mut r,
+            (&xq.z, &xq.q[1..]),
             &mut mpq,
         ),
         "decoder.mask_logits.queries",
@@ -539,17 +607,20 @@ fn arena_and_bad_shapes() {
     // Empty: no points, no voxels, no queries.
     let empty_map = map(&[], 0);
     let mut none: Vec<f32> = vec![];
-    mask_logits::<Fb, _, _>(be, &w.mask, P, 0, &[], &x.q, &mut ar, &mut r, &mut none).unwrap();
+    mask_logits::<Fb, _, _>(
+        &mut Ctx::new(be, &mut ar, &mut r),
+        (P, &w.mask),
+        0,
+        (&[], &x.q),
+        &mut none,
+    )
+    .unwrap();
     mask_pool::<Fb, _, _>(
-        be,
-        &w.pool,
-        P,
-        1,
-        &empty_map,
+        &mut Ctx::new(be, &mut ar, &mut r),
+        (P, &w.pool),
+        (1, &empty_map),
         T,
         &[],
-        &mut ar,
-        &mut r,
         &mut none,
     )
     .unwrap();
@@ -558,9 +629,23 @@ fn arena_and_bad_shapes() {
         ..f32_heads(&p)
     };
     let mut r0 = Record::default();
-    mask_logits::<Fb, _, _>(be, &w0.mask, P, N, &x.z, &[], &mut ar, &mut r0, &mut none).unwrap();
+    mask_logits::<Fb, _, _>(
+        &mut Ctx::new(be, &mut ar, &mut r0),
+        (P, &w0.mask),
+        N,
+        (&x.z, &[]),
+        &mut none,
+    )
+    .unwrap();
     assert_eq!(r0.shape["decoder.mask_logits"], [N, 0]);
-    class_logits::<Fb, _, _>(be, &w0.class, P, 0, &[], &mut r, &mut none).unwrap();
+    class_logits::<Fb, _, _>(
+        &mut Ctx::new(be, &mut Arena::new(&mut []), &mut r),
+        (P, &w0.class),
+        0,
+        &[],
+        &mut none,
+    )
+    .unwrap();
     assert_eq!(r.shape["decoder.mask_pool.s1"], [T, 0]);
     assert_eq!(ar.used(), 0);
 }

@@ -24,6 +24,7 @@ use fourd_core::graph::image::{
     image_conv_count, image_encoder, image_encoder_macs, image_encoder_scratch_bytes, image_graph,
     ImageGraph, ImageInput, ImageOutputs, ImageWeights, IMAGE_INPUT,
 };
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
@@ -148,12 +149,10 @@ fn run<B: Backend, O: Observer>(
     let mut buf = vec![0u8; bytes + ARENA_ALIGN];
     let mut arena = Arena::new(&mut buf);
     image_encoder(
-        be,
+        &mut Ctx::new(be, &mut arena, obs),
         cfg,
         wv,
         ImageInput { data: img, h, w },
-        &mut arena,
-        obs,
         ImageOutputs {
             i4: &mut i4,
             i8: &mut i8,
@@ -479,7 +478,7 @@ fn arena_is_exact() {
         let mut arena = Arena::new(&mut buf[..skip + len]);
         assert_eq!(arena.capacity(), len);
         let r = image_encoder(
-            &be,
+            &mut Ctx::new(&be, &mut arena, &mut NoObserver),
             &cfg,
             &wv,
             ImageInput {
@@ -487,8 +486,6 @@ fn arena_is_exact() {
                 h: H,
                 w: W,
             },
-            &mut arena,
-            &mut NoObserver,
             ImageOutputs {
                 i4: &mut i4,
                 i8: &mut i8,
@@ -547,7 +544,7 @@ fn bad_inputs() {
     let mut arena = Arena::new(&mut arena_buf);
     let (mut i4, mut i8) = (vec![0.0; 16 * 24 * 16 - 1], vec![0.0; 8 * 12 * 16]);
     let r = image_encoder(
-        &be,
+        &mut Ctx::new(&be, &mut arena, &mut o),
         &cfg,
         &wv,
         ImageInput {
@@ -555,8 +552,6 @@ fn bad_inputs() {
             h: H,
             w: W,
         },
-        &mut arena,
-        &mut o,
         ImageOutputs {
             i4: &mut i4,
             i8: &mut i8,

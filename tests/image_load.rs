@@ -29,6 +29,7 @@ use fourd_core::graph::image::{
     ImageInput, ImageOutputs, ImageWeights, IMAGE_INPUT,
 };
 use fourd_core::graph::load::Load;
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::upsample::Upsample2xAddI8;
@@ -179,12 +180,10 @@ fn run<B: Backend, O: Observer>(
     let mut buf = vec![0u8; image_encoder_scratch_bytes::<B::Elem>(cfg, h, w) + ARENA_ALIGN];
     let mut arena = Arena::new(&mut buf);
     image_encoder(
-        &Sequential(1),
+        &mut Ctx::new(&Sequential(1), &mut arena, obs),
         cfg,
         wv,
         ImageInput { data: img, h, w },
-        &mut arena,
-        obs,
         ImageOutputs {
             i4: &mut i4,
             i8: &mut i8,

@@ -35,6 +35,7 @@ use fourd_core::graph::lidar::{
     lidar_scratch_bytes, load_lidar, CameraFeatures, CornerTables, LidarBackend, LidarGeometry,
     LidarInputs, LidarOutputs, LidarWeights, PointPixel,
 };
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::bilinear::MapGeometry;
 use fourd_core::kernels::concat::{concat_f32, concat_i8, ConcatI8};
 use fourd_core::model::{
@@ -417,12 +418,10 @@ fn run<B: LidarBackend, E: Executor, O: Observer>(
     {
         let [z, v8, v4, v2, v1] = &mut o;
         lidar_backbone::<B, _, _>(
-            exec,
+            &mut Ctx::new(exec, &mut arena, obs),
             w,
             geom,
             x,
-            &mut arena,
-            obs,
             LidarOutputs { z, v8, v4, v2, v1 },
         )?;
     }
@@ -1084,24 +1083,20 @@ fn arena_plans_are_exact() {
                     let mut o: [Vec<i8>; 5] = lens.map(|n| vec![0; n]);
                     let [z, v8, v4, v2, v1] = &mut o;
                     lidar_backbone::<I8Backend, _, _>(
-                        &Sequential(parts),
+                        &mut Ctx::new(&Sequential(parts), &mut a, &mut NoObserver),
                         &wi,
                         &s.geom,
                         &xq,
-                        &mut a,
-                        &mut NoObserver,
                         LidarOutputs { z, v8, v4, v2, v1 },
                     )
                 } else {
                     let mut o: [Vec<f32>; 5] = lens.map(|n| vec![0.0; n]);
                     let [z, v8, v4, v2, v1] = &mut o;
                     lidar_backbone::<F32Backend, _, _>(
-                        &Sequential(parts),
+                        &mut Ctx::new(&Sequential(parts), &mut a, &mut NoObserver),
                         &wf,
                         &s.geom,
                         &xf,
-                        &mut a,
-                        &mut NoObserver,
                         LidarOutputs { z, v8, v4, v2, v1 },
                     )
                 };
@@ -1266,12 +1261,10 @@ fn bad_inputs_are_rejected() {
         let mut o: [Vec<f32>; 5] = lens.map(|n| vec![0.0; n]);
         let [z, v8, v4, v2, v1] = &mut o;
         lidar_backbone::<F32Backend, _, _>(
-            &Sequential(1),
+            &mut Ctx::new(&Sequential(1), &mut a, &mut NoObserver),
             &wf,
             &s.geom,
             x,
-            &mut a,
-            &mut NoObserver,
             LidarOutputs { z, v8, v4, v2, v1 },
         )
     };

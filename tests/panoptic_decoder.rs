@@ -34,6 +34,7 @@ use fourd_core::graph::panoptic_decoder::{
     PanopticBackend, PanopticDecoderInputParams, PanopticDecoderInputs, PanopticDecoderOutputs,
     PanopticDecoderWeights, BLOCK_STRIDES, POSENC_DEPTH, POSENC_FOURIER,
 };
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::bilinear::MapGeometry;
 use fourd_core::kernels::posenc::posenc_default_params;
 use fourd_core::kernels::projection::PinholeCamera;
@@ -513,7 +514,7 @@ fn run<B: PanopticBackend, O: Observer>(
         mask_logits: &mut o.mask,
         class_logits: &mut o.class,
     };
-    panoptic_decoder::<B, _, _>(exec, w, &x, &mut arena, obs, &mut outs)?;
+    panoptic_decoder::<B, _, _>(&mut Ctx::new(exec, &mut arena, obs), w, &x, &mut outs)?;
     assert_eq!(arena.used(), 0);
     Ok(o)
 }
@@ -1151,12 +1152,10 @@ fn rerun_block<B: PanopticBackend>(
     let mut r = Record::default();
     let mut out = vec![B::Elem::default(); t * d];
     fusion_block::<B, _, _>(
-        &Sequential(1),
+        &mut Ctx::new(&Sequential(1), &mut arena, &mut r),
         b,
         &w.blocks[b],
         &x,
-        &mut arena,
-        &mut r,
         &mut out,
     )
     .unwrap();

@@ -2,15 +2,16 @@
 //! [`PinholeCamera`], and gives its I4 / I8 maps as backend elements, from
 //! the image encoder (RGB input) or from precomputed f32 maps.
 
-use crate::arena::{Arena, ArenaPlan};
+use crate::arena::ArenaPlan;
 use crate::config::Config;
 use crate::engine::clip::{CameraData, CameraInput};
 use crate::error::{check_len, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Backend, Observer};
+use crate::graph::ctx::Ctx;
 use crate::graph::image::{
     image_dims, image_encoder, image_encoder_plan, ImageInput, ImageOutputs, ImageWeights,
-    IMAGE_CHANNELS,
+    IMAGE_CHANNELS, IMAGE_INPUT,
 };
 use crate::kernels::bilinear::MapGeometry;
 use crate::kernels::projection::PinholeCamera;
@@ -101,17 +102,12 @@ pub fn check_camera(cfg: &Config, cam: &CameraInput<'_>) -> Result<PinholeCamera
 /// per camera in camera order) or converts
 /// precomputed f32 maps with the `image.i4` / `image.i8` parameters
 /// (observed under those names after conversion).
-#[allow(clippy::too_many_arguments)]
 pub fn camera_maps<B: Backend, E: Executor, O: Observer>(
-    exec: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     cfg: &Config,
-    weights: &ImageWeights<'_, B>,
-    params: &CameraParams<B::Params>,
+    (weights, params): (&ImageWeights<'_, B>, &CameraParams<B::Params>),
     cam: &CameraInput<'_>,
-    i4: &mut [B::Elem],
-    i8: &mut [B::Elem],
-    arena: &mut Arena<'_>,
-    obs: &mut O,
+    (i4, i8): (&mut [B::Elem], &mut [B::Elem]),
 ) -> Result<()> {
     let (w, h) = camera_size(cfg);
     let (l4, l8) = map_lens(cfg);
@@ -130,38 +126,25 @@ pub fn camera_maps<B: Backend, E: Executor, O: Observer>(
             // Observed as the encoder's outputs would be (calibration
             // ranges for the maps an external camera network delivers).
             let (g4, g8) = map_geometry(cfg);
-            obs.observe(
-                "image.i4",
-                B::view(params.i4, i4, &[g4.height, g4.width, g4.channels]),
-            );
-            obs.observe(
-                "image.i8",
-                B::view(params.i8, i8, &[g8.height, g8.width, g8.channels]),
-            );
+            let shape = |g: MapGeometry| [g.height, g.width, g.channels];
+            ctx.observe::<B>("image.i4", params.i4, i4, &shape(g4));
+            ctx.observe::<B>("image.i8", params.i8, i8, &shape(g8));
             Ok(())
         }
         CameraData::Rgb(px) => {
             check_len("camera.rgb", w * h * IMAGE_CHANNELS, px.len())?;
-            let mut f = arena.frame();
+            let mut f = ctx.arena.frame();
             let img = f.alloc::<B::Elem>(w * h * IMAGE_CHANNELS)?;
             for (k, (q, &p)) in img.iter_mut().zip(px).enumerate() {
                 let c = k % IMAGE_CHANNELS;
                 let x = (p as f32 / 255.0 - RGB_MEAN[c]) / RGB_STD[c];
                 *q = B::from_real(params.input, x);
             }
-            obs.observe(
-                crate::graph::image::IMAGE_INPUT,
-                B::view(params.input, img, &[h, w, IMAGE_CHANNELS]),
-            );
-            image_encoder::<B, _, _>(
-                exec,
-                cfg,
-                weights,
-                ImageInput { data: img, h, w },
-                &mut f,
-                obs,
-                ImageOutputs { i4, i8 },
-            )
+            let ctx = &mut Ctx::new(ctx.exec, &mut f, &mut *ctx.obs);
+            let shape = [h, w, IMAGE_CHANNELS];
+            ctx.observe::<B>(IMAGE_INPUT, params.input, img, &shape);
+            let input = ImageInput { data: img, h, w };
+            image_encoder::<B, _, _>(ctx, cfg, weights, input, ImageOutputs { i4, i8 })
         }
     }
 }

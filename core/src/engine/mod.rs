@@ -44,6 +44,7 @@ use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{F32Backend, I8Backend, NoObserver, Observer};
+use crate::graph::ctx::Ctx;
 use crate::graph::image::{image_load_plan, load_image_encoder, ImageWeights};
 use crate::graph::lidar::{
     lidar_backbone, lidar_geometry_plan, lidar_load_plan, lidar_scratch_plan, load_lidar,
@@ -475,39 +476,35 @@ impl<'m, B: NetBackend> Engine<'m, B> {
         let classes = cfg.classes.classes();
         let is_thing = &self.is_thing[..classes];
         let mut f = self.arena.frame();
+        let ctx = &mut Ctx::new(exec, &mut f, obs);
 
         // Points.
-        let xyz = f.alloc::<[f32; 3]>(cap2)?;
-        let world = f.alloc::<[f32; 3]>(cap2)?;
-        let feats = f.alloc::<f32>(cap2 * POINT_FEATURES)?;
-        let src = f.alloc::<u32>(cap2)?;
+        let xyz = ctx.arena.alloc::<[f32; 3]>(cap2)?;
+        let world = ctx.arena.alloc::<[f32; 3]>(cap2)?;
+        let feats = ctx.arena.alloc::<f32>(cap2 * POINT_FEATURES)?;
+        let src = ctx.arena.alloc::<u32>(cap2)?;
         let (n, counts) = points::prepare_points(&cfg, clip, xyz, world, feats, src)?;
         let n_cur = counts.kept[0];
         let in_cur = counts.input[0];
         let total = counts.input[0] + counts.input[1];
-        let geom = LidarGeometry::build(exec, &cfg, &xyz[..n], &mut f)?;
+        let geom = LidarGeometry::build(exec, &cfg, &xyz[..n], ctx.arena)?;
 
         // Cameras.
         let ncam = clip.cameras.len();
         let (l4, l8) = cameras::map_lens(&cfg);
         let (g4, g8) = cameras::map_geometry(&cfg);
-        let maps4 = f.alloc::<B::Elem>(ncam * l4)?;
-        let maps8 = f.alloc::<B::Elem>(ncam * l8)?;
+        let maps4 = ctx.arena.alloc::<B::Elem>(ncam * l4)?;
+        let maps8 = ctx.arena.alloc::<B::Elem>(ncam * l8)?;
         for (k, cam) in clip.cameras.iter().enumerate() {
-            cameras::camera_maps::<B, _, _>(
-                exec,
-                &cfg,
-                &self.net.image,
-                &self.net.cam_params,
-                cam,
+            let maps = (
                 &mut maps4[k * l4..(k + 1) * l4],
                 &mut maps8[k * l8..(k + 1) * l8],
-                &mut f,
-                obs,
-            )?;
+            );
+            let net = (&self.net.image, &self.net.cam_params);
+            cameras::camera_maps::<B, _, _>(ctx, &cfg, net, cam, maps)?;
         }
         // Each point's projection: the first camera that sees it.
-        let pixels = f.alloc::<PointPixel>(n)?;
+        let pixels = ctx.arena.alloc::<PointPixel>(n)?;
         for (px, p) in pixels.iter_mut().zip(xyz.iter()) {
             *px = PointPixel {
                 camera: NO_CAMERA,
@@ -546,33 +543,25 @@ impl<'m, B: NetBackend> Engine<'m, B> {
         }
 
         // LiDAR backbone.
-        let pts = f.alloc::<B::Elem>(n * POINT_FEATURES)?;
+        let pts = ctx.arena.alloc::<B::Elem>(n * POINT_FEATURES)?;
         for (q, &x) in pts.iter_mut().zip(feats.iter()) {
             *q = B::from_real(self.net.points_params, x);
         }
-        obs.observe(
-            POINTS_INPUT,
-            B::view(self.net.points_params, pts, &[n, POINT_FEATURES]),
-        );
+        let shape = [n, POINT_FEATURES];
+        ctx.observe::<B>(POINTS_INPUT, self.net.points_params, pts, &shape);
         let nv = geom.n_voxels();
-        let z = f.alloc::<B::Elem>(n * d)?;
-        let v8 = f.alloc::<B::Elem>(nv[3] * d)?;
-        let v4 = f.alloc::<B::Elem>(nv[2] * d)?;
-        let v2 = f.alloc::<B::Elem>(nv[1] * d)?;
-        let v1 = f.alloc::<B::Elem>(nv[0] * d)?;
-        lidar_backbone::<B, _, _>(
-            exec,
-            &self.net.lidar,
-            &geom,
-            &LidarInputs {
-                points: pts,
-                pixels,
-                cameras: &cam_feats,
-            },
-            &mut f,
-            obs,
-            LidarOutputs { z, v8, v4, v2, v1 },
-        )?;
+        let z = ctx.arena.alloc::<B::Elem>(n * d)?;
+        let v8 = ctx.arena.alloc::<B::Elem>(nv[3] * d)?;
+        let v4 = ctx.arena.alloc::<B::Elem>(nv[2] * d)?;
+        let v2 = ctx.arena.alloc::<B::Elem>(nv[1] * d)?;
+        let v1 = ctx.arena.alloc::<B::Elem>(nv[0] * d)?;
+        let inputs = LidarInputs {
+            points: pts,
+            pixels,
+            cameras: &cam_feats,
+        };
+        let outputs = LidarOutputs { z, v8, v4, v2, v1 };
+        lidar_backbone::<B, _, _>(ctx, &self.net.lidar, &geom, &inputs, outputs)?;
 
         // Decoder.
         let stride = |i: usize| {
@@ -582,11 +571,11 @@ impl<'m, B: NetBackend> Engine<'m, B> {
             })
         };
         let (s8, s4, s2, s1) = (stride(3)?, stride(2)?, stride(1)?, stride(0)?);
-        let q = f.alloc::<B::Elem>(t * d)?;
-        let mp = f.alloc::<B::Elem>(n * t)?;
-        let cls = f.alloc::<B::Elem>(t * (classes + 1))?;
+        let q = ctx.arena.alloc::<B::Elem>(t * d)?;
+        let mp = ctx.arena.alloc::<B::Elem>(n * t)?;
+        let cls = ctx.arena.alloc::<B::Elem>(t * (classes + 1))?;
         panoptic_decoder::<B, _, _>(
-            exec,
+            ctx,
             &self.net.decoder,
             &PanopticDecoderInputs {
                 n_points: n,
@@ -615,8 +604,6 @@ impl<'m, B: NetBackend> Engine<'m, B> {
                 ],
                 cameras: &dec_cams,
             },
-            &mut f,
-            obs,
             &mut PanopticDecoderOutputs {
                 queries: q,
                 mask_logits: mp,
@@ -625,14 +612,14 @@ impl<'m, B: NetBackend> Engine<'m, B> {
         )?;
 
         // Panoptic inference (track ids filled in after TAM).
-        let qc = f.alloc::<u16>(t)?;
-        let qs = f.alloc::<B::Score>(t)?;
+        let qc = ctx.arena.alloc::<u16>(t)?;
+        let qs = ctx.arena.alloc::<B::Score>(t)?;
         B::panoptic_queries(&self.net.panoptic, cls, classes, qc, qs)?;
-        let pc = f.alloc::<u16>(n)?;
-        let pi = f.alloc::<u32>(n)?;
-        let pconf = f.alloc::<B::Score>(n)?;
-        let pq = f.alloc::<u16>(n)?;
-        let no_ids = f.alloc_fill::<u32>(t, 0)?;
+        let pc = ctx.arena.alloc::<u16>(n)?;
+        let pi = ctx.arena.alloc::<u32>(n)?;
+        let pconf = ctx.arena.alloc::<B::Score>(n)?;
+        let pq = ctx.arena.alloc::<u16>(n)?;
+        let no_ids = ctx.arena.alloc_fill::<u32>(t, 0)?;
         B::panoptic_points(
             exec,
             &self.net.panoptic,
@@ -652,11 +639,11 @@ impl<'m, B: NetBackend> Engine<'m, B> {
 
         // Tracking.
         let q_params = self.net.decoder.output_params().queries;
-        let qreal = f.alloc::<f32>(t * d)?;
+        let qreal = ctx.arena.alloc::<f32>(t * d)?;
         for (r, &e) in qreal.iter_mut().zip(q.iter()) {
             *r = B::to_real(q_params, e);
         }
-        let shared = f.alloc_fill::<u32>(n - n_cur, 0)?;
+        let shared = ctx.arena.alloc_fill::<u32>(n - n_cur, 0)?;
         let shared_ok = match (&clip.previous, self.prev_len) {
             (Some(p), Some(len)) => p.points.len() == len,
             _ => false,
@@ -667,12 +654,11 @@ impl<'m, B: NetBackend> Engine<'m, B> {
                 *s = self.prev_ids.get(k).copied().unwrap_or(0);
             }
         }
-        let track_ids = f.alloc_fill::<u32>(t, 0)?;
+        let track_ids = ctx.arena.alloc_fill::<u32>(t, 0)?;
         let summary = tracking::track_step(
-            &cfg,
-            self.association,
-            &mut self.bank,
-            &self.net.tam,
+            ctx,
+            (&cfg, self.association),
+            (&mut self.bank, &self.net.tam),
             &tracking::TrackInputs {
                 frame: self.frame,
                 queries: qreal,
@@ -683,8 +669,6 @@ impl<'m, B: NetBackend> Engine<'m, B> {
                 shared_prev_ids: if shared_ok { Some(shared) } else { None },
             },
             track_ids,
-            &mut f,
-            obs,
         )?;
         // The bank has advanced: from here on the step must complete.
         self.frame += 1;

@@ -3,10 +3,12 @@
 //! ids (new ids for unmatched tracklets), and every point of a tracklet
 //! takes its id.
 
-use crate::arena::{Arena, ArenaPlan};
+use crate::arena::ArenaPlan;
 use crate::config::{ClassSet, Config};
 use crate::error::{check_len, Result};
+use crate::exec::Executor;
 use crate::graph::backend::{Backend, Observer};
+use crate::graph::ctx::Ctx;
 use crate::graph::tam::{tam_score_observed, TamWeights};
 use crate::kernels::panoptic::{PANOPTIC_NO_QUERY, PANOPTIC_VOID};
 use crate::track::{Association, StepSummary, TrackBank, TrackBankConfig, Tracklets, NO_TRACKLET};
@@ -64,16 +66,12 @@ pub struct TrackInputs<'a> {
 /// bank; writes each query's track id into `track_ids` (`T`, 0 for queries
 /// that are no tracklet). Every scored pair's TAM layers go to `obs` (the
 /// same names once per pair; none in IoU mode).
-#[allow(clippy::too_many_arguments)]
-pub fn track_step<B: Backend, O: Observer>(
-    cfg: &Config,
-    association: Association,
-    bank: &mut TrackBank<'_>,
-    tam: &TamWeights<'_, B>,
+pub fn track_step<B: Backend, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (cfg, association): (&Config, Association),
+    (bank, tam): (&mut TrackBank<'_>, &TamWeights<'_, B>),
     x: &TrackInputs<'_>,
     track_ids: &mut [u32],
-    arena: &mut Arena<'_>,
-    obs: &mut O,
 ) -> Result<StepSummary> {
     let t = cfg.queries;
     let d = cfg.d_model;
@@ -84,7 +82,8 @@ pub fn track_step<B: Backend, O: Observer>(
     check_len("engine.track.world", x.point_query.len(), x.world.len())?;
     let n_pts = x.point_query.len();
     let n_cur = x.n_current.min(n_pts);
-    let mut f = arena.frame();
+    let mut f = ctx.arena.frame();
+    let obs = &mut *ctx.obs;
     let q2t = f.alloc_fill::<u32>(t, NO_TRACKLET)?;
     // Point counts and coordinate sums per query (scan t; all points as a
     // fallback for a thing whose points are only on scan t-1).

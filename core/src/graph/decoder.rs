@@ -83,6 +83,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Backend, Observer};
+use crate::graph::ctx::Ctx;
 use crate::graph::load::{layer_norm_load_plan, linear_load_plan, Load};
 use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
 use crate::model::Model;
@@ -234,45 +235,6 @@ fn name(b: usize, sub: &str, leaf: &str) -> Name {
     s
 }
 
-/// Runs one linear layer of rows x c_out into `out` and shows it to the
-/// observer as `decoder.block{b}.{sub}.{leaf}`.
-#[allow(clippy::too_many_arguments)]
-fn linear_observed<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    l: &B::Linear<'_>,
-    rows: usize,
-    x: &[B::Elem],
-    residual: Option<&[B::Elem]>,
-    out: &mut [B::Elem],
-    obs: &mut O,
-    (b, sub, leaf): (usize, &str, &str),
-) -> Result<()> {
-    B::linear(be, l, rows, x, residual, out)?;
-    let shape = [rows, B::linear_dims(l).1];
-    obs.observe(
-        &name(b, sub, leaf),
-        B::view(B::linear_params(l), out, &shape),
-    );
-    Ok(())
-}
-
-/// Runs one element-wise add (`rows x d`) into `out` and observes it.
-#[allow(clippy::too_many_arguments)]
-fn add_observed<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    add: &B::Add<'_>,
-    a: &[B::Elem],
-    c: &[B::Elem],
-    out: &mut [B::Elem],
-    shape: &[usize; 2],
-    obs: &mut O,
-    (b, sub, leaf): (usize, &str, &str),
-) -> Result<()> {
-    B::add(be, add, a, c, out)?;
-    obs.observe(&name(b, sub, leaf), B::view(B::add_params(add), out, shape));
-    Ok(())
-}
-
 fn check_linear<B: Backend>(
     what: &'static str,
     l: &B::Linear<'_>,
@@ -397,19 +359,15 @@ struct Memory<'a, T> {
     mask: Option<&'a [T]>,
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Attention sub-layer `sub` of block `b`: `res = out(attn(q(x [+ P]),
+/// K+E, V')) + x` into `bufs.res`.
 fn attention_sub<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    b: usize,
-    sub: &str,
-    w: &AttentionWeights<'_, B>,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (b, sub, w): (usize, &str, &AttentionWeights<'_, B>),
     (t, d): (usize, usize),
-    x: &[B::Elem],
-    qpos: Option<&[B::Elem]>,
+    (x, qpos): (&[B::Elem], Option<&[B::Elem]>),
     mem: Option<Memory<'_, B::Elem>>,
     bufs: &mut Bufs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    obs: &mut O,
 ) -> Result<()> {
     let td = t * d;
     let shape_t = [t, d];
@@ -417,31 +375,30 @@ fn attention_sub<B: Backend, E: Executor, O: Observer>(
     let qin: &[B::Elem] = match (qpos, &w.qpos) {
         (Some(p), Some(add)) => {
             let buf = bufs.qin.get_mut(..td).unwrap_or(&mut []);
-            add_observed::<B, _, _>(be, add, x, p, buf, &shape_t, obs, (b, sub, "qpos"))?;
+            ctx.add::<B>(add, (x, p), buf, &name(b, sub, "qpos"), &shape_t)?;
             buf
         }
         _ => x,
     };
     let q = bufs.q.get_mut(..td).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.q, t, qin, None, q, obs, (b, sub, "q"))?;
+    ctx.linear::<B>(&w.q, t, (qin, None), q, &name(b, sub, "q"))?;
     let (nk, kin, vin, pos, mask) = match &mem {
         Some(m) => (m.rows, m.feats, m.feats, Some(m.pos), m.mask),
         None => (t, qin, x, None, None),
     };
     let nkd = nk * d;
-    let shape_k = [nk, d];
     let k = bufs.k.get_mut(..nkd).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.k, nk, kin, None, k, obs, (b, sub, "k"))?;
+    ctx.linear::<B>(&w.k, nk, (kin, None), k, &name(b, sub, "k"))?;
     let ke: &[B::Elem] = match (pos, &w.ke) {
         (Some(e), Some(add)) => {
             let buf = bufs.ke.get_mut(..nkd).unwrap_or(&mut []);
-            add_observed::<B, _, _>(be, add, k, e, buf, &shape_k, obs, (b, sub, "ke"))?;
+            ctx.add::<B>(add, (k, e), buf, &name(b, sub, "ke"), &[nk, d])?;
             buf
         }
         _ => k,
     };
     let v = bufs.v.get_mut(..nkd).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.v, nk, vin, None, v, obs, (b, sub, "v"))?;
+    ctx.linear::<B>(&w.v, nk, (vin, None), v, &name(b, sub, "v"))?;
     let attn = bufs.attn.get_mut(..td).unwrap_or(&mut []);
     let inputs = AttentionInputs {
         tq: t,
@@ -451,70 +408,56 @@ fn attention_sub<B: Backend, E: Executor, O: Observer>(
         v,
         mask,
     };
-    B::attention(be, &w.attn, &inputs, attn, arena)?;
-    obs.observe(
-        &name(b, sub, "attn"),
-        B::view(B::attention_params(&w.attn), attn, &shape_t),
-    );
+    B::attention(ctx.exec, &w.attn, &inputs, attn, ctx.arena)?;
+    let params = B::attention_params(&w.attn);
+    ctx.observe::<B>(&name(b, sub, "attn"), params, attn, &shape_t);
     let res = bufs.res.get_mut(..td).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.out, t, attn, Some(x), res, obs, (b, sub, "out"))?;
-    Ok(())
+    ctx.linear::<B>(&w.out, t, (attn, Some(x)), res, &name(b, sub, "out"))
 }
 
-#[allow(clippy::too_many_arguments)]
+/// FFN sub-layer `sub` of block `b`: `res = fc2(fc1(x)) + x` into
+/// `bufs.res`.
 fn ffn_sub<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    b: usize,
-    sub: &str,
-    w: &FfnWeights<'_, B>,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (b, sub, w): (usize, &str, &FfnWeights<'_, B>),
     (t, d, ffn): (usize, usize, usize),
     x: &[B::Elem],
     bufs: &mut Bufs<'_, B::Elem>,
-    obs: &mut O,
 ) -> Result<()> {
     let hid = bufs.hid.get_mut(..t * ffn).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.fc1, t, x, None, hid, obs, (b, sub, "fc1"))?;
+    ctx.linear::<B>(&w.fc1, t, (x, None), hid, &name(b, sub, "fc1"))?;
     let res = bufs.res.get_mut(..t * d).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.fc2, t, hid, Some(x), res, obs, (b, sub, "fc2"))?;
-    Ok(())
+    ctx.linear::<B>(&w.fc2, t, (hid, Some(x)), res, &name(b, sub, "fc2"))
 }
 
-#[allow(clippy::too_many_arguments)]
+/// LayerNorm `norm` of block `b` of the pre-norm sum `res` into `out`.
 fn norm_sub<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    b: usize,
-    sub: &str,
-    ln: &B::LayerNorm<'_>,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (b, norm, ln): (usize, &str, &B::LayerNorm<'_>),
     (t, d): (usize, usize),
     res: &[B::Elem],
     out: &mut [B::Elem],
-    obs: &mut O,
 ) -> Result<()> {
-    B::layer_norm(be, ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
-    obs.observe(
-        &name(b, sub, ""),
-        B::view(B::layer_norm_params(ln), out, &[t, d]),
-    );
+    B::layer_norm(ctx.exec, ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
+    ctx.observe::<B>(&name(b, norm, ""), B::layer_norm_params(ln), out, &[t, d]);
     Ok(())
 }
 
 /// Runs fusion block `b` (used in the layer names) on `x`, writing the
 /// block output (`t x D`, the `norm6` output) to `out`. Every layer output
-/// goes to `observer` (names in the module docs). Scratch: one frame of
-/// `arena` ([`fusion_block_scratch_bytes`] with `parts =
-/// be.part_count(t)`), released on return.
+/// goes to `ctx.obs` (names in the module docs). Scratch: one frame of
+/// `ctx.arena` ([`fusion_block_scratch_bytes`] with `parts =
+/// exec.part_count(t)`), released on return.
 ///
 /// Errors: `ShapeMismatch` for any weight or input shape (checked before
 /// any work), `InvalidParameter` for a missing qpos / K+E add or a mask
 /// (voxel or image) whose presence differs from the prepared attention,
 /// `ArenaTooSmall`, and the kernels' errors. `t == 0` returns Ok.
 pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
-    be: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     b: usize,
     w: &FusionBlockWeights<'_, B>,
     x: &FusionBlockInputs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: &mut [B::Elem],
 ) -> Result<()> {
     let d = check_block::<B>(w, x)?;
@@ -527,7 +470,7 @@ pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
     let nk = max_keys(t, x.n, x.m);
     let nkd = checked_mul("decoder.keys", nk, d)?;
     let tf = checked_mul("decoder.ffn", t, ffn)?;
-    let mut frame = arena.frame();
+    let mut frame = ctx.arena.frame();
     let mut bufs = Bufs {
         qin: frame.alloc::<B::Elem>(t * d)?,
         q: frame.alloc::<B::Elem>(t * d)?,
@@ -538,9 +481,10 @@ pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
         ke: frame.alloc::<B::Elem>(nkd)?,
         v: frame.alloc::<B::Elem>(nkd)?,
     };
-    let obs = observer;
+    let ctx = &mut Ctx::new(ctx.exec, &mut frame, &mut *ctx.obs);
     let td = (t, d);
     let qp = x.query_pos;
+    let bufs = &mut bufs;
     // The residual stream lives in `out`.
     out.copy_from_slice(x.queries);
     let voxel = Memory {
@@ -549,53 +493,26 @@ pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
         pos: x.voxel_pos,
         mask: x.mask,
     };
-    attention_sub(
-        be,
-        b,
-        "xattn_voxel",
-        &w.xattn_voxel,
-        td,
-        out,
-        qp,
-        Some(voxel),
-        &mut bufs,
-        &mut frame,
-        obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm1", &w.norm1, td, bufs.res, out, obs)?;
-    attention_sub(
-        be, b, "sattn1", &w.sattn1, td, out, qp, None, &mut bufs, &mut frame, obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm2", &w.norm2, td, bufs.res, out, obs)?;
-    ffn_sub::<B, _, _>(be, b, "ffn1", &w.ffn1, (t, d, ffn), out, &mut bufs, obs)?;
-    norm_sub::<B, _, _>(be, b, "norm3", &w.norm3, td, bufs.res, out, obs)?;
     let image = Memory {
         rows: x.m,
         feats: x.image,
         pos: x.image_pos,
         mask: x.image_mask,
     };
-    attention_sub(
-        be,
-        b,
-        "xattn_image",
-        &w.xattn_image,
-        td,
-        out,
-        qp,
-        Some(image),
-        &mut bufs,
-        &mut frame,
-        obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm4", &w.norm4, td, bufs.res, out, obs)?;
-    attention_sub(
-        be, b, "sattn2", &w.sattn2, td, out, qp, None, &mut bufs, &mut frame, obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm5", &w.norm5, td, bufs.res, out, obs)?;
-    ffn_sub::<B, _, _>(be, b, "ffn2", &w.ffn2, (t, d, ffn), out, &mut bufs, obs)?;
-    norm_sub::<B, _, _>(be, b, "norm6", &w.norm6, td, bufs.res, out, obs)?;
-    Ok(())
+    let xv = (b, "xattn_voxel", &w.xattn_voxel);
+    attention_sub(ctx, xv, td, (out, qp), Some(voxel), bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm1", &w.norm1), td, bufs.res, out)?;
+    attention_sub(ctx, (b, "sattn1", &w.sattn1), td, (out, qp), None, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm2", &w.norm2), td, bufs.res, out)?;
+    ffn_sub(ctx, (b, "ffn1", &w.ffn1), (t, d, ffn), out, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm3", &w.norm3), td, bufs.res, out)?;
+    let xi = (b, "xattn_image", &w.xattn_image);
+    attention_sub(ctx, xi, td, (out, qp), Some(image), bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm4", &w.norm4), td, bufs.res, out)?;
+    attention_sub(ctx, (b, "sattn2", &w.sattn2), td, (out, qp), None, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm5", &w.norm5), td, bufs.res, out)?;
+    ffn_sub(ctx, (b, "ffn2", &w.ffn2), (t, d, ffn), out, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm6", &w.norm6), td, bufs.res, out)
 }
 
 // ---------------------------------------------------------------------------

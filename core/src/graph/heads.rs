@@ -77,6 +77,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Backend, F32Backend, I8Backend, Observer};
+use crate::graph::ctx::Ctx;
 use crate::graph::load::Load;
 use crate::kernels::epilogue::{ActI8, EpilogueI8};
 use crate::kernels::linear::{
@@ -504,22 +505,17 @@ fn head_name(prefix: &str, leaf: &str, stride: Option<u32>) -> Name {
 /// Runs the mask head: `out = z q^T` (`n x T`, named
 /// `{prefix}.mask_logits`, shape `[n, T]`). `z` is `n x D`, `q` (the
 /// queries `Q'`) `T x D`; shapes checked before any work. Scratch:
-/// `B::mask_logits_scratch_bytes(T, D)` from a frame of `arena`.
+/// `B::mask_logits_scratch_bytes(T, D)` from a frame of `ctx.arena`.
 ///
 /// Errors: `InvalidParameter("decoder.head.prefix")`, `ShapeMismatch`
 /// (`"decoder.mask_logits.points"`, `".queries"`, `".out"`),
 /// `ArenaTooSmall`, the kernels'. `n == 0` or `T == 0` returns
 /// Ok (and observes the empty tensor).
-#[allow(clippy::too_many_arguments)]
 pub fn mask_logits<B: HeadBackend, E: Executor, O: Observer>(
-    be: &E,
-    layer: &B::MaskHead<'_>,
-    prefix: &str,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (prefix, layer): (&str, &B::MaskHead<'_>),
     n: usize,
-    z: &[B::Elem],
-    q: &[B::Elem],
-    arena: &mut Arena<'_>,
-    observer: &mut O,
+    (z, q): (&[B::Elem], &[B::Elem]),
     out: &mut [B::Elem],
 ) -> Result<()> {
     check_prefix(prefix)?;
@@ -537,13 +533,10 @@ pub fn mask_logits<B: HeadBackend, E: Executor, O: Observer>(
     let nt = checked_mul("decoder.mask_logits.out", n, t)?;
     check_len("decoder.mask_logits.out", nt, out.len())?;
     if nt > 0 {
-        B::mask_logits(be, layer, n, z, q, out, arena)?;
+        B::mask_logits(ctx.exec, layer, n, z, q, out, ctx.arena)?;
     }
-    let shape = [n, t];
-    observer.observe(
-        &head_name(prefix, "mask_logits", None),
-        B::view(B::mask_head_params(layer), out, &shape),
-    );
+    let name = head_name(prefix, "mask_logits", None);
+    ctx.observe::<B>(&name, B::mask_head_params(layer), out, &[n, t]);
     Ok(())
 }
 
@@ -555,12 +548,10 @@ pub fn mask_logits<B: HeadBackend, E: Executor, O: Observer>(
 /// (`"decoder.class_logits.queries"`, `".out"`), the kernel's. `T == 0`
 /// returns Ok.
 pub fn class_logits<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    layer: &B::Linear<'_>,
-    prefix: &str,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (prefix, layer): (&str, &B::Linear<'_>),
     t: usize,
     q: &[B::Elem],
-    observer: &mut O,
     out: &mut [B::Elem],
 ) -> Result<()> {
     check_prefix(prefix)?;
@@ -575,15 +566,12 @@ pub fn class_logits<B: Backend, E: Executor, O: Observer>(
         checked_mul("decoder.class_logits.out", t, c1)?,
         out.len(),
     )?;
-    if t > 0 && c1 > 0 {
-        B::linear(be, layer, t, q, None, out)?;
+    let name = head_name(prefix, "class_logits", None);
+    if c1 == 0 {
+        ctx.observe::<B>(&name, B::linear_params(layer), out, &[t, c1]);
+        return Ok(());
     }
-    let shape = [t, c1];
-    observer.observe(
-        &head_name(prefix, "class_logits", None),
-        B::view(B::linear_params(layer), out, &shape),
-    );
-    Ok(())
+    ctx.linear::<B>(layer, t, (q, None), out, &name)
 }
 
 /// Exact scratch bytes of [`mask_pool`] for element type `T`: one frame of
@@ -601,23 +589,18 @@ pub const fn mask_pool_plan<T>(plan: ArenaPlan, n_voxels: usize, t: usize) -> Ar
 /// into the voxels of `map` (one stride) by scatter-mean and writes them
 /// transposed, `t x map.n_voxels()` row-major (the attention mask layout),
 /// named `{prefix}.mask_pool.s{stride}` (shape `[t, N_v]`). Empty voxels get
-/// real 0. Scratch: [`mask_pool_scratch_bytes`] from a frame of `arena`.
+/// real 0. Scratch: [`mask_pool_scratch_bytes`] from a frame of `ctx.arena`.
 ///
 /// Errors: `InvalidParameter("decoder.head.prefix")`, `ShapeMismatch`
 /// (`"decoder.mask_pool.logits"`, `".out"`),
 /// `ArenaTooSmall`, the scatter-mean's (`CapacityExceeded` for an int8
 /// voxel above its point bound).
-#[allow(clippy::too_many_arguments)]
 pub fn mask_pool<B: HeadBackend, E: Executor, O: Observer>(
-    be: &E,
-    layer: &B::MaskPool<'_>,
-    prefix: &str,
-    stride: u32,
-    map: &VoxelPoints<'_>,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (prefix, layer): (&str, &B::MaskPool<'_>),
+    (stride, map): (u32, &VoxelPoints<'_>),
     t: usize,
     mp: &[B::Elem],
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: &mut [B::Elem],
 ) -> Result<()> {
     check_prefix(prefix)?;
@@ -630,9 +613,9 @@ pub fn mask_pool<B: HeadBackend, E: Executor, O: Observer>(
     let vt = checked_mul("decoder.mask_pool.out", nv, t)?;
     check_len("decoder.mask_pool.out", vt, out.len())?;
     if vt > 0 {
-        let mut frame = arena.frame();
+        let mut frame = ctx.arena.frame();
         let pooled = frame.alloc::<B::Elem>(vt)?;
-        B::scatter_mean(be, layer, map, mp, t, pooled)?;
+        B::scatter_mean(ctx.exec, layer, map, mp, t, pooled)?;
         // Transpose N_v x T -> T x N_v (exact copies, sequential).
         for (v, row) in pooled.chunks_exact(t).enumerate() {
             for (q, &x) in row.iter().enumerate() {
@@ -642,8 +625,7 @@ pub fn mask_pool<B: HeadBackend, E: Executor, O: Observer>(
             }
         }
     }
-    let shape = [t, nv];
     let name = head_name(prefix, "mask_pool.s", Some(stride));
-    observer.observe(&name, B::view(B::mask_pool_params(layer), out, &shape));
+    ctx.observe::<B>(&name, B::mask_pool_params(layer), out, &[t, nv]);
     Ok(())
 }

@@ -56,6 +56,7 @@ use crate::config::{Config, ImageBackbone};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Backend, Observer};
+use crate::graph::Ctx;
 use crate::kernels::conv2d::Conv2dShape;
 use crate::kernels::pool::MaxPool2dShape;
 use crate::kernels::upsample::Upsample2xShape;
@@ -611,30 +612,21 @@ impl<'w, 'm, B: Backend> Convs<'w, 'm, B> {
     }
 }
 
-/// Runs one conv and reports its output.
-#[allow(clippy::too_many_arguments)]
+/// Runs one conv and reports its output; returns its output length.
 fn conv<B: Backend, E: Executor, O: Observer>(
-    be: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     convs: &mut Convs<'_, '_, B>,
-    obs: &mut O,
     name: &'static str,
     shape: &Conv2dShape,
-    input: &[B::Elem],
-    residual: Option<&[B::Elem]>,
+    (input, residual): (&[B::Elem], Option<&[B::Elem]>),
     out: &mut [B::Elem],
 ) -> Result<usize> {
     let layer = convs.take(name, shape)?;
     let d = B::conv2d_dims(layer);
     let out = head_mut(out, d.output_len)?;
-    B::conv2d(be, layer, input, residual, out)?;
-    obs.observe(
-        name,
-        B::view(
-            B::conv2d_params(layer),
-            out,
-            &[d.out_h, d.out_w, shape.c_out],
-        ),
-    );
+    B::conv2d(ctx.exec, layer, input, residual, out)?;
+    let shape = [d.out_h, d.out_w, shape.c_out];
+    ctx.observe::<B>(name, B::conv2d_params(layer), out, &shape);
     Ok(d.output_len)
 }
 
@@ -645,36 +637,56 @@ struct BlockScratch<'s, T> {
     sc: &'s mut [T],
 }
 
-#[allow(clippy::too_many_arguments)]
 fn block<B: Backend, E: Executor, O: Observer>(
-    be: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     convs: &mut Convs<'_, '_, B>,
-    obs: &mut O,
-    names: &[&'static str; 4],
-    bs: &BlockShapes,
+    (names, bs): (&[&'static str; 4], &BlockShapes),
     input: &[B::Elem],
     out: &mut [B::Elem],
     s: &mut BlockScratch<'_, B::Elem>,
 ) -> Result<()> {
     let shortcut: &[B::Elem] = match &bs.downsample {
         Some(ds) => {
-            let n = conv::<B, _, _>(be, convs, obs, names[3], ds, input, None, s.sc)?;
+            let n = conv(ctx, convs, names[3], ds, (input, None), s.sc)?;
             head(s.sc, n)?
         }
         None => input,
     };
-    let n1 = conv::<B, _, _>(be, convs, obs, names[0], &bs.conv1, input, None, s.t1)?;
+    let n1 = conv(ctx, convs, names[0], &bs.conv1, (input, None), s.t1)?;
     let t1 = head(s.t1, n1)?;
     match &bs.conv3 {
         None => {
-            conv::<B, _, _>(be, convs, obs, names[1], &bs.conv2, t1, Some(shortcut), out)?;
+            conv(ctx, convs, names[1], &bs.conv2, (t1, Some(shortcut)), out)?;
         }
         Some(c3) => {
-            let n2 = conv::<B, _, _>(be, convs, obs, names[1], &bs.conv2, t1, None, s.t2)?;
+            let n2 = conv(ctx, convs, names[1], &bs.conv2, (t1, None), s.t2)?;
             let t2 = head(s.t2, n2)?;
-            conv::<B, _, _>(be, convs, obs, names[2], c3, t2, Some(shortcut), out)?;
+            conv(ctx, convs, names[2], c3, (t2, Some(shortcut)), out)?;
         }
     }
+    Ok(())
+}
+
+/// FPN level `lvl`'s `P = lateral + upsample2x(coarse)` with the next
+/// prepared upsample-add, observed as `image.fpn.p{lvl + 2}`.
+fn fpn_up<B: Backend, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    layer: Option<&B::UpsampleAdd<'_>>,
+    (dims, lvl): (&ImageDims, usize),
+    (coarse, lateral): (&[B::Elem], &[B::Elem]),
+    out: &mut [B::Elem],
+) -> Result<()> {
+    let layer = layer.ok_or(Error::ShapeMismatch {
+        what: "image.weights.upsamples",
+        expected: FPN_UPSAMPLES,
+        got: 0,
+    })?;
+    let (sh, sw, _) = dims.stages[lvl];
+    let d = dims.i4.2;
+    let shape = Upsample2xShape { h: sh, w: sw, c: d };
+    let o = head_mut(out, sh * sw * d)?;
+    B::upsample2x_add(ctx.exec, layer, &shape, coarse, lateral, o)?;
+    ctx.observe::<B>(P_NAMES[lvl], B::upsample_params(layer), o, &[sh, sw, d]);
     Ok(())
 }
 
@@ -686,8 +698,8 @@ enum Src {
 }
 
 /// Runs the camera network on one image: `out.i4` and `out.i8` receive the
-/// FPN maps; every layer output is reported to `observer` (names in the
-/// module docs). Scratch comes from one frame of `arena`, released on
+/// FPN maps; every layer output is reported to `ctx.obs` (names in the
+/// module docs). Scratch comes from one frame of `ctx.arena`, released on
 /// return ([`image_encoder_scratch_bytes`] bytes).
 ///
 /// Errors (all checked before any work): `CapacityExceeded` for
@@ -698,12 +710,10 @@ enum Src {
 /// do not match the graph; `ArenaTooSmall` with the exact total; the
 /// kernels' errors (e.g. an int8 residual that was not prepared).
 pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
-    backend: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     cfg: &Config,
     weights: &ImageWeights<'_, B>,
     image: ImageInput<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: ImageOutputs<'_, B::Elem>,
 ) -> Result<()> {
     let (h, w) = (image.h, image.w);
@@ -731,7 +741,7 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
     for_each_conv(cfg, &dims, h, w, |c| pre.take(c.name, &c.shape).map(|_| ()))?;
     let (bb, width) = (cfg.backbone, cfg.image_width);
 
-    let mut frame = arena.frame();
+    let mut frame = ctx.arena.frame();
     let mut cbuf = [
         frame.alloc::<B::Elem>(dims.stage_lens[0])?,
         frame.alloc::<B::Elem>(dims.stage_lens[1])?,
@@ -745,31 +755,39 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
         t2: frame.alloc::<B::Elem>(dims.work)?,
         sc: frame.alloc::<B::Elem>(dims.work)?,
     };
+    let ctx = &mut Ctx::new(ctx.exec, &mut frame, &mut *ctx.obs);
     let mut convs = Convs::<B> {
         layers: &weights.convs,
         next: 0,
     };
-    let obs = observer;
 
-    // Stem: conv 7x7 s2 + ReLU into t1, max-pool into a.
+    // Stem: conv 7x7 s2 + ReLU into t1, max-pool into a (the pool keeps
+    // the stem's output parameters).
     let stem_shape = cs(h, w, IMAGE_CHANNELS, width, 7, 2);
-    let stem = convs.take("image.stem", &stem_shape)?;
-    let sd = B::conv2d_dims(stem);
-    let stem_params = B::conv2d_params(stem);
-    {
-        let t = head_mut(s.t1, sd.output_len)?;
-        B::conv2d(backend, stem, image.data, None, t)?;
-        obs.observe(
-            "image.stem",
-            B::view(stem_params, t, &[sd.out_h, sd.out_w, width]),
-        );
-    }
+    let stem_len = conv(
+        ctx,
+        &mut convs,
+        "image.stem",
+        &stem_shape,
+        (image.data, None),
+        s.t1,
+    )?;
+    // Checked above: the first layer is the stem.
+    let (sd, stem_params) = match weights.convs.first() {
+        Some(l) => (B::conv2d_dims(l), B::conv2d_params(l)),
+        None => {
+            return Err(Error::InvalidParameter {
+                what: "image.weights.convs",
+                reason: "no stem",
+            })
+        }
+    };
     let pool = MaxPool2dShape::resnet_stem(sd.out_h, sd.out_w, width);
     let (ph, pw, _, plen) = pool.validate()?;
     {
         let p = head_mut(a, plen)?;
-        B::max_pool(backend, &pool, head(s.t1, sd.output_len)?, p)?;
-        obs.observe("image.pool", B::view(stem_params, p, &[ph, pw, width]));
+        B::max_pool(ctx.exec, &pool, head(s.t1, stem_len)?, p)?;
+        ctx.observe::<B>("image.pool", stem_params, p, &[ph, pw, width]);
     }
 
     // Stages: block outputs ping-pong between a and b; the last block of
@@ -800,7 +818,7 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
                 (Src::Prev, false) => (head(prev, in_len)?, &mut a[..]),
                 (Src::Prev, true) => (head(prev, in_len)?, &mut cbuf_cur[..]),
             };
-            block::<B, _, _>(backend, &mut convs, obs, bn, &bs, input, out, &mut s)?;
+            block(ctx, &mut convs, (bn, &bs), input, out, &mut s)?;
             src = match src {
                 Src::A => Src::B,
                 Src::B | Src::Prev => Src::A,
@@ -817,99 +835,50 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
         cs(sh, sw, sc, d, 1, 1)
     };
     let len = |lvl: usize| dims.stages[lvl].0 * dims.stages[lvl].1 * d;
+    let ups = &mut weights.upsamples.iter();
     let c5v = head(c5, dims.stage_lens[3])?;
-    conv(
-        backend,
-        &mut convs,
-        obs,
-        LATERAL_NAMES[3],
-        &lat(3),
-        c5v,
-        None,
-        a,
-    )?;
-    let mut ups = weights.upsamples.iter();
-    let mut up = |lvl: usize,
-                  coarse: &[B::Elem],
-                  lateral: &[B::Elem],
-                  out: &mut [B::Elem],
-                  obs: &mut O|
-     -> Result<()> {
-        let layer = ups.next().ok_or(Error::ShapeMismatch {
-            what: "image.weights.upsamples",
-            expected: FPN_UPSAMPLES,
-            got: 0,
-        })?;
-        let (sh, sw, _) = dims.stages[lvl];
-        let shape = Upsample2xShape { h: sh, w: sw, c: d };
-        let o = head_mut(out, len(lvl))?;
-        B::upsample2x_add(backend, layer, &shape, coarse, lateral, o)?;
-        obs.observe(
-            P_NAMES[lvl],
-            B::view(B::upsample_params(layer), o, &[sh, sw, d]),
-        );
-        Ok(())
-    };
+    conv(ctx, &mut convs, LATERAL_NAMES[3], &lat(3), (c5v, None), a)?;
     let c4v = head(c4, dims.stage_lens[2])?;
     conv(
-        backend,
+        ctx,
         &mut convs,
-        obs,
         LATERAL_NAMES[2],
         &lat(2),
-        c4v,
-        None,
+        (c4v, None),
         s.t1,
     )?;
-    up(2, head(a, len(3))?, head(s.t1, len(2))?, b, obs)?;
+    let io = (head(a, len(3))?, head(s.t1, len(2))?);
+    fpn_up::<B, _, _>(ctx, ups.next(), (&dims, 2), io, b)?;
     let c3v = head(c3, dims.stage_lens[1])?;
     conv(
-        backend,
+        ctx,
         &mut convs,
-        obs,
         LATERAL_NAMES[1],
         &lat(1),
-        c3v,
-        None,
+        (c3v, None),
         s.t1,
     )?;
-    up(1, head(b, len(2))?, head(s.t1, len(1))?, s.t2, obs)?;
+    let io = (head(b, len(2))?, head(s.t1, len(1))?);
+    fpn_up::<B, _, _>(ctx, ups.next(), (&dims, 1), io, s.t2)?;
     let c2v = head(c2, dims.stage_lens[0])?;
     conv(
-        backend,
+        ctx,
         &mut convs,
-        obs,
         LATERAL_NAMES[0],
         &lat(0),
-        c2v,
-        None,
+        (c2v, None),
         s.t1,
     )?;
-    up(0, head(s.t2, len(1))?, head(s.t1, len(0))?, s.sc, obs)?;
+    let io = (head(s.t2, len(1))?, head(s.t1, len(0))?);
+    fpn_up::<B, _, _>(ctx, ups.next(), (&dims, 0), io, s.sc)?;
     let p2 = head(s.sc, len(0))?;
     let p3 = head(s.t2, len(1))?;
     let (s2h, s2w, _) = dims.stages[0];
     let (s3h, s3w, _) = dims.stages[1];
-    conv(
-        backend,
-        &mut convs,
-        obs,
-        "image.i4",
-        &cs(s2h, s2w, d, d, 3, 1),
-        p2,
-        None,
-        out.i4,
-    )?;
-    conv(
-        backend,
-        &mut convs,
-        obs,
-        "image.i8",
-        &cs(s3h, s3w, d, d, 3, 1),
-        p3,
-        None,
-        out.i8,
-    )?;
+    let i4 = cs(s2h, s2w, d, d, 3, 1);
+    conv(ctx, &mut convs, "image.i4", &i4, (p2, None), out.i4)?;
+    let i8 = cs(s3h, s3w, d, d, 3, 1);
+    conv(ctx, &mut convs, "image.i8", &i8, (p3, None), out.i8)?;
     Ok(())
 }
 

@@ -5,6 +5,8 @@
 //! - [`backend`]: the `Backend` trait (element type, prepared-layer types,
 //!   one method per kernel), its f32 and int8 implementations, and the
 //!   [`backend::Observer`] hook that sees every named layer output.
+//! - [`ctx`]: [`Ctx`], the run context (executor, arena, observer) every
+//!   forward function takes as one argument.
 //! - [`image`]: the camera network (ResNet-18/50 + FPN giving I4 and I8).
 //! - [`lidar`]: the SPVCNN-style LiDAR backbone with its point branch and
 //!   point-level image fusion, and the clip's voxel geometry.
@@ -16,6 +18,7 @@
 //! - [`tam`]: the Tracklet Association Module's scoring MLP.
 
 pub mod backend;
+pub mod ctx;
 pub mod decoder;
 pub mod heads;
 pub mod image;
@@ -23,3 +26,5 @@ pub mod lidar;
 pub mod load;
 pub mod panoptic_decoder;
 pub mod tam;
+
+pub use ctx::Ctx;

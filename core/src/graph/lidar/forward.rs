@@ -1,11 +1,12 @@
 //! The backbone's forward pass ([`lidar_backbone`]) and its exact scratch
 //! plan ([`lidar_scratch_plan`]).
 
-use crate::arena::{Arena, ArenaPlan};
+use crate::arena::ArenaPlan;
 use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::{Executor, MAX_PARTS};
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::Observer;
+use crate::graph::ctx::Ctx;
 use crate::graph::lidar::backend::{sparse_conv_scratch, LidarBackend};
 use crate::graph::lidar::geometry::{LidarGeometry, StrideGeometry, N_STRIDES};
 use crate::graph::lidar::weights::{
@@ -270,37 +271,13 @@ fn stride<'g, 'a>(g: &'g LidarGeometry<'a>, i: usize) -> Result<&'g StrideGeomet
     })
 }
 
-/// Runs a linear layer on `rows` rows and observes it as `nm`.
-#[allow(clippy::too_many_arguments)]
-fn linear_obs<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    l: &B::Linear<'_>,
-    rows: usize,
-    x: &[B::Elem],
-    residual: Option<&[B::Elem]>,
-    out: &mut [B::Elem],
-    obs: &mut O,
-    nm: &str,
-) -> Result<()> {
-    let c_out = B::linear_dims(l).1;
-    if rows > 0 {
-        <B as Backend>::linear(exec, l, rows, x, residual, out)?;
-    }
-    obs.observe(nm, B::view(B::linear_params(l), out, &[rows, c_out]));
-    Ok(())
-}
-
 /// Runs a sparse conv over `map` into the prefix of `out` and observes it.
-#[allow(clippy::too_many_arguments)]
 fn conv_obs<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     l: &B::SparseConv<'_>,
     map: &KernelMap<'_>,
-    input: &[B::Elem],
-    residual: Option<&[B::Elem]>,
+    (input, residual): (&[B::Elem], Option<&[B::Elem]>),
     out: &mut [B::Elem],
-    arena: &mut Arena<'_>,
-    obs: &mut O,
     nm: &str,
 ) -> Result<()> {
     let dims = B::sparse_conv_dims(l);
@@ -311,11 +288,9 @@ fn conv_obs<B: LidarBackend, E: Executor, O: Observer>(
         Some(r) => Some(pre_ref(r, rows * dims.c_out)?),
         None => None,
     };
-    B::sparse_conv(exec, l, map, x, r, o, arena)?;
-    obs.observe(
-        nm,
-        B::view(B::sparse_conv_params(l), o, &[rows, dims.c_out]),
-    );
+    B::sparse_conv(ctx.exec, l, map, x, r, o, ctx.arena)?;
+    let shape = [rows, dims.c_out];
+    ctx.observe::<B>(nm, B::sparse_conv_params(l), o, &shape);
     Ok(())
 }
 
@@ -395,78 +370,13 @@ fn build_index<'a>(
     })
 }
 
-/// Point-level image fusion of stage `k` on `z` (`n x c`, the stage's
-/// `Z_k`), in place: `z` holds the fused features on return. `b1`, `b2`:
-/// point temporaries; `img`: the sampled image features.
-///
-/// Buffers: `b1 = z[order]` (all points grouped: `N+` then `N-`), then `z`
-/// is free and serves as the third temporary; each MLP writes its fc3
-/// output over its own input rows of `b1`; finally `z[order[i]] = b1[i]`.
-#[allow(clippy::too_many_arguments)]
-fn fusion<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    k: usize,
-    fw: &FusionWeights<'_, B>,
-    (n, c, d): (usize, usize, usize),
-    z: &mut [B::Elem],
-    b1: &mut [B::Elem],
-    b2: &mut [B::Elem],
-    img: &mut [B::Elem],
-    fx: &FusionIndex<'_>,
-    cams: &[CameraFeatures<'_, B::Elem>],
-    obs: &mut O,
-) -> Result<()> {
-    let np = fx.n_plus;
-    let nm = n.checked_sub(np).ok_or_else(short)?;
-    let fname = |leaf: &str| name(format_args!("lidar.fusion{k}.{leaf}"));
-    let order = fx.order.get(..n).ok_or_else(short)?;
-    let z = pre(z, n * c)?;
-    let grouped = pre(b1, n * c)?;
-    gather(z, c, order, grouped);
-    let (plus, minus) = grouped.split_at_mut(np * c);
-    // Z+ <- MLP_fusion([Z+, bilinear(I4)]), fc1 split into point + image.
-    let im = pre(img, np * d)?;
-    let mut off = 0usize;
-    for (ci, cam) in cams.iter().enumerate() {
-        let cnt = fx.counts.get(ci).copied().unwrap_or(0);
-        if cnt > 0 {
-            let p = fx.pos.get(off..off + cnt).ok_or_else(short)?;
-            let o = im.get_mut(off * d..(off + cnt) * d).ok_or_else(short)?;
-            B::sample(exec, &fw.image, cam.map, &cam.geom, p, o)?;
-        }
-        off += cnt;
-    }
-    obs.observe(
-        &fname("image"),
-        B::view(B::sample_params(&fw.image), im, &[np, d]),
-    );
-    let h = pre(b2, np * c)?;
-    let f1 = &fname("mlp_fusion.fc1_point");
-    linear_obs::<B, _, _>(exec, &fw.fc1_point, np, plus, None, h, obs, f1)?;
-    let t = pre(z, np * c)?;
-    let f1 = &fname("mlp_fusion.fc1_image");
-    linear_obs::<B, _, _>(exec, &fw.fc1_image, np, im, Some(h), t, obs, f1)?;
-    let h = pre(b2, np * c)?;
-    let f2 = &fname("mlp_fusion.fc2");
-    linear_obs::<B, _, _>(exec, &fw.fusion[0], np, t, None, h, obs, f2)?;
-    let f3 = &fname("mlp_fusion.fc3");
-    linear_obs::<B, _, _>(exec, &fw.fusion[1], np, h, None, plus, obs, f3)?;
-    // Z- <- MLP_pseudo(Z-).
-    let h = pre(b2, nm * c)?;
-    let p1 = &fname("mlp_pseudo.fc1");
-    linear_obs::<B, _, _>(exec, &fw.pseudo[0], nm, minus, None, h, obs, p1)?;
-    let t = pre(z, nm * c)?;
-    let p2 = &fname("mlp_pseudo.fc2");
-    linear_obs::<B, _, _>(exec, &fw.pseudo[1], nm, h, None, t, obs, p2)?;
-    let p3 = &fname("mlp_pseudo.fc3");
-    linear_obs::<B, _, _>(exec, &fw.pseudo[2], nm, t, None, minus, obs, p3)?;
-    // Back to the original point order.
-    scatter(grouped, c, order, z);
-    obs.observe(
-        &name(format_args!("lidar.fusion{k}")),
-        B::view(B::linear_params(&fw.pseudo[2]), z, &[n, c]),
-    );
-    Ok(())
+/// What every stage of one run reads: the clip's geometry, the points
+/// grouped for the fusion, the cameras and `D`.
+struct Run<'g, T> {
+    geom: &'g LidarGeometry<'g>,
+    fx: &'g FusionIndex<'g>,
+    cams: &'g [CameraFeatures<'g, T>],
+    d: usize,
 }
 
 /// Scratch point buffers of a point stage.
@@ -476,221 +386,186 @@ struct PointBufs<'s, T> {
     img: &'s mut [T],
 }
 
+/// Point-level image fusion of stage `k` on `z` (`n x c`, the stage's
+/// `Z_k`), in place: `z` holds the fused features on return. `bufs.b1`,
+/// `bufs.b2`: point temporaries; `bufs.img`: the sampled image features.
+///
+/// Buffers: `b1 = z[order]` (all points grouped: `N+` then `N-`), then `z`
+/// is free and serves as the third temporary; each MLP writes its fc3
+/// output over its own input rows of `b1`; finally `z[order[i]] = b1[i]`.
+fn fusion<B: LidarBackend, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    run: &Run<'_, B::Elem>,
+    (k, fw): (usize, &FusionWeights<'_, B>),
+    c: usize,
+    z: &mut [B::Elem],
+    bufs: &mut PointBufs<'_, B::Elem>,
+) -> Result<()> {
+    let (fx, d) = (run.fx, run.d);
+    let n = run.geom.n_points();
+    let np = fx.n_plus;
+    let nm = n.checked_sub(np).ok_or_else(short)?;
+    let fname = |leaf: &str| name(format_args!("lidar.fusion{k}.{leaf}"));
+    let order = fx.order.get(..n).ok_or_else(short)?;
+    let z = pre(z, n * c)?;
+    let grouped = pre(bufs.b1, n * c)?;
+    gather(z, c, order, grouped);
+    let (plus, minus) = grouped.split_at_mut(np * c);
+    // Z+ <- MLP_fusion([Z+, bilinear(I4)]), fc1 split into point + image.
+    let im = pre(bufs.img, np * d)?;
+    let mut off = 0usize;
+    for (ci, cam) in run.cams.iter().enumerate() {
+        let cnt = fx.counts.get(ci).copied().unwrap_or(0);
+        if cnt > 0 {
+            let p = fx.pos.get(off..off + cnt).ok_or_else(short)?;
+            let o = im.get_mut(off * d..(off + cnt) * d).ok_or_else(short)?;
+            B::sample(ctx.exec, &fw.image, cam.map, &cam.geom, p, o)?;
+        }
+        off += cnt;
+    }
+    ctx.observe::<B>(&fname("image"), B::sample_params(&fw.image), im, &[np, d]);
+    let h = pre(bufs.b2, np * c)?;
+    let f1 = &fname("mlp_fusion.fc1_point");
+    ctx.linear::<B>(&fw.fc1_point, np, (plus, None), h, f1)?;
+    let t = pre(z, np * c)?;
+    let f1 = &fname("mlp_fusion.fc1_image");
+    ctx.linear::<B>(&fw.fc1_image, np, (im, Some(h)), t, f1)?;
+    let h = pre(bufs.b2, np * c)?;
+    let f2 = &fname("mlp_fusion.fc2");
+    ctx.linear::<B>(&fw.fusion[0], np, (t, None), h, f2)?;
+    let f3 = &fname("mlp_fusion.fc3");
+    ctx.linear::<B>(&fw.fusion[1], np, (h, None), plus, f3)?;
+    // Z- <- MLP_pseudo(Z-).
+    let h = pre(bufs.b2, nm * c)?;
+    let p1 = &fname("mlp_pseudo.fc1");
+    ctx.linear::<B>(&fw.pseudo[0], nm, (minus, None), h, p1)?;
+    let t = pre(z, nm * c)?;
+    let p2 = &fname("mlp_pseudo.fc2");
+    ctx.linear::<B>(&fw.pseudo[1], nm, (h, None), t, p2)?;
+    let p3 = &fname("mlp_pseudo.fc3");
+    ctx.linear::<B>(&fw.pseudo[2], nm, (t, None), minus, p3)?;
+    // Back to the original point order.
+    scatter(grouped, c, order, z);
+    let fused = B::linear_params(&fw.pseudo[2]);
+    ctx.observe::<B>(&name(format_args!("lidar.fusion{k}")), fused, z, &[n, c]);
+    Ok(())
+}
+
 /// Point stage `k`: `Z_k = v2p(vox) + relu(mlp(Z_{k-1}))`, then the fusion;
 /// `z` holds `Z_{k-1}` (`n x c_prev`) on entry and the fused `n x c` on
 /// return (`Z_k` is written over `Z_{k-1}` once the mlp has read it).
+/// With `revox`, the fused points are then re-voxelised into it (p2v at
+/// the stage's stride, `n_voxels x c`).
 #[allow(clippy::too_many_arguments)]
 fn point_stage<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    k: usize,
-    ps: &PointStageWeights<'_, B>,
-    geom: &LidarGeometry<'_>,
-    (c_prev, c, d): (usize, usize, usize),
+    ctx: &mut Ctx<'_, '_, E, O>,
+    run: &Run<'_, B::Elem>,
+    (k, ps): (usize, &PointStageWeights<'_, B>),
+    (c_prev, c): (usize, usize),
     vox: &[B::Elem],
     z: &mut [B::Elem],
     bufs: &mut PointBufs<'_, B::Elem>,
-    fx: &FusionIndex<'_>,
-    cams: &[CameraFeatures<'_, B::Elem>],
-    obs: &mut O,
+    revox: Option<&mut [B::Elem]>,
 ) -> Result<()> {
+    let geom = run.geom;
     let n = geom.n_points();
     let si = POINT_STAGE_STRIDE.get(k - 1).copied().unwrap_or(0);
-    let nv = stride(geom, si)?.n_voxels();
+    let sg = stride(geom, si)?;
+    let nv = sg.n_voxels();
     // Each backend reads its own table (checked up front in lidar_backbone).
     let cf = geom.corners_f32(si).unwrap_or(&[]);
     let cq = geom.corners_q15(si).unwrap_or(&[]);
     let nc = checked_mul("lidar.points", n, c)?;
     let v = pre(bufs.b1, nc)?;
-    B::v2p(exec, &ps.v2p, cf, cq, pre_ref(vox, nv * c)?, nv, c, v)?;
-    obs.observe(
-        &name(format_args!("lidar.point{k}.v2p")),
-        B::view(B::v2p_params(&ps.v2p), v, &[n, c]),
-    );
+    B::v2p(ctx.exec, &ps.v2p, cf, cq, pre_ref(vox, nv * c)?, nv, c, v)?;
+    let v2p = name(format_args!("lidar.point{k}.v2p"));
+    ctx.observe::<B>(&v2p, B::v2p_params(&ps.v2p), v, &[n, c]);
     let mo = pre(bufs.b2, nc)?;
-    linear_obs::<B, _, _>(
-        exec,
-        &ps.mlp,
-        n,
-        pre_ref(z, n * c_prev)?,
-        None,
-        mo,
-        obs,
-        &name(format_args!("lidar.point{k}.mlp")),
-    )?;
+    let mlp = name(format_args!("lidar.point{k}.mlp"));
+    ctx.linear::<B>(&ps.mlp, n, (pre_ref(z, n * c_prev)?, None), mo, &mlp)?;
     let zk = pre(z, nc)?;
-    <B as Backend>::add(exec, &ps.add, v, mo, zk)?;
-    obs.observe(
-        &name(format_args!("lidar.point{k}")),
-        B::view(B::add_params(&ps.add), zk, &[n, c]),
-    );
-    fusion::<B, _, _>(
-        exec,
-        k,
-        &ps.fusion,
-        (n, c, d),
-        zk,
-        bufs.b1,
-        bufs.b2,
-        bufs.img,
-        fx,
-        cams,
-        obs,
-    )
-}
-
-/// p2v of the fused points of stage `k` into the voxels of stride index
-/// `si` (`out`: `n_voxels x c`).
-#[allow(clippy::too_many_arguments)]
-fn revoxelise<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    k: usize,
-    ps: &PointStageWeights<'_, B>,
-    geom: &LidarGeometry<'_>,
-    c: usize,
-    z: &[B::Elem],
-    out: &mut [B::Elem],
-    obs: &mut O,
-) -> Result<()> {
+    let pk = name(format_args!("lidar.point{k}"));
+    ctx.add::<B>(&ps.add, (v, mo), zk, &pk, &[n, c])?;
+    fusion::<B, _, _>(ctx, run, (k, &ps.fusion), c, zk, bufs)?;
+    let Some(out) = revox else {
+        return Ok(());
+    };
     let l = ps.p2v.as_ref().ok_or(Error::InvalidParameter {
         what: "lidar.weights",
         reason: "point stage without p2v",
     })?;
-    let si = POINT_STAGE_STRIDE.get(k - 1).copied().unwrap_or(0);
-    let sg = stride(geom, si)?;
-    let nv = sg.n_voxels();
     let o = pre(out, nv * c)?;
-    B::p2v(
-        exec,
-        l,
-        sg.voxel_points(),
-        pre_ref(z, geom.n_points() * c)?,
-        c,
-        o,
-    )?;
-    obs.observe(
-        &name(format_args!("lidar.point{k}.p2v")),
-        B::view(B::p2v_params(l), o, &[nv, c]),
-    );
+    B::p2v(ctx.exec, l, sg.voxel_points(), pre_ref(z, nc)?, c, o)?;
+    let p2v = name(format_args!("lidar.point{k}.p2v"));
+    ctx.observe::<B>(&p2v, B::p2v_params(l), o, &[nv, c]);
     Ok(())
 }
 
 /// One residual block on `x` (`n x c_in`) into `out`; `t` holds conv1's
 /// output, `s` the shortcut projection (when the block has one).
-#[allow(clippy::too_many_arguments)]
 fn res_block<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    prefix: &str,
-    r: usize,
-    rb: &ResBlockWeights<'_, B>,
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (prefix, r, rb): (&str, usize, &ResBlockWeights<'_, B>),
     map: &KernelMap<'_>,
     x: &[B::Elem],
-    t: &mut [B::Elem],
-    s: &mut [B::Elem],
+    (t, s): (&mut [B::Elem], &mut [B::Elem]),
     out: &mut [B::Elem],
-    arena: &mut Arena<'_>,
-    obs: &mut O,
 ) -> Result<()> {
     let rows = map.n_out();
-    conv_obs::<B, _, _>(
-        exec,
-        &rb.conv1,
-        map,
-        x,
-        None,
-        t,
-        arena,
-        obs,
-        &name(format_args!("{prefix}.res{r}.conv1")),
-    )?;
+    let c1 = name(format_args!("{prefix}.res{r}.conv1"));
+    conv_obs::<B, _, _>(ctx, &rb.conv1, map, (x, None), t, &c1)?;
     let c = B::sparse_conv_dims(&rb.conv1).c_out;
     let res: &[B::Elem] = match &rb.shortcut {
         Some(l) => {
             let ci = B::linear_dims(l).0;
             let so = pre(s, rows * c)?;
-            linear_obs::<B, _, _>(
-                exec,
-                l,
-                rows,
-                pre_ref(x, rows * ci)?,
-                None,
-                so,
-                obs,
-                &name(format_args!("{prefix}.res{r}.shortcut")),
-            )?;
+            let sc = name(format_args!("{prefix}.res{r}.shortcut"));
+            ctx.linear::<B>(l, rows, (pre_ref(x, rows * ci)?, None), so, &sc)?;
             so
         }
         None => x,
     };
-    conv_obs::<B, _, _>(
-        exec,
-        &rb.conv2,
-        map,
-        t,
-        Some(res),
-        out,
-        arena,
-        obs,
-        &name(format_args!("{prefix}.res{r}.conv2")),
-    )
+    let c2 = name(format_args!("{prefix}.res{r}.conv2"));
+    conv_obs::<B, _, _>(ctx, &rb.conv2, map, (t, Some(res)), out, &c2)
 }
 
 /// Down stage `s` (1..4): `input` at stride index `s - 1`, output at `s`
 /// into `dest`; `t1..t3` temporaries.
-#[allow(clippy::too_many_arguments)]
 fn down_stage<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    s: usize,
-    dw: &DownStageWeights<'_, B>,
+    ctx: &mut Ctx<'_, '_, E, O>,
     geom: &LidarGeometry<'_>,
+    (s, dw): (usize, &DownStageWeights<'_, B>),
     input: &[B::Elem],
-    t1: &mut [B::Elem],
-    t2: &mut [B::Elem],
-    t3: &mut [B::Elem],
+    [t1, t2, t3]: [&mut [B::Elem]; 3],
     dest: &mut [B::Elem],
-    arena: &mut Arena<'_>,
-    obs: &mut O,
 ) -> Result<()> {
     let prefix = name(format_args!("lidar.down{s}"));
     let dm = geom.down(s - 1).ok_or_else(short)?;
     let sub = stride(geom, s)?.subm3();
-    let down = dm.down();
-    conv_obs::<B, _, _>(
-        exec,
-        &dw.conv,
-        &down,
-        input,
-        None,
-        t1,
-        arena,
-        obs,
-        &name(format_args!("{prefix}.conv")),
-    )?;
+    let conv = name(format_args!("{prefix}.conv"));
+    conv_obs::<B, _, _>(ctx, &dw.conv, &dm.down(), (input, None), t1, &conv)?;
     let mut none: [B::Elem; 0] = [];
-    res_block::<B, _, _>(
-        exec, &prefix, 1, &dw.res[0], sub, t1, t2, &mut none, t3, arena, obs,
-    )?;
-    res_block::<B, _, _>(
-        exec, &prefix, 2, &dw.res[1], sub, t3, t2, &mut none, dest, arena, obs,
+    res_block(ctx, (&prefix, 1, &dw.res[0]), sub, t1, (t2, &mut none), t3)?;
+    res_block(
+        ctx,
+        (&prefix, 2, &dw.res[1]),
+        sub,
+        t3,
+        (t2, &mut none),
+        dest,
     )
 }
 
 /// Up stage `u` (1..4): input in `a` (stride index `5 - u`, clobbered),
 /// output (stride index `4 - u`) in `t1`, and its projection to D in
 /// `head_out`.
-#[allow(clippy::too_many_arguments)]
 fn up_stage<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
-    u: usize,
-    uw: &UpStageWeights<'_, B>,
+    ctx: &mut Ctx<'_, '_, E, O>,
     geom: &LidarGeometry<'_>,
-    a: &mut [B::Elem],
-    skip: &[B::Elem],
-    t1: &mut [B::Elem],
-    t2: &mut [B::Elem],
-    cat: &mut [B::Elem],
+    (u, uw): (usize, &UpStageWeights<'_, B>),
+    (a, skip): (&mut [B::Elem], &[B::Elem]),
+    [t1, t2, cat]: [&mut [B::Elem]; 3],
     head_out: &mut [B::Elem],
-    arena: &mut Arena<'_>,
-    obs: &mut O,
 ) -> Result<()> {
     let prefix = name(format_args!("lidar.up{u}"));
     let fine = 4 - u;
@@ -705,56 +580,27 @@ fn up_stage<B: LidarBackend, E: Executor, O: Observer>(
         expected: c,
         got: cc,
     })?;
-    conv_obs::<B, _, _>(
-        exec,
-        &uw.deconv,
-        &up,
-        a,
-        None,
-        t1,
-        arena,
-        obs,
-        &name(format_args!("{prefix}.deconv")),
-    )?;
+    let deconv = name(format_args!("{prefix}.deconv"));
+    conv_obs::<B, _, _>(ctx, &uw.deconv, &up, (a, None), t1, &deconv)?;
     let dv = pre_ref(t1, nf * c)?;
     let ct = pre(cat, nf * cc)?;
-    B::concat(exec, &uw.concat, nf, dv, c, pre_ref(skip, nf * cs)?, cs, ct)?;
-    obs.observe(
-        &name(format_args!("{prefix}.concat")),
-        B::view(B::concat_params(&uw.concat), ct, &[nf, cc]),
-    );
-    res_block::<B, _, _>(exec, &prefix, 1, &uw.res[0], sub, ct, t2, t1, a, arena, obs)?;
+    let sk = pre_ref(skip, nf * cs)?;
+    B::concat(ctx.exec, &uw.concat, nf, dv, c, sk, cs, ct)?;
+    let concat = name(format_args!("{prefix}.concat"));
+    ctx.observe::<B>(&concat, B::concat_params(&uw.concat), ct, &[nf, cc]);
+    res_block(ctx, (&prefix, 1, &uw.res[0]), sub, ct, (t2, t1), a)?;
     let mut none: [B::Elem; 0] = [];
-    res_block::<B, _, _>(
-        exec,
-        &prefix,
-        2,
-        &uw.res[1],
-        sub,
-        pre_ref(a, nf * c)?,
-        t2,
-        &mut none,
-        t1,
-        arena,
-        obs,
-    )?;
+    let x = pre_ref(a, nf * c)?;
+    res_block(ctx, (&prefix, 2, &uw.res[1]), sub, x, (t2, &mut none), t1)?;
     let heads = ["lidar.v8", "lidar.v4", "lidar.v2", "lidar.v1"];
-    linear_obs::<B, _, _>(
-        exec,
-        &uw.head,
-        nf,
-        pre_ref(t1, nf * c)?,
-        None,
-        head_out,
-        obs,
-        heads.get(u - 1).copied().unwrap_or("lidar.v"),
-    )
+    let head = heads.get(u - 1).copied().unwrap_or("lidar.v");
+    ctx.linear::<B>(&uw.head, nf, (pre_ref(t1, nf * c)?, None), head_out, head)
 }
 
 /// Runs the LiDAR backbone (layer names and order: see
 /// [`crate::graph::lidar`]) on one clip's geometry and inputs, writing Z
 /// and V8, V4, V2, V1 into `out`; every named layer output goes to
-/// `observer`. Scratch: one frame of `arena`
+/// `ctx.obs`. Scratch: one frame of `ctx.arena`
 /// ([`lidar_scratch_plan`] with `parts = exec.parts()`), released on
 /// return.
 ///
@@ -769,19 +615,16 @@ fn up_stage<B: LidarBackend, E: Executor, O: Observer>(
 /// camera maps' geometry errors; then `ArenaTooSmall` and the kernels'
 /// errors. After an error the outputs are unspecified.
 pub fn lidar_backbone<B: LidarBackend, E: Executor, O: Observer>(
-    exec: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     w: &LidarWeights<'_, B>,
     geom: &LidarGeometry<'_>,
     x: &LidarInputs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: LidarOutputs<'_, B::Elem>,
 ) -> Result<()> {
     let wd = w.widths;
     let d = w.d_model;
     let n = geom.n_points();
     let nv = geom.n_voxels();
-    let obs = observer;
     check_len(
         "lidar.points",
         checked_mul("lidar.points", n, POINT_FEATURES)?,
@@ -835,7 +678,7 @@ pub fn lidar_backbone<B: LidarBackend, E: Executor, O: Observer>(
     let sz = sizes(&wd, &nv);
     let pw = point_stage_widths(&wd);
 
-    let mut f = arena.frame();
+    let mut f = ctx.arena.frame();
     let s0 = f.alloc::<B::Elem>(nv[0] * wd[0])?;
     let d1 = f.alloc::<B::Elem>(nv[1] * wd[1])?;
     let d2 = f.alloc::<B::Elem>(nv[2] * wd[2])?;
@@ -854,151 +697,49 @@ pub fn lidar_backbone<B: LidarBackend, E: Executor, O: Observer>(
     let order = f.alloc::<u32>(n)?;
     let pos = f.alloc::<[f32; 2]>(n)?;
     let fx = build_index(x.pixels, n, x.cameras.len(), order, pos)?;
-    let cams = x.cameras;
+    let ctx = &mut Ctx::new(ctx.exec, &mut f, &mut *ctx.obs);
+    let run = Run {
+        geom,
+        fx: &fx,
+        cams: x.cameras,
+        d,
+    };
 
     // Point stem and p2v into stride 1.
     let g0 = stride(geom, 0)?;
     let h = pre(pb.b1, n * wd[0])?;
-    linear_obs::<B, _, _>(
-        exec,
-        &w.point_stem[0],
-        n,
-        x.points,
-        None,
-        h,
-        obs,
-        "lidar.point_stem.fc1",
-    )?;
+    let stem = &w.point_stem;
+    ctx.linear::<B>(&stem[0], n, (x.points, None), h, "lidar.point_stem.fc1")?;
     let z0 = pre(za, n * wd[0])?;
-    linear_obs::<B, _, _>(
-        exec,
-        &w.point_stem[1],
-        n,
-        h,
-        None,
-        z0,
-        obs,
-        "lidar.point_stem.fc2",
-    )?;
+    ctx.linear::<B>(&stem[1], n, (h, None), z0, "lidar.point_stem.fc2")?;
     let xv = pre(xa, nv[0] * wd[0])?;
-    B::p2v(exec, &w.p2v, g0.voxel_points(), z0, wd[0], xv)?;
-    obs.observe(
-        "lidar.p2v.s1",
-        B::view(B::p2v_params(&w.p2v), xv, &[nv[0], wd[0]]),
-    );
+    B::p2v(ctx.exec, &w.p2v, g0.voxel_points(), z0, wd[0], xv)?;
+    let p2v = B::p2v_params(&w.p2v);
+    ctx.observe::<B>("lidar.p2v.s1", p2v, xv, &[nv[0], wd[0]]);
     // Voxel stem.
-    conv_obs::<B, _, _>(
-        exec,
-        &w.stem[0],
-        g0.subm3(),
-        xv,
-        None,
-        xb,
-        &mut f,
-        obs,
-        "lidar.stem.conv1",
-    )?;
-    conv_obs::<B, _, _>(
-        exec,
-        &w.stem[1],
-        g0.subm3(),
-        xb,
-        None,
-        s0,
-        &mut f,
-        obs,
-        "lidar.stem.conv2",
-    )?;
+    let sub = g0.subm3();
+    conv_obs::<B, _, _>(ctx, &w.stem[0], sub, (xv, None), xb, "lidar.stem.conv1")?;
+    conv_obs::<B, _, _>(ctx, &w.stem[1], sub, (xb, None), s0, "lidar.stem.conv2")?;
     // Point stage 1 on the stem output, re-voxelised at stride 1.
-    let (p0, p1) = (pw[0], pw[1]);
-    point_stage::<B, _, _>(
-        exec,
-        1,
-        &w.points[0],
-        geom,
-        (p0.0, p0.1, d),
-        s0,
-        za,
-        &mut pb,
-        &fx,
-        cams,
-        obs,
-    )?;
-    revoxelise::<B, _, _>(exec, 1, &w.points[0], geom, p0.1, za, xa, obs)?;
+    let ps = &w.points;
+    point_stage(ctx, &run, (1, &ps[0]), pw[0], s0, za, &mut pb, Some(xa))?;
     // Down stages.
-    down_stage::<B, _, _>(exec, 1, &w.down[0], geom, xa, xb, xc, xd, d1, &mut f, obs)?;
-    down_stage::<B, _, _>(exec, 2, &w.down[1], geom, d1, xa, xb, xc, d2, &mut f, obs)?;
-    down_stage::<B, _, _>(exec, 3, &w.down[2], geom, d2, xa, xb, xc, d3, &mut f, obs)?;
-    down_stage::<B, _, _>(exec, 4, &w.down[3], geom, d3, xa, xb, xc, xd, &mut f, obs)?;
+    down_stage(ctx, geom, (1, &w.down[0]), xa, [xb, xc, xd], d1)?;
+    down_stage(ctx, geom, (2, &w.down[1]), d1, [xa, xb, xc], d2)?;
+    down_stage(ctx, geom, (3, &w.down[2]), d2, [xa, xb, xc], d3)?;
+    down_stage(ctx, geom, (4, &w.down[3]), d3, [xa, xb, xc], xd)?;
     // Point stage 2 at the bottleneck, re-voxelised at stride 16.
-    point_stage::<B, _, _>(
-        exec,
-        2,
-        &w.points[1],
-        geom,
-        (p1.0, p1.1, d),
-        xd,
-        za,
-        &mut pb,
-        &fx,
-        cams,
-        obs,
-    )?;
-    revoxelise::<B, _, _>(exec, 2, &w.points[1], geom, p1.1, za, xa, obs)?;
+    point_stage(ctx, &run, (2, &ps[1]), pw[1], xd, za, &mut pb, Some(xa))?;
     // Up stages 1, 2 (outputs in xb, then xa).
-    up_stage::<B, _, _>(
-        exec, 1, &w.up[0], geom, xa, d3, xb, xc, cat, out.v8, &mut f, obs,
-    )?;
-    up_stage::<B, _, _>(
-        exec, 2, &w.up[1], geom, xb, d2, xa, xc, cat, out.v4, &mut f, obs,
-    )?;
+    up_stage(ctx, geom, (1, &w.up[0]), (xa, d3), [xb, xc, cat], out.v8)?;
+    up_stage(ctx, geom, (2, &w.up[1]), (xb, d2), [xa, xc, cat], out.v4)?;
     // Point stage 3 on up2's output, re-voxelised at stride 4 into xb.
-    let p2 = pw[2];
-    point_stage::<B, _, _>(
-        exec,
-        3,
-        &w.points[2],
-        geom,
-        (p2.0, p2.1, d),
-        xa,
-        za,
-        &mut pb,
-        &fx,
-        cams,
-        obs,
-    )?;
-    revoxelise::<B, _, _>(exec, 3, &w.points[2], geom, p2.1, za, xb, obs)?;
+    point_stage(ctx, &run, (3, &ps[2]), pw[2], xa, za, &mut pb, Some(xb))?;
     // Up stages 3, 4 (outputs in xa, then xb).
-    up_stage::<B, _, _>(
-        exec, 3, &w.up[2], geom, xb, d1, xa, xc, cat, out.v2, &mut f, obs,
-    )?;
-    up_stage::<B, _, _>(
-        exec, 4, &w.up[3], geom, xa, s0, xb, xc, cat, out.v1, &mut f, obs,
-    )?;
+    up_stage(ctx, geom, (3, &w.up[2]), (xb, d1), [xa, xc, cat], out.v2)?;
+    up_stage(ctx, geom, (4, &w.up[3]), (xa, s0), [xb, xc, cat], out.v1)?;
     // Point stage 4 on up4's output, then Z.
-    let p3 = pw[3];
-    point_stage::<B, _, _>(
-        exec,
-        4,
-        &w.points[3],
-        geom,
-        (p3.0, p3.1, d),
-        xb,
-        za,
-        &mut pb,
-        &fx,
-        cams,
-        obs,
-    )?;
-    linear_obs::<B, _, _>(
-        exec,
-        &w.z,
-        n,
-        pre_ref(za, n * p3.1)?,
-        None,
-        out.z,
-        obs,
-        "lidar.z",
-    )?;
-    Ok(())
+    point_stage(ctx, &run, (4, &ps[3]), pw[3], xb, za, &mut pb, None)?;
+    let zf = pre_ref(za, n * pw[3].1)?;
+    ctx.linear::<B>(&w.z, n, (zf, None), out.z, "lidar.z")
 }

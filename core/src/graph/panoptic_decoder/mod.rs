@@ -137,6 +137,7 @@ use crate::arena::Arena;
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::Observer;
+use crate::graph::ctx::Ctx;
 use crate::graph::decoder::{fusion_block, FusionBlockInputs};
 use crate::graph::heads::{class_logits, mask_logits, mask_pool};
 use crate::kernels::attention::ATTENTION_MAX_KEYS;
@@ -318,25 +319,32 @@ fn check_inputs<B: PanopticBackend>(
     Ok(m_rows)
 }
 
+/// What [`image_features`] writes: the sampled rows, their voxels'
+/// encodings and the gathered mask columns.
+struct ImageRows<'a, T> {
+    feats: &'a mut [T],
+    pos: &'a mut [T],
+    mask: &'a mut [T],
+}
+
 /// Samples stride `b`'s image features and gathers their encodings and
 /// mask columns. `image` and `image_pos` hold exactly the `M_s` rows
 /// [`check_inputs`] counted (`mr`), `image_mask` the `T x M_s` gathered
 /// mask (from `mask`, `T x n_s`); scratch: one frame of `n_s` positions and `n_s`
 /// voxel indices.
-#[allow(clippy::too_many_arguments)]
 fn image_features<B: PanopticBackend, E: Executor>(
-    exec: &E,
-    samplers: &[B::Bilinear; 2],
-    cameras: &[DecoderCamera<'_, B::Elem>],
+    (exec, arena): (&E, &mut Arena<'_>),
+    (samplers, cameras): (&[B::Bilinear; 2], &[DecoderCamera<'_, B::Elem>]),
     centres: &[[f32; 3]],
-    pos: &[B::Elem],
-    mask: &[B::Elem],
+    (pos, mask): (&[B::Elem], &[B::Elem]),
     (d, mr): (usize, usize),
-    image: &mut [B::Elem],
-    image_pos: &mut [B::Elem],
-    image_mask: &mut [B::Elem],
-    arena: &mut Arena<'_>,
+    out: ImageRows<'_, B::Elem>,
 ) -> Result<()> {
+    let ImageRows {
+        feats: image,
+        pos: image_pos,
+        mask: image_mask,
+    } = out;
     let nv = centres.len();
     let mut frame = arena.frame();
     let uv = frame.alloc::<[f32; 2]>(nv)?;
@@ -408,7 +416,7 @@ fn image_features<B: PanopticBackend, E: Executor>(
 
 /// Runs the whole decoder (see the module docs) on `x`, writing the final
 /// queries, mask logits and class logits to `out`. Every named layer goes
-/// to `observer`. Scratch: one frame of `arena`
+/// to `ctx.obs`. Scratch: one frame of `ctx.arena`
 /// ([`panoptic_decoder_scratch_plan`] with `parts = exec.part_count(T)`),
 /// released on return.
 ///
@@ -421,11 +429,9 @@ fn image_features<B: PanopticBackend, E: Executor>(
 /// the map geometry's `InvalidParameter`, `NonFinite` / `OutOfRange`
 /// (`"decoder.centres.s{s}"`); then `ArenaTooSmall` and the kernels'.
 pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
-    exec: &E,
+    ctx: &mut Ctx<'_, '_, E, O>,
     w: &PanopticDecoderWeights<'_, B>,
     x: &PanopticDecoderInputs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: &mut PanopticDecoderOutputs<'_, B::Elem>,
 ) -> Result<()> {
     let m_rows = check_inputs(w, x, out)?;
@@ -442,23 +448,20 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
         n,
         n_voxels,
         m_rows,
-        exec.part_count(t),
+        ctx.exec.part_count(t),
         B::INT8,
     )
     .bytes();
     {
-        let mut probe = arena.frame();
+        let mut probe = ctx.arena.frame();
         probe.alloc::<u8>(need)?;
     }
-    let obs = observer;
     let td = [t, d];
-    obs.observe("decoder.queries", B::view(w.queries_params, w.queries, &td));
-    obs.observe(
-        "decoder.query_pos",
-        B::view(w.query_pos_params, w.query_pos, &td),
-    );
-    let mut frame = arena.frame();
+    ctx.observe::<B>("decoder.queries", w.queries_params, w.queries, &td);
+    ctx.observe::<B>("decoder.query_pos", w.query_pos_params, w.query_pos, &td);
+    let mut frame = ctx.arena.frame();
     let qa = frame.alloc::<B::Elem>(t * d)?;
+    let ctx = &mut Ctx::new(ctx.exec, &mut frame, &mut *ctx.obs);
     for b in 0..4 {
         let st = &x.strides[b];
         let nv = st.map.n_voxels();
@@ -472,55 +475,35 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
             2 => (&*out.queries, &mut *qa),
             _ => (&*qa, &mut *out.queries),
         };
-        let mut f = frame.frame();
-        mask_logits::<B, _, _>(
-            exec,
-            &w.mask_heads[b],
-            HEAD_PREFIXES[b],
-            n,
-            x.points,
-            src,
-            &mut f,
-            obs,
-            out.mask_logits,
-        )?;
-        let mask = f.alloc::<B::Elem>(t * nv)?;
-        mask_pool::<B, _, _>(
-            exec,
-            &w.mask_pools[b],
-            HEAD_PREFIXES[b],
-            BLOCK_STRIDES[b],
-            &st.map,
-            t,
-            out.mask_logits,
-            &mut f,
-            obs,
-            mask,
-        )?;
-        let pos = f.alloc::<B::Elem>(nv * d)?;
+        let mut f = ctx.arena.frame();
+        let ctx = &mut Ctx::new(ctx.exec, &mut f, &mut *ctx.obs);
+        let head = (HEAD_PREFIXES[b], &w.mask_heads[b]);
+        mask_logits::<B, _, _>(ctx, head, n, (x.points, src), out.mask_logits)?;
+        let mask = ctx.arena.alloc::<B::Elem>(t * nv)?;
+        let pool = (HEAD_PREFIXES[b], &w.mask_pools[b]);
+        let map = (BLOCK_STRIDES[b], &st.map);
+        mask_pool::<B, _, _>(ctx, pool, map, t, out.mask_logits, mask)?;
+        let pos = ctx.arena.alloc::<B::Elem>(nv * d)?;
         let centres: &[f32] = bytemuck::cast_slice(st.centres);
-        B::posenc(exec, &w.posenc, w.pos_params[b], centres, nv, pos)?;
-        obs.observe(POS_NAMES[b], B::view(w.pos_params[b], pos, &[nv, d]));
-        let image = f.alloc::<B::Elem>(mr * d)?;
-        let image_pos = f.alloc::<B::Elem>(mr * d)?;
-        let image_mask = f.alloc::<B::Elem>(t * mr)?;
+        B::posenc(ctx.exec, &w.posenc, w.pos_params[b], centres, nv, pos)?;
+        ctx.observe::<B>(POS_NAMES[b], w.pos_params[b], pos, &[nv, d]);
+        let image = ctx.arena.alloc::<B::Elem>(mr * d)?;
+        let image_pos = ctx.arena.alloc::<B::Elem>(mr * d)?;
+        let image_mask = ctx.arena.alloc::<B::Elem>(t * mr)?;
         image_features::<B, E>(
-            exec,
-            &w.image[b],
-            x.cameras,
+            (ctx.exec, &mut *ctx.arena),
+            (&w.image[b], x.cameras),
             st.centres,
-            pos,
-            mask,
+            (pos, mask),
             (d, mr),
-            image,
-            image_pos,
-            image_mask,
-            &mut f,
+            ImageRows {
+                feats: &mut *image,
+                pos: &mut *image_pos,
+                mask: &mut *image_mask,
+            },
         )?;
-        obs.observe(
-            IMAGE_NAMES[b],
-            B::view(B::bilinear_params(&w.image[b][0]), image, &[mr, d]),
-        );
+        let sampled = B::bilinear_params(&w.image[b][0]);
+        ctx.observe::<B>(IMAGE_NAMES[b], sampled, image, &[mr, d]);
         let inputs = FusionBlockInputs {
             t,
             n: nv,
@@ -534,27 +517,10 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
             image_pos,
             image_mask: Some(image_mask),
         };
-        fusion_block::<B, _, _>(exec, b, &w.blocks[b], &inputs, &mut f, obs, dst)?;
+        fusion_block::<B, _, _>(ctx, b, &w.blocks[b], &inputs, dst)?;
     }
-    mask_logits::<B, _, _>(
-        exec,
-        &w.mask_heads[4],
-        HEAD_PREFIXES[4],
-        n,
-        x.points,
-        out.queries,
-        &mut frame,
-        obs,
-        out.mask_logits,
-    )?;
-    class_logits::<B, _, _>(
-        exec,
-        &w.class_head,
-        HEAD_PREFIXES[4],
-        t,
-        out.queries,
-        obs,
-        out.class_logits,
-    )?;
-    Ok(())
+    let head = (HEAD_PREFIXES[4], &w.mask_heads[4]);
+    mask_logits::<B, _, _>(ctx, head, n, (x.points, out.queries), out.mask_logits)?;
+    let class = (HEAD_PREFIXES[4], &w.class_head);
+    class_logits::<B, _, _>(ctx, class, t, out.queries, out.class_logits)
 }
