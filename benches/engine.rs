@@ -218,7 +218,7 @@ fn embedded_one_camera(c: &mut Criterion) {
             let mut i4 = vec![Default::default(); l4];
             let mut i8 = vec![Default::default(); l8];
             let bytes = fourd_core::graph::image::image_encoder_scratch_bytes::<
-                <$b as fourd_core::graph::backend::Backend>::Elem,
+                <$b as fourd_core::graph::backend::Numerics>::Elem,
             >(&cfg, h, w);
             let mut scratch = vec![0u8; bytes + 64];
             let img = vec![Default::default(); w * h * 3];

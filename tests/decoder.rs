@@ -1,4 +1,4 @@
-//! One panoptic-decoder fusion block through the `Backend` trait at the
+//! One panoptic-decoder fusion block through the `Numerics` trait at the
 //! embedded sizes (D 64, 4 heads, T 32, FFN 256, N 2000 voxels, M 1000
 //! image features): per-layer SQNR of int8 vs f32 after a per-tensor
 //! min/max calibration (tests/support/calib.rs), determinism, 1 vs 3
@@ -17,8 +17,8 @@ use std::collections::HashMap;
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::exec::{Executor, Sequential};
 use fourd_core::graph::backend::{
-    AddF32, AddI8Layer, AttentionI8Layer, Backend, F32Backend, I8Backend, LayerNormI8Layer,
-    LinearI8Layer, NoObserver, Observer,
+    AddF32, AddI8Layer, AttentionI8Layer, F32Backend, I8Backend, LayerNormI8Layer, LinearI8Layer,
+    NoObserver, Numerics, Observer,
 };
 use fourd_core::graph::decoder::{
     fusion_block, fusion_block_scratch_bytes, AttentionWeights, FfnWeights, FusionBlockInputs,
@@ -356,7 +356,7 @@ fn i8_weights(p: &'static F32Params, r: &Ranges, mask: bool) -> FusionBlockWeigh
 
 struct QW(Vec<i8>, Vec<f32>);
 
-fn run<Bk: Backend, O: Observer>(
+fn run<Bk: Numerics, O: Observer>(
     be: &Sequential,
     w: &FusionBlockWeights<'_, Bk>,
     x: &FusionBlockInputs<'_, Bk::Elem>,

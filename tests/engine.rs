@@ -15,11 +15,9 @@
 //! and print every layer's value so regressions are visible.
 
 use fourd_core::config::{ClassSet, Config};
-use fourd_core::engine::{
-    CameraData, CameraInput, Clip, Engine, PanopticInference, Scan, StepOutput,
-};
+use fourd_core::engine::{CameraData, CameraInput, Clip, Engine, Scan, StepOutput};
 use fourd_core::exec::Sequential;
-use fourd_core::graph::backend::{F32Backend, I8Backend};
+use fourd_core::graph::backend::{F32Backend, I8Backend, Numerics};
 use fourd_core::kernels::panoptic::PANOPTIC_VOID;
 use fourd_core::model::{Model, Precision};
 use fourd_core::Error;
@@ -455,7 +453,7 @@ fn arena_bytes_is_a_pure_function_of_the_config() {
         assert!(f > a, "{}: f32 {f} <= int8 {a}", cfg.name);
         println!("{}: int8 {a} bytes, f32 {f} bytes", cfg.name);
     }
-    let _ = <I8Backend as PanopticInference>::confidence_real(65535);
+    let _ = <I8Backend as Numerics>::confidence_real(65535);
 }
 
 #[test]

@@ -11,11 +11,12 @@
 
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::exec::Sequential;
-use fourd_core::graph::backend::{F32Backend, I8Backend, LinearI8Layer, NoObserver, Observer};
+use fourd_core::graph::backend::{
+    F32Backend, I8Backend, LinearI8Layer, NoObserver, NoParams, Numerics, Observer,
+};
 use fourd_core::graph::heads::{
     class_logits, mask_logits, mask_logits_i8_scratch_bytes, mask_pool, mask_pool_scratch_bytes,
-    HeadBackend, MaskHeadF32, MaskHeadI8, MaskHeadI8Config, MaskPoolF32, MaskPoolI8,
-    MASK_HEAD_I8_MAX_D,
+    MaskHeadF32, MaskHeadI8, MaskHeadI8Config, MaskPoolI8, MASK_HEAD_I8_MAX_D,
 };
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::epilogue::ActI8;
@@ -89,13 +90,13 @@ fn map(pv: &[u32], nv: usize) -> VoxelPoints<'static> {
     VoxelPoints::build(pv, nv, s).unwrap()
 }
 
-struct Heads<'m, B: HeadBackend> {
+struct Heads<'m, B: Numerics> {
     mask: B::MaskHead<'m>,
     class: B::Linear<'m>,
-    pool: B::MaskPool<'m>,
+    pool: B::ScatterMean<'m>,
 }
 
-fn scratch<B: HeadBackend>() -> usize {
+fn scratch<B: Numerics>() -> usize {
     B::mask_logits_scratch_bytes(T, D).max(mask_pool_scratch_bytes::<B::Elem>(NV, T))
 }
 
@@ -105,7 +106,7 @@ struct Out<E> {
     mv: Vec<E>,
 }
 
-fn run<B: HeadBackend, O: Observer>(
+fn run<B: Numerics, O: Observer>(
     be: &Sequential,
     w: &Heads<'_, B>,
     x: &Inputs<B::Elem>,
@@ -153,7 +154,7 @@ fn f32_heads(p: &ClassParams) -> Heads<'_, Fb> {
     Heads {
         mask: MaskHeadF32 { d: D, t: T },
         class: LinearF32::new(D, C1, &p.w, Some(&p.b), Activation::Identity).unwrap(),
-        pool: MaskPoolF32,
+        pool: NoParams,
     }
 }
 

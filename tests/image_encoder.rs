@@ -1,4 +1,4 @@
-//! The camera network (ResNet-18/50 + FPN) through the graph's `Backend`
+//! The camera network (ResNet-18/50 + FPN) through the graph's `Numerics`
 //! trait: the f32 path against the kernels composed by hand (bit-exact),
 //! output shapes, the int8 path's per-layer SQNR against f32 after a
 //! min/max calibration, determinism, partition invariance, arena exactness
@@ -17,7 +17,7 @@ use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::config::{Config, ImageBackbone};
 use fourd_core::exec::{Sequential, SingleThread};
 use fourd_core::graph::backend::{
-    Backend, Conv2dI8Layer, F32Backend, I8Backend, NoObserver, Observer, UpsampleAddF32,
+    Conv2dI8Layer, F32Backend, I8Backend, NoObserver, Numerics, Observer, UpsampleAddF32,
     UpsampleAddI8Layer,
 };
 use fourd_core::graph::image::{
@@ -133,7 +133,7 @@ struct Out<T> {
     i8: Vec<T>,
 }
 
-fn run<B: Backend, O: Observer>(
+fn run<B: Numerics, O: Observer>(
     be: &Sequential,
     cfg: &Config,
     wv: &ImageWeights<'_, B>,

@@ -22,7 +22,7 @@ use fourd_core::arena::{Arena, ArenaPlan, ARENA_ALIGN};
 use fourd_core::config::{Config, ImageBackbone};
 use fourd_core::exec::Sequential;
 use fourd_core::graph::backend::{
-    Backend, Conv2dI8Layer, F32Backend, I8Backend, Observer, UpsampleAddF32, UpsampleAddI8Layer,
+    Conv2dI8Layer, F32Backend, I8Backend, Numerics, Observer, UpsampleAddF32, UpsampleAddI8Layer,
 };
 use fourd_core::graph::image::{
     image_encoder, image_encoder_scratch_bytes, image_graph, image_load_plan, load_image_encoder,
@@ -166,7 +166,7 @@ struct Out<T> {
     i8: Vec<T>,
 }
 
-fn run<B: Backend, O: Observer>(
+fn run<B: Numerics, O: Observer>(
     case: &Case,
     wv: &ImageWeights<'_, B>,
     img: &[B::Elem],

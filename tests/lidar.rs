@@ -32,9 +32,10 @@ use fourd_core::exec::{Executor, Sequential};
 use fourd_core::graph::backend::{F32Backend, I8Backend, NoObserver, Observer, TensorView};
 use fourd_core::graph::lidar::{
     lidar_backbone, lidar_geometry_bytes, lidar_geometry_bytes_with, lidar_load_bytes,
-    lidar_scratch_bytes, load_lidar, CameraFeatures, CornerTables, LidarBackend, LidarGeometry,
-    LidarInputs, LidarOutputs, LidarWeights, PointPixel,
+    lidar_scratch_bytes, load_lidar, CameraFeatures, CornerTables, LidarGeometry, LidarInputs,
+    LidarOutputs, LidarWeights, PointPixel,
 };
+use fourd_core::graph::load::Load;
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::bilinear::MapGeometry;
 use fourd_core::kernels::concat::{concat_f32, concat_i8, ConcatI8};
@@ -281,7 +282,7 @@ impl TensorSource for Without<'_> {
     }
 }
 
-fn record_wants<B: LidarBackend>(cfg: Config, prec: Precision, rec: &Recorder) -> Vec<Want> {
+fn record_wants<B: Load>(cfg: Config, prec: Precision, rec: &Recorder) -> Vec<Want> {
     let m = Model::new(cfg, prec, rec).unwrap();
     let mut buf = aligned(lidar_load_bytes(&cfg, prec == Precision::Int8));
     let mut arena = Arena::new(&mut buf.0[buf.1..]);
@@ -401,7 +402,7 @@ struct Out<T> {
 }
 
 /// Runs the backbone with scratch of exactly the planned size.
-fn run<B: LidarBackend, E: Executor, O: Observer>(
+fn run<B: Load, E: Executor, O: Observer>(
     exec: &E,
     cfg: &Config,
     w: &LidarWeights<'_, B>,
@@ -436,7 +437,7 @@ fn inputs_f32<'a>(c: &'a Clip, cams: &'a [CameraFeatures<'a, f32>]) -> LidarInpu
     }
 }
 
-fn load<B: LidarBackend>(
+fn load<B: Load>(
     cfg: Config,
     prec: Precision,
     src: &'static MapSource,

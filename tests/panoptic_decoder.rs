@@ -28,10 +28,11 @@ use fourd_core::config::Config;
 use fourd_core::exec::{Executor, Sequential};
 use fourd_core::graph::backend::{F32Backend, I8Backend, NoObserver, Observer};
 use fourd_core::graph::decoder::{fusion_block, fusion_block_scratch_bytes, FusionBlockInputs};
+use fourd_core::graph::load::Load;
 use fourd_core::graph::panoptic_decoder::{
     load_panoptic_decoder, panoptic_decoder, panoptic_decoder_capacity_plan,
     panoptic_decoder_load_plan, panoptic_decoder_scratch_plan, DecoderCamera, DecoderStride,
-    PanopticBackend, PanopticDecoderInputParams, PanopticDecoderInputs, PanopticDecoderOutputs,
+    PanopticDecoderInputParams, PanopticDecoderInputs, PanopticDecoderOutputs,
     PanopticDecoderWeights, BLOCK_STRIDES, POSENC_DEPTH, POSENC_FOURIER,
 };
 use fourd_core::graph::Ctx;
@@ -447,7 +448,7 @@ fn proj_rows<T>(c: &Clip<T>) -> [usize; 4] {
     m
 }
 
-fn scratch_bytes<B: PanopticBackend>(c: &Clip<B::Elem>, parts: usize) -> usize {
+fn scratch_bytes<B: Load>(c: &Clip<B::Elem>, parts: usize) -> usize {
     panoptic_decoder_scratch_plan(
         ArenaPlan::new(),
         &cfg(),
@@ -461,7 +462,7 @@ fn scratch_bytes<B: PanopticBackend>(c: &Clip<B::Elem>, parts: usize) -> usize {
 }
 
 /// Runs the decoder with an arena of `bytes` (default: the exact plan).
-fn run<B: PanopticBackend, O: Observer>(
+fn run<B: Load, O: Observer>(
     exec: &Sequential,
     w: &PanopticDecoderWeights<'_, B>,
     c: &Clip<B::Elem>,
@@ -1103,7 +1104,7 @@ fn image_voxels<T>(c: &Clip<T>, b: usize) -> Vec<usize> {
 /// observed, with the image encodings and mask columns gathered here from
 /// `v(j)` (`shift` takes the mask column of voxel `v(j) + shift` instead:
 /// a wrong gather), and returns the block's layers.
-fn rerun_block<B: PanopticBackend>(
+fn rerun_block<B: Load>(
     w: &PanopticDecoderWeights<'_, B>,
     c: &Clip<B::Elem>,
     rec: &Record,

@@ -16,7 +16,7 @@ use fourd_core::arena::Arena;
 use fourd_core::config::Config;
 use fourd_core::exec::Sequential;
 use fourd_core::graph::backend::{
-    Backend, F32Backend, I8Backend, NoObserver, Observer, TensorView,
+    F32Backend, I8Backend, NoObserver, Numerics, Observer, OutParams, TensorView,
 };
 use fourd_core::graph::load::Load;
 use fourd_core::model::{DType, Model, Precision, TensorProblem};
@@ -60,7 +60,7 @@ impl Learned for I8Backend {
     }
 }
 
-struct Mini<'m, B: Backend> {
+struct Mini<'m, B: Numerics> {
     input: B::Params,
     queries: &'m [B::Elem],
     fc1: B::Linear<'m>,
@@ -91,11 +91,11 @@ fn load_mini<'m, B: Learned>(
         "net.fc2",
         (HIDDEN, D),
         true,
-        B::linear_params(&fc1),
+        fc1.out_params(),
         Some(qp),
         Activation::Identity,
     )?;
-    let norm = <B as Load>::layer_norm(m, arena, "net.norm", D, B::linear_params(&fc2))?;
+    let norm = <B as Load>::layer_norm(m, arena, "net.norm", D, fc2.out_params())?;
     Ok(Mini {
         input,
         queries,
@@ -112,30 +112,24 @@ fn loader<B: Learned>(m: &Model<'_>) -> fourd_core::Result<()> {
     load_mini::<B>(m, &mut arena).map(|_| ())
 }
 
-fn forward<B: Backend>(
+fn forward<B: Numerics>(
     exec: &Sequential,
     net: &Mini<'_, B>,
     x: &[B::Elem],
     obs: &mut impl Observer,
 ) -> Vec<B::Elem> {
     let mut h = vec![B::Elem::default(); ROWS * HIDDEN];
-    <B as Backend>::linear(exec, &net.fc1, ROWS, x, None, &mut h).unwrap();
+    <B as Numerics>::linear(exec, &net.fc1, ROWS, x, None, &mut h).unwrap();
     obs.observe(
         "net.fc1",
-        B::view(B::linear_params(&net.fc1), &h, &[ROWS, HIDDEN]),
+        B::view(net.fc1.out_params(), &h, &[ROWS, HIDDEN]),
     );
     let mut y = vec![B::Elem::default(); ROWS * D];
-    <B as Backend>::linear(exec, &net.fc2, ROWS, &h, Some(net.queries), &mut y).unwrap();
-    obs.observe(
-        "net.fc2",
-        B::view(B::linear_params(&net.fc2), &y, &[ROWS, D]),
-    );
+    <B as Numerics>::linear(exec, &net.fc2, ROWS, &h, Some(net.queries), &mut y).unwrap();
+    obs.observe("net.fc2", B::view(net.fc2.out_params(), &y, &[ROWS, D]));
     let mut z = vec![B::Elem::default(); ROWS * D];
-    <B as Backend>::layer_norm(exec, &net.norm, ROWS, &y, &mut z).unwrap();
-    obs.observe(
-        "net.norm",
-        B::view(B::layer_norm_params(&net.norm), &z, &[ROWS, D]),
-    );
+    <B as Numerics>::layer_norm(exec, &net.norm, ROWS, &y, &mut z).unwrap();
+    obs.observe("net.norm", B::view(net.norm.out_params(), &z, &[ROWS, D]));
     z
 }
 
@@ -379,7 +373,7 @@ fn int8_path_tracks_f32_and_is_deterministic() {
     let out = forward(&Sequential(1), &qnet, &xq, &mut NoObserver);
     let out3 = forward(&Sequential(3), &qnet, &xq, &mut NoObserver);
     assert_eq!(out, out3, "1 vs 3 executor parts");
-    let p = <I8Backend as Backend>::layer_norm_params(&qnet.norm);
+    let p = qnet.norm.out_params();
     let r: Vec<f64> = reference.iter().map(|&v| v as f64).collect();
     let t: Vec<f64> = out.iter().map(|&v| p.dequantize(v) as f64).collect();
     let sqnr = sqnr_db(&r, &t);

@@ -7,7 +7,7 @@ use crate::config::Config;
 use crate::engine::clip::{CameraData, CameraInput};
 use crate::error::{check_len, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{Numerics, Observer};
 use crate::graph::ctx::Ctx;
 use crate::graph::image::{
     image_dims, image_encoder, image_encoder_plan, ImageInput, ImageOutputs, ImageWeights,
@@ -102,7 +102,7 @@ pub fn check_camera(cfg: &Config, cam: &CameraInput<'_>) -> Result<PinholeCamera
 /// per camera in camera order) or converts
 /// precomputed f32 maps with the `image.i4` / `image.i8` parameters
 /// (observed under those names after conversion).
-pub fn camera_maps<B: Backend, E: Executor, O: Observer>(
+pub fn camera_maps<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     cfg: &Config,
     (weights, params): (&ImageWeights<'_, B>, &CameraParams<B::Params>),

@@ -34,7 +34,6 @@
 pub mod cameras;
 pub mod checksum;
 pub mod clip;
-pub mod panoptic;
 pub mod points;
 pub mod smoke;
 pub mod tracking;
@@ -43,20 +42,19 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{F32Backend, I8Backend, NoObserver, Observer};
+use crate::graph::backend::{NoObserver, Observer, OutParams};
 use crate::graph::ctx::Ctx;
 use crate::graph::image::{image_load_plan, load_image_encoder, ImageWeights};
 use crate::graph::lidar::{
     lidar_backbone, lidar_geometry_plan, lidar_load_plan, lidar_scratch_plan, load_lidar,
-    CameraFeatures, LidarBackend, LidarGeometry, LidarInputs, LidarOutputs, LidarWeights,
-    PointPixel, NO_CAMERA, POINTS_INPUT,
+    CameraFeatures, LidarGeometry, LidarInputs, LidarOutputs, LidarWeights, PointPixel, NO_CAMERA,
+    POINTS_INPUT,
 };
 use crate::graph::load::Load;
 use crate::graph::panoptic_decoder::{
     load_panoptic_decoder, panoptic_decoder, panoptic_decoder_capacity_plan,
-    panoptic_decoder_load_plan, DecoderCamera, DecoderStride, PanopticBackend,
-    PanopticDecoderInputParams, PanopticDecoderInputs, PanopticDecoderOutputs,
-    PanopticDecoderWeights,
+    panoptic_decoder_load_plan, DecoderCamera, DecoderStride, PanopticDecoderInputParams,
+    PanopticDecoderInputs, PanopticDecoderOutputs, PanopticDecoderWeights,
 };
 use crate::graph::tam::{load_tam, tam_load_plan, TamWeights};
 use crate::kernels::panoptic::{panoptic_instances, PanopticPoints, PANOPTIC_VOID};
@@ -66,7 +64,6 @@ use crate::track::{Association, StepSummary, TrackBank, TrackView};
 
 pub use cameras::{CameraParams, RGB_MEAN, RGB_STD};
 pub use clip::{CameraData, CameraInput, Clip, Scan};
-pub use panoptic::PanopticInference;
 pub use points::{PointCounts, POINT_FEATURES};
 
 /// Executor parts [`Engine::new`] plans scratch for (the 2-core budget).
@@ -75,19 +72,10 @@ pub const DEFAULT_PARTS: usize = 2;
 /// Most classes of any class set (for the fixed thing-flag table).
 const MAX_CLASSES: usize = 32;
 
-/// Everything a backend must provide to run the whole network.
-pub trait NetBackend: LidarBackend + PanopticBackend + PanopticInference + Load {
-    /// The model precision this backend loads.
-    const PRECISION: Precision;
-}
-
-impl NetBackend for F32Backend {
-    const PRECISION: Precision = Precision::F32;
-}
-
-impl NetBackend for I8Backend {
-    const PRECISION: Precision = Precision::Int8;
-}
+/// What the engine runs on: a backend whose layers load from a model
+/// ([`Load`], which brings its [`Numerics`](crate::graph::backend::Numerics));
+/// the name callers (harness, quant, benches) bound their engines by.
+pub use crate::graph::load::Load as NetBackend;
 
 /// What one step returns: per input point of both scans (scan t's points
 /// first, then scan t-1's, in input order) the class (`PANOPTIC_VOID` =
@@ -110,7 +98,7 @@ pub struct StepOutput<'e> {
 }
 
 /// Every loaded layer of the network for one backend.
-pub struct Network<'m, B: NetBackend> {
+pub struct Network<'m, B: Load> {
     /// The camera network (bound to the config's image size).
     pub image: ImageWeights<'m, B>,
     /// `image.input`, `image.i4`, `image.i8` parameters.
@@ -137,7 +125,7 @@ pub const fn network_load_bytes(cfg: &Config, int8: bool) -> usize {
 /// ([`crate::model`] naming; the layer lists are in the graph modules).
 /// Errors: `ConfigMismatch("precision")`, [`Error::Tensor`] naming a
 /// missing or mis-shaped tensor, `ArenaTooSmall`, layer preparation errors.
-pub fn load_network<'m, B: NetBackend>(
+pub fn load_network<'m, B: Load>(
     model: &Model<'m>,
     arena: &mut Arena<'m>,
 ) -> Result<Network<'m, B>> {
@@ -152,7 +140,7 @@ pub fn load_network<'m, B: NetBackend>(
         image
             .convs
             .get(i)
-            .map(|c| B::conv2d_params(c))
+            .map(|c| c.out_params())
             .ok_or(Error::InvalidParameter {
                 what: "image.weights",
                 reason: "image encoder has no output layers",
@@ -171,8 +159,8 @@ pub fn load_network<'m, B: NetBackend>(
         &lidar.up[3].head,
     ];
     let dec_in = PanopticDecoderInputParams {
-        points: B::linear_params(&lidar.z),
-        voxels: heads.map(|h| B::linear_params(h)),
+        points: lidar.z.out_params(),
+        voxels: heads.map(|h| h.out_params()),
         i4: cam_params.i4,
         i8: cam_params.i8,
     };
@@ -180,7 +168,7 @@ pub fn load_network<'m, B: NetBackend>(
     let tam = load_tam::<B>(model, arena)?;
     let points_params = <B as Load>::tensor_params(model, POINTS_INPUT)?;
     let out = decoder.output_params();
-    let panoptic = B::panoptic_prepare(out.class_logits, out.mask_logits, cfg.score_threshold)?;
+    let panoptic = B::panoptic(out.class_logits, out.mask_logits, cfg.score_threshold)?;
     Ok(Network {
         image,
         cam_params,
@@ -193,7 +181,7 @@ pub fn load_network<'m, B: NetBackend>(
 }
 
 /// The engine (see the module docs).
-pub struct Engine<'m, B: NetBackend> {
+pub struct Engine<'m, B: Load> {
     cfg: Config,
     parts: usize,
     net: Network<'m, B>,
@@ -303,7 +291,7 @@ fn class_count(cfg: &Config) -> Result<usize> {
     Ok(c)
 }
 
-impl<'m, B: NetBackend> Engine<'m, B> {
+impl<'m, B: Load> Engine<'m, B> {
     /// Exact arena bytes (from an aligned start) of an engine for `cfg`
     /// whose steps use executors of at most `parts` parts.
     pub const fn arena_bytes_for(cfg: &Config, parts: usize) -> usize {

@@ -7,7 +7,7 @@ use crate::arena::ArenaPlan;
 use crate::config::{ClassSet, Config};
 use crate::error::{check_len, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{Numerics, Observer};
 use crate::graph::ctx::Ctx;
 use crate::graph::tam::{tam_score_observed, TamWeights};
 use crate::kernels::panoptic::{PANOPTIC_NO_QUERY, PANOPTIC_VOID};
@@ -66,7 +66,7 @@ pub struct TrackInputs<'a> {
 /// bank; writes each query's track id into `track_ids` (`T`, 0 for queries
 /// that are no tracklet). Every scored pair's TAM layers go to `obs` (the
 /// same names once per pair; none in IoU mode).
-pub fn track_step<B: Backend, E: Executor, O: Observer>(
+pub fn track_step<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     (cfg, association): (&Config, Association),
     (bank, tam): (&mut TrackBank<'_>, &TamWeights<'_, B>),

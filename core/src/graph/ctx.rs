@@ -22,7 +22,7 @@
 use crate::arena::Arena;
 use crate::error::Result;
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{Numerics, Observer, OutParams};
 
 /// The executor, arena and observer of one graph run (see the module docs).
 pub struct Ctx<'r, 'a, E, O> {
@@ -42,7 +42,7 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
 
     /// Shows `data` (shape `shape`, parameters `params`) to the observer as
     /// `name`.
-    pub fn observe<B: Backend>(
+    pub fn observe<B: Numerics>(
         &mut self,
         name: &str,
         params: B::Params,
@@ -54,7 +54,7 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
 
     /// Runs a linear layer on `rows` rows into `out` (nothing to run for
     /// no rows) and observes `out` as `name`, shape `[rows, c_out]`.
-    pub fn linear<B: Backend>(
+    pub fn linear<B: Numerics>(
         &mut self,
         l: &B::Linear<'_>,
         rows: usize,
@@ -66,13 +66,13 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
             B::linear(self.exec, l, rows, x, residual, out)?;
         }
         let shape = [rows, B::linear_dims(l).1];
-        self.observe::<B>(name, B::linear_params(l), out, &shape);
+        self.observe::<B>(name, l.out_params(), out, &shape);
         Ok(())
     }
 
     /// Runs an element-wise add `out = act(a + b)` and observes `out` as
     /// `name` with `shape`.
-    pub fn add<B: Backend>(
+    pub fn add<B: Numerics>(
         &mut self,
         l: &B::Add<'_>,
         (a, b): (&[B::Elem], &[B::Elem]),
@@ -81,7 +81,7 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
         shape: &[usize],
     ) -> Result<()> {
         B::add(self.exec, l, a, b, out)?;
-        self.observe::<B>(name, B::add_params(l), out, shape);
+        self.observe::<B>(name, l.out_params(), out, shape);
         Ok(())
     }
 }

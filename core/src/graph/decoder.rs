@@ -1,5 +1,5 @@
 //! One fusion block of the panoptic decoder (paper §3.2, DESIGN.md §1),
-//! generic over a [`Backend`], on given inputs.
+//! generic over [`Numerics`], on given inputs.
 //!
 //! For queries `X` (`T x D`, optional query positional embedding `P`), voxel
 //! features `V` (`N x D`) with positional encodings `E_v`, optional mask
@@ -82,7 +82,7 @@ use core::fmt::Write;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{Numerics, Observer, OutParams};
 use crate::graph::ctx::Ctx;
 use crate::graph::load::{layer_norm_load_plan, linear_load_plan, Load};
 use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
@@ -90,7 +90,7 @@ use crate::model::Model;
 use crate::quant::Activation;
 
 /// The prepared layers of one attention sub-layer.
-pub struct AttentionWeights<'m, B: Backend> {
+pub struct AttentionWeights<'m, B: Numerics> {
     /// `Q + P` (needed exactly when a query positional embedding is given).
     pub qpos: Option<B::Add<'m>>,
     /// Query projection `D -> D`.
@@ -109,7 +109,7 @@ pub struct AttentionWeights<'m, B: Backend> {
 }
 
 /// The prepared layers of one FFN.
-pub struct FfnWeights<'m, B: Backend> {
+pub struct FfnWeights<'m, B: Numerics> {
     /// `D -> ffn` with the activation.
     pub fc1: B::Linear<'m>,
     /// `ffn -> D` with the residual fused.
@@ -117,7 +117,7 @@ pub struct FfnWeights<'m, B: Backend> {
 }
 
 /// A view of one fusion block's weights.
-pub struct FusionBlockWeights<'m, B: Backend> {
+pub struct FusionBlockWeights<'m, B: Numerics> {
     /// Soft-masked cross-attention to the voxel features.
     pub xattn_voxel: AttentionWeights<'m, B>,
     /// LayerNorm after it.
@@ -235,7 +235,7 @@ fn name(b: usize, sub: &str, leaf: &str) -> Name {
     s
 }
 
-fn check_linear<B: Backend>(
+fn check_linear<B: Numerics>(
     what: &'static str,
     l: &B::Linear<'_>,
     c_in: usize,
@@ -246,7 +246,7 @@ fn check_linear<B: Backend>(
     check_len(what, c_out, o)
 }
 
-fn check_attention<B: Backend>(
+fn check_attention<B: Numerics>(
     what: &'static str,
     a: &AttentionWeights<'_, B>,
     d: usize,
@@ -285,7 +285,7 @@ fn check_attention<B: Backend>(
 }
 
 /// Checks every weight and input shape of a block; returns `D`.
-fn check_block<B: Backend>(
+fn check_block<B: Numerics>(
     w: &FusionBlockWeights<'_, B>,
     x: &FusionBlockInputs<'_, B::Elem>,
 ) -> Result<usize> {
@@ -361,7 +361,7 @@ struct Memory<'a, T> {
 
 /// Attention sub-layer `sub` of block `b`: `res = out(attn(q(x [+ P]),
 /// K+E, V')) + x` into `bufs.res`.
-fn attention_sub<B: Backend, E: Executor, O: Observer>(
+fn attention_sub<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     (b, sub, w): (usize, &str, &AttentionWeights<'_, B>),
     (t, d): (usize, usize),
@@ -409,7 +409,7 @@ fn attention_sub<B: Backend, E: Executor, O: Observer>(
         mask,
     };
     B::attention(ctx.exec, &w.attn, &inputs, attn, ctx.arena)?;
-    let params = B::attention_params(&w.attn);
+    let params = w.attn.out_params();
     ctx.observe::<B>(&name(b, sub, "attn"), params, attn, &shape_t);
     let res = bufs.res.get_mut(..td).unwrap_or(&mut []);
     ctx.linear::<B>(&w.out, t, (attn, Some(x)), res, &name(b, sub, "out"))
@@ -417,7 +417,7 @@ fn attention_sub<B: Backend, E: Executor, O: Observer>(
 
 /// FFN sub-layer `sub` of block `b`: `res = fc2(fc1(x)) + x` into
 /// `bufs.res`.
-fn ffn_sub<B: Backend, E: Executor, O: Observer>(
+fn ffn_sub<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     (b, sub, w): (usize, &str, &FfnWeights<'_, B>),
     (t, d, ffn): (usize, usize, usize),
@@ -431,7 +431,7 @@ fn ffn_sub<B: Backend, E: Executor, O: Observer>(
 }
 
 /// LayerNorm `norm` of block `b` of the pre-norm sum `res` into `out`.
-fn norm_sub<B: Backend, E: Executor, O: Observer>(
+fn norm_sub<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     (b, norm, ln): (usize, &str, &B::LayerNorm<'_>),
     (t, d): (usize, usize),
@@ -439,7 +439,7 @@ fn norm_sub<B: Backend, E: Executor, O: Observer>(
     out: &mut [B::Elem],
 ) -> Result<()> {
     B::layer_norm(ctx.exec, ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
-    ctx.observe::<B>(&name(b, norm, ""), B::layer_norm_params(ln), out, &[t, d]);
+    ctx.observe::<B>(&name(b, norm, ""), ln.out_params(), out, &[t, d]);
     Ok(())
 }
 
@@ -453,7 +453,7 @@ fn norm_sub<B: Backend, E: Executor, O: Observer>(
 /// any work), `InvalidParameter` for a missing qpos / K+E add or a mask
 /// (voxel or image) whose presence differs from the prepared attention,
 /// `ArenaTooSmall`, and the kernels' errors. `t == 0` returns Ok.
-pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
+pub fn fusion_block<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     b: usize,
     w: &FusionBlockWeights<'_, B>,
@@ -607,7 +607,7 @@ fn load_attention<'m, B: Load>(
         None => None,
     };
     let qin = match &qpos {
-        Some(a) => B::add_params(a),
+        Some(a) => a.out_params(),
         None => x,
     };
     let q = <B as Load>::linear(m, arena, &name(b, sub, "q"), (d, d), true, qin, None, id)?;
@@ -620,7 +620,7 @@ fn load_attention<'m, B: Load>(
         Some((_, e)) => Some(<B as Load>::add(
             m,
             &name(b, sub, "ke"),
-            B::linear_params(&k),
+            k.out_params(),
             e,
             id,
         )?),
@@ -628,16 +628,16 @@ fn load_attention<'m, B: Load>(
     };
     let v = <B as Load>::linear(m, arena, &name(b, sub, "v"), (d, d), true, vin, None, id)?;
     let ke_params = match &ke {
-        Some(a) => B::add_params(a),
-        None => B::linear_params(&k),
+        Some(a) => a.out_params(),
+        None => k.out_params(),
     };
     let attn = <B as Load>::attention(
         m,
         &name(b, sub, "attn"),
         (d, dims.heads),
-        B::linear_params(&q),
+        q.out_params(),
         ke_params,
-        B::linear_params(&v),
+        v.out_params(),
         mask,
     )?;
     let out = <B as Load>::linear(
@@ -646,7 +646,7 @@ fn load_attention<'m, B: Load>(
         &name(b, sub, "out"),
         (d, d),
         true,
-        B::attention_params(&attn),
+        attn.out_params(),
         Some(x),
         id,
     )?;
@@ -686,7 +686,7 @@ fn load_ffn<'m, B: Load>(
         &name(b, sub, "fc2"),
         (f, d),
         true,
-        B::linear_params(&fc1),
+        fc1.out_params(),
         Some(x),
         Activation::Identity,
     )?;
@@ -703,7 +703,7 @@ fn load_norm<'m, B: Load>(
     d: usize,
     after: &B::Linear<'m>,
 ) -> Result<B::LayerNorm<'m>> {
-    <B as Load>::layer_norm(m, arena, &name(b, norm, ""), d, B::linear_params(after))
+    <B as Load>::layer_norm(m, arena, &name(b, norm, ""), d, after.out_params())
 }
 
 /// Loads fusion block `b` (names in the module docs) for `dims`, fed by
@@ -732,13 +732,13 @@ pub fn load_fusion_block<'m, B: Load>(
         src.mask,
     )?;
     let norm1 = load_norm::<B>(m, arena, b, "norm1", d, &xattn_voxel.out)?;
-    let x1 = B::layer_norm_params(&norm1);
+    let x1 = norm1.out_params();
     let sattn1 = load_attention::<B>(m, arena, b, "sattn1", dims, x1, qp, None, None)?;
     let norm2 = load_norm::<B>(m, arena, b, "norm2", d, &sattn1.out)?;
-    let x2 = B::layer_norm_params(&norm2);
+    let x2 = norm2.out_params();
     let ffn1 = load_ffn::<B>(m, arena, b, "ffn1", dims, x2)?;
     let norm3 = load_norm::<B>(m, arena, b, "norm3", d, &ffn1.fc2)?;
-    let x3 = B::layer_norm_params(&norm3);
+    let x3 = norm3.out_params();
     let xattn_image = load_attention::<B>(
         m,
         arena,
@@ -751,10 +751,10 @@ pub fn load_fusion_block<'m, B: Load>(
         src.image_mask,
     )?;
     let norm4 = load_norm::<B>(m, arena, b, "norm4", d, &xattn_image.out)?;
-    let x4 = B::layer_norm_params(&norm4);
+    let x4 = norm4.out_params();
     let sattn2 = load_attention::<B>(m, arena, b, "sattn2", dims, x4, qp, None, None)?;
     let norm5 = load_norm::<B>(m, arena, b, "norm5", d, &sattn2.out)?;
-    let x5 = B::layer_norm_params(&norm5);
+    let x5 = norm5.out_params();
     let ffn2 = load_ffn::<B>(m, arena, b, "ffn2", dims, x5)?;
     let norm6 = load_norm::<B>(m, arena, b, "norm6", d, &ffn2.fc2)?;
     Ok(FusionBlockWeights {

@@ -1,7 +1,7 @@
 //! The camera network (paper §3.1): a ResNet-18 (basic blocks `[2, 2, 2, 2]`)
 //! or ResNet-50 (bottleneck blocks `[3, 4, 6, 3]`) with an FPN, giving the
 //! `D`-channel maps I4 (stride 4) and I8 (stride 8) of one camera image.
-//! Written once, generic over [`Backend`], for the f32 reference and int8.
+//! Written once, generic over [`Numerics`], for the f32 reference and int8.
 //!
 //! # Structure (torchvision ResNet v1.5, BN folded into the convs)
 //! - Stem: conv 7x7 s2 p3 (3 -> `W = config.image_width`) + ReLU, then
@@ -55,8 +55,9 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::config::{Config, ImageBackbone};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
-use crate::graph::Ctx;
+use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::ctx::Ctx;
+use crate::graph::load::{conv2d_load_plan, Load};
 use crate::kernels::conv2d::Conv2dShape;
 use crate::kernels::pool::MaxPool2dShape;
 use crate::kernels::upsample::Upsample2xShape;
@@ -522,14 +523,14 @@ pub fn image_encoder_macs(cfg: &Config, h: usize, w: usize) -> Result<u64> {
 
 /// The prepared image-encoder layers of one backend (see the module docs
 /// for the order).
-pub struct ImageWeights<'m, B: Backend> {
+pub struct ImageWeights<'m, B: Numerics> {
     /// Convolutions in execution order ([`ImageGraph::convs`]).
     pub convs: heapless::Vec<B::Conv2d<'m>, MAX_IMAGE_CONVS>,
     /// Upsample-adds p4, p3, p2.
     pub upsamples: heapless::Vec<B::UpsampleAdd<'m>, FPN_UPSAMPLES>,
 }
 
-impl<'m, B: Backend> ImageWeights<'m, B> {
+impl<'m, B: Numerics> ImageWeights<'m, B> {
     /// An empty view (fill `convs` and `upsamples` in graph order).
     pub const fn new() -> Self {
         ImageWeights {
@@ -539,7 +540,7 @@ impl<'m, B: Backend> ImageWeights<'m, B> {
     }
 }
 
-impl<'m, B: Backend> Default for ImageWeights<'m, B> {
+impl<'m, B: Numerics> Default for ImageWeights<'m, B> {
     fn default() -> Self {
         Self::new()
     }
@@ -588,12 +589,12 @@ fn head_mut<T>(buf: &mut [T], n: usize) -> Result<&mut [T]> {
 
 /// Hands out the prepared convolutions in order, checking each against the
 /// shape the graph expects.
-struct Convs<'w, 'm, B: Backend> {
+struct Convs<'w, 'm, B: Numerics> {
     layers: &'w [B::Conv2d<'m>],
     next: usize,
 }
 
-impl<'w, 'm, B: Backend> Convs<'w, 'm, B> {
+impl<'w, 'm, B: Numerics> Convs<'w, 'm, B> {
     fn take(&mut self, name: &'static str, shape: &Conv2dShape) -> Result<&'w B::Conv2d<'m>> {
         let want = shape.validate()?;
         let layer = self.layers.get(self.next).ok_or(Error::ShapeMismatch {
@@ -613,7 +614,7 @@ impl<'w, 'm, B: Backend> Convs<'w, 'm, B> {
 }
 
 /// Runs one conv and reports its output; returns its output length.
-fn conv<B: Backend, E: Executor, O: Observer>(
+fn conv<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     convs: &mut Convs<'_, '_, B>,
     name: &'static str,
@@ -626,7 +627,7 @@ fn conv<B: Backend, E: Executor, O: Observer>(
     let out = head_mut(out, d.output_len)?;
     B::conv2d(ctx.exec, layer, input, residual, out)?;
     let shape = [d.out_h, d.out_w, shape.c_out];
-    ctx.observe::<B>(name, B::conv2d_params(layer), out, &shape);
+    ctx.observe::<B>(name, layer.out_params(), out, &shape);
     Ok(d.output_len)
 }
 
@@ -637,7 +638,7 @@ struct BlockScratch<'s, T> {
     sc: &'s mut [T],
 }
 
-fn block<B: Backend, E: Executor, O: Observer>(
+fn block<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     convs: &mut Convs<'_, '_, B>,
     (names, bs): (&[&'static str; 4], &BlockShapes),
@@ -669,7 +670,7 @@ fn block<B: Backend, E: Executor, O: Observer>(
 
 /// FPN level `lvl`'s `P = lateral + upsample2x(coarse)` with the next
 /// prepared upsample-add, observed as `image.fpn.p{lvl + 2}`.
-fn fpn_up<B: Backend, E: Executor, O: Observer>(
+fn fpn_up<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     layer: Option<&B::UpsampleAdd<'_>>,
     (dims, lvl): (&ImageDims, usize),
@@ -686,7 +687,7 @@ fn fpn_up<B: Backend, E: Executor, O: Observer>(
     let shape = Upsample2xShape { h: sh, w: sw, c: d };
     let o = head_mut(out, sh * sw * d)?;
     B::upsample2x_add(ctx.exec, layer, &shape, coarse, lateral, o)?;
-    ctx.observe::<B>(P_NAMES[lvl], B::upsample_params(layer), o, &[sh, sw, d]);
+    ctx.observe::<B>(P_NAMES[lvl], layer.out_params(), o, &[sh, sw, d]);
     Ok(())
 }
 
@@ -709,7 +710,7 @@ enum Src {
 /// (layer counts), and, named after the layer, a prepared layer whose sizes
 /// do not match the graph; `ArenaTooSmall` with the exact total; the
 /// kernels' errors (e.g. an int8 residual that was not prepared).
-pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
+pub fn image_encoder<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     cfg: &Config,
     weights: &ImageWeights<'_, B>,
@@ -774,7 +775,7 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
     )?;
     // Checked above: the first layer is the stem.
     let (sd, stem_params) = match weights.convs.first() {
-        Some(l) => (B::conv2d_dims(l), B::conv2d_params(l)),
+        Some(l) => (B::conv2d_dims(l), l.out_params()),
         None => {
             return Err(Error::InvalidParameter {
                 what: "image.weights.convs",
@@ -898,7 +899,7 @@ pub const fn image_load_plan(
     // (saturating, as `block_shapes`: no overflow for absurd widths).
     let d = cfg.d_model;
     let width = cfg.image_width;
-    let mut plan = crate::graph::load::conv2d_load_plan(plan, width);
+    let mut plan = conv2d_load_plan(plan, width);
     let blocks = stage_blocks(cfg.backbone);
     let exp = expansion(cfg.backbone);
     let mut c_prev = width;
@@ -910,14 +911,14 @@ pub const fn image_load_plan(
         while b < blocks[s] {
             let stride = if s > 0 && b == 0 { 2 } else { 1 };
             if stride != 1 || c_prev != c_out {
-                plan = crate::graph::load::conv2d_load_plan(plan, c_out);
+                plan = conv2d_load_plan(plan, c_out);
             }
-            plan = crate::graph::load::conv2d_load_plan(plan, planes);
+            plan = conv2d_load_plan(plan, planes);
             if exp == 1 {
-                plan = crate::graph::load::conv2d_load_plan(plan, c_out);
+                plan = conv2d_load_plan(plan, c_out);
             } else {
-                plan = crate::graph::load::conv2d_load_plan(plan, planes);
-                plan = crate::graph::load::conv2d_load_plan(plan, c_out);
+                plan = conv2d_load_plan(plan, planes);
+                plan = conv2d_load_plan(plan, c_out);
             }
             c_prev = c_out;
             b += 1;
@@ -927,7 +928,7 @@ pub const fn image_load_plan(
     // 4 laterals + I4 + I8, all D wide.
     let mut i = 0;
     while i < 6 {
-        plan = crate::graph::load::conv2d_load_plan(plan, d);
+        plan = conv2d_load_plan(plan, d);
         i += 1;
     }
     let _ = (h, w);
@@ -938,7 +939,7 @@ pub const fn image_load_plan(
 /// layer names + `.weight` / `.bias`, see [`crate::model`]; the int8
 /// image input parameters are `image.input.qparams`). Prepared convs are
 /// bound to `h x w` ([`image_graph`]).
-pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
+pub fn load_image_encoder<'m, B: Load>(
     m: &crate::model::Model<'m>,
     arena: &mut Arena<'m>,
     h: usize,
@@ -956,10 +957,7 @@ pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
         requested: MAX_IMAGE_CONVS + 9,
     };
     params
-        .push((
-            IMAGE_INPUT,
-            <B as crate::graph::load::Load>::tensor_params(m, IMAGE_INPUT)?,
-        ))
+        .push((IMAGE_INPUT, <B as Load>::tensor_params(m, IMAGE_INPUT)?))
         .map_err(|_| full("image.load"))?;
     let find = |params: &[(&'static str, B::Params)], name: &str| {
         params
@@ -984,14 +982,14 @@ pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
         // FPN: p4 / p3 / p2 are produced between the laterals.
         while up < FPN_UPSAMPLES && find(&params, c.input).is_err() {
             let u = &graph.upsamples[up];
-            let layer = <B as crate::graph::load::Load>::upsample_add(
+            let layer = <B as Load>::upsample_add(
                 m,
                 u.name,
                 find(&params, u.coarse)?,
                 find(&params, u.lateral)?,
             )?;
             params
-                .push((u.name, B::upsample_params(&layer)))
+                .push((u.name, layer.out_params()))
                 .map_err(|_| full("image.load"))?;
             weights
                 .upsamples
@@ -1004,11 +1002,9 @@ pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
             Some(r) => Some(find(&params, r)?),
             None => None,
         };
-        let layer = <B as crate::graph::load::Load>::conv2d(
-            m, arena, c.name, c.shape, input, residual, c.act,
-        )?;
+        let layer = <B as Load>::conv2d(m, arena, c.name, c.shape, input, residual, c.act)?;
         params
-            .push((c.name, B::conv2d_params(&layer)))
+            .push((c.name, layer.out_params()))
             .map_err(|_| full("image.load"))?;
         weights
             .convs

@@ -23,7 +23,7 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_len, Result};
 use crate::exec::SingleThread;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{NoObserver, Numerics, Observer, OutParams, TensorView};
 use crate::graph::load::{linear_load_plan, Load};
 use crate::model::Model;
 use crate::quant::Activation;
@@ -45,7 +45,7 @@ pub const fn tam_widths(d: usize) -> [usize; 5] {
 }
 
 /// The prepared TAM MLP.
-pub struct TamWeights<'m, B: Backend> {
+pub struct TamWeights<'m, B: Numerics> {
     /// `fc1..fc4`.
     pub layers: [B::Linear<'m>; 4],
     /// Parameters of the pair row input.
@@ -87,7 +87,7 @@ pub fn load_tam<'m, B: Load>(m: &Model<'m>, arena: &mut Arena<'m>) -> Result<Tam
             None,
             acts[i],
         )?;
-        *p = B::linear_params(&l);
+        *p = l.out_params();
         Ok(l)
     };
     let l0 = load(0, &mut p)?;
@@ -100,7 +100,7 @@ pub fn load_tam<'m, B: Load>(m: &Model<'m>, arena: &mut Arena<'m>) -> Result<Tam
     })
 }
 
-fn run<B: Backend, O: Observer>(
+fn run<B: Numerics, O: Observer>(
     w: &TamWeights<'_, B>,
     row: &[f32],
     obs: Option<&mut O>,
@@ -128,30 +128,30 @@ fn run<B: Backend, O: Observer>(
         // One row: a single part, whatever the engine's executor.
         B::linear(&SingleThread, l, 1, x, None, y)?;
         if let Some(o) = obs.as_deref_mut() {
-            o.observe(TAM_LAYERS[i], B::view(B::linear_params(l), y, &[1, co]));
+            o.observe(TAM_LAYERS[i], B::view(l.out_params(), y, &[1, co]));
         }
         width = co;
     }
     check_len("tam.fc4", 1, width)?;
     // After 4 layers the output is in `a` (layers 1 and 3 write `a`).
-    let logit = B::to_real(B::linear_params(&w.layers[3]), a[0]);
+    let logit = B::to_real(w.layers[3].out_params(), a[0]);
     Ok(crate::fmath::sigmoid(logit))
 }
 
 /// The association score `sigmoid(MLP(row))` of one pair row.
-pub fn tam_score<B: Backend>(w: &TamWeights<'_, B>, row: &[f32]) -> Result<f32> {
-    run::<B, crate::graph::backend::NoObserver>(w, row, None)
+pub fn tam_score<B: Numerics>(w: &TamWeights<'_, B>, row: &[f32]) -> Result<f32> {
+    run::<B, NoObserver>(w, row, None)
 }
 
 /// [`tam_score`], reporting `tam.input` (as f32) and every layer output.
-pub fn tam_score_observed<B: Backend, O: Observer>(
+pub fn tam_score_observed<B: Numerics, O: Observer>(
     w: &TamWeights<'_, B>,
     row: &[f32],
     obs: &mut O,
 ) -> Result<f32> {
     obs.observe(
         TAM_INPUT,
-        crate::graph::backend::TensorView::F32 {
+        TensorView::F32 {
             data: row,
             shape: &[1, row.len()],
         },

@@ -5,15 +5,15 @@ use crate::arena::ArenaPlan;
 use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::{Executor, MAX_PARTS};
-use crate::graph::backend::Observer;
+use crate::graph::backend::{Numerics, Observer, OutParams};
 use crate::graph::ctx::Ctx;
-use crate::graph::lidar::backend::{sparse_conv_scratch, LidarBackend};
 use crate::graph::lidar::geometry::{LidarGeometry, StrideGeometry, N_STRIDES};
 use crate::graph::lidar::weights::{
     name, point_stage_widths, DownStageWeights, FusionWeights, LidarWeights, PointStageWeights,
     ResBlockWeights, UpStageWeights, POINT_FEATURES, POINT_STAGE_STRIDE,
 };
 use crate::kernels::bilinear::MapGeometry;
+use crate::kernels::sparse::conv::{sparse_conv_f32_scratch_bytes, sparse_conv_i8_scratch_bytes};
 use crate::kernels::sparse::kernel_map::KernelMap;
 
 /// A point's projection into a camera: the camera index and the pixel
@@ -151,6 +151,16 @@ const fn part_count(parts: usize, rows: usize) -> usize {
     }
 }
 
+/// Exact scratch bytes of one sparse conv run (frame from its start) with
+/// `parts` parts, f32 or int8.
+const fn sparse_conv_scratch(c_in: usize, c_out: usize, parts: usize, int8: bool) -> usize {
+    if int8 {
+        sparse_conv_i8_scratch_bytes(c_in, c_out, parts)
+    } else {
+        sparse_conv_f32_scratch_bytes(c_in, parts)
+    }
+}
+
 const fn conv_scratch(c_in: usize, c_out: usize, rows: usize, parts: usize, int8: bool) -> usize {
     if rows == 0 {
         return 0;
@@ -272,7 +282,7 @@ fn stride<'g, 'a>(g: &'g LidarGeometry<'a>, i: usize) -> Result<&'g StrideGeomet
 }
 
 /// Runs a sparse conv over `map` into the prefix of `out` and observes it.
-fn conv_obs<B: LidarBackend, E: Executor, O: Observer>(
+fn conv_obs<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     l: &B::SparseConv<'_>,
     map: &KernelMap<'_>,
@@ -290,7 +300,7 @@ fn conv_obs<B: LidarBackend, E: Executor, O: Observer>(
     };
     B::sparse_conv(ctx.exec, l, map, x, r, o, ctx.arena)?;
     let shape = [rows, dims.c_out];
-    ctx.observe::<B>(nm, B::sparse_conv_params(l), o, &shape);
+    ctx.observe::<B>(nm, l.out_params(), o, &shape);
     Ok(())
 }
 
@@ -393,7 +403,7 @@ struct PointBufs<'s, T> {
 /// Buffers: `b1 = z[order]` (all points grouped: `N+` then `N-`), then `z`
 /// is free and serves as the third temporary; each MLP writes its fc3
 /// output over its own input rows of `b1`; finally `z[order[i]] = b1[i]`.
-fn fusion<B: LidarBackend, E: Executor, O: Observer>(
+fn fusion<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     run: &Run<'_, B::Elem>,
     (k, fw): (usize, &FusionWeights<'_, B>),
@@ -423,7 +433,7 @@ fn fusion<B: LidarBackend, E: Executor, O: Observer>(
         }
         off += cnt;
     }
-    ctx.observe::<B>(&fname("image"), B::sample_params(&fw.image), im, &[np, d]);
+    ctx.observe::<B>(&fname("image"), fw.image.out_params(), im, &[np, d]);
     let h = pre(bufs.b2, np * c)?;
     let f1 = &fname("mlp_fusion.fc1_point");
     ctx.linear::<B>(&fw.fc1_point, np, (plus, None), h, f1)?;
@@ -446,7 +456,7 @@ fn fusion<B: LidarBackend, E: Executor, O: Observer>(
     ctx.linear::<B>(&fw.pseudo[2], nm, (t, None), minus, p3)?;
     // Back to the original point order.
     scatter(grouped, c, order, z);
-    let fused = B::linear_params(&fw.pseudo[2]);
+    let fused = fw.pseudo[2].out_params();
     ctx.observe::<B>(&name(format_args!("lidar.fusion{k}")), fused, z, &[n, c]);
     Ok(())
 }
@@ -457,7 +467,7 @@ fn fusion<B: LidarBackend, E: Executor, O: Observer>(
 /// With `revox`, the fused points are then re-voxelised into it (p2v at
 /// the stage's stride, `n_voxels x c`).
 #[allow(clippy::too_many_arguments)]
-fn point_stage<B: LidarBackend, E: Executor, O: Observer>(
+fn point_stage<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     run: &Run<'_, B::Elem>,
     (k, ps): (usize, &PointStageWeights<'_, B>),
@@ -479,7 +489,7 @@ fn point_stage<B: LidarBackend, E: Executor, O: Observer>(
     let v = pre(bufs.b1, nc)?;
     B::v2p(ctx.exec, &ps.v2p, cf, cq, pre_ref(vox, nv * c)?, nv, c, v)?;
     let v2p = name(format_args!("lidar.point{k}.v2p"));
-    ctx.observe::<B>(&v2p, B::v2p_params(&ps.v2p), v, &[n, c]);
+    ctx.observe::<B>(&v2p, ps.v2p.out_params(), v, &[n, c]);
     let mo = pre(bufs.b2, nc)?;
     let mlp = name(format_args!("lidar.point{k}.mlp"));
     ctx.linear::<B>(&ps.mlp, n, (pre_ref(z, n * c_prev)?, None), mo, &mlp)?;
@@ -495,15 +505,15 @@ fn point_stage<B: LidarBackend, E: Executor, O: Observer>(
         reason: "point stage without p2v",
     })?;
     let o = pre(out, nv * c)?;
-    B::p2v(ctx.exec, l, sg.voxel_points(), pre_ref(z, nc)?, c, o)?;
+    B::scatter_mean(ctx.exec, l, sg.voxel_points(), pre_ref(z, nc)?, c, o)?;
     let p2v = name(format_args!("lidar.point{k}.p2v"));
-    ctx.observe::<B>(&p2v, B::p2v_params(l), o, &[nv, c]);
+    ctx.observe::<B>(&p2v, l.out_params(), o, &[nv, c]);
     Ok(())
 }
 
 /// One residual block on `x` (`n x c_in`) into `out`; `t` holds conv1's
 /// output, `s` the shortcut projection (when the block has one).
-fn res_block<B: LidarBackend, E: Executor, O: Observer>(
+fn res_block<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     (prefix, r, rb): (&str, usize, &ResBlockWeights<'_, B>),
     map: &KernelMap<'_>,
@@ -531,7 +541,7 @@ fn res_block<B: LidarBackend, E: Executor, O: Observer>(
 
 /// Down stage `s` (1..4): `input` at stride index `s - 1`, output at `s`
 /// into `dest`; `t1..t3` temporaries.
-fn down_stage<B: LidarBackend, E: Executor, O: Observer>(
+fn down_stage<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     geom: &LidarGeometry<'_>,
     (s, dw): (usize, &DownStageWeights<'_, B>),
@@ -559,7 +569,7 @@ fn down_stage<B: LidarBackend, E: Executor, O: Observer>(
 /// Up stage `u` (1..4): input in `a` (stride index `5 - u`, clobbered),
 /// output (stride index `4 - u`) in `t1`, and its projection to D in
 /// `head_out`.
-fn up_stage<B: LidarBackend, E: Executor, O: Observer>(
+fn up_stage<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     geom: &LidarGeometry<'_>,
     (u, uw): (usize, &UpStageWeights<'_, B>),
@@ -587,7 +597,7 @@ fn up_stage<B: LidarBackend, E: Executor, O: Observer>(
     let sk = pre_ref(skip, nf * cs)?;
     B::concat(ctx.exec, &uw.concat, nf, dv, c, sk, cs, ct)?;
     let concat = name(format_args!("{prefix}.concat"));
-    ctx.observe::<B>(&concat, B::concat_params(&uw.concat), ct, &[nf, cc]);
+    ctx.observe::<B>(&concat, uw.concat.out_params(), ct, &[nf, cc]);
     res_block(ctx, (&prefix, 1, &uw.res[0]), sub, ct, (t2, t1), a)?;
     let mut none: [B::Elem; 0] = [];
     let x = pre_ref(a, nf * c)?;
@@ -611,10 +621,10 @@ fn up_stage<B: LidarBackend, E: Executor, O: Observer>(
 /// `CapacityExceeded` (`"lidar.cameras"`, at most 6); `OutOfRange`
 /// (`"lidar.pixels.camera"`) for a projection into a camera that is not
 /// given; `InvalidParameter` (`"lidar.geometry"`) for a geometry built
-/// without the backend's corner tables ([`LidarBackend::CORNERS`]); the
+/// without the backend's corner tables (f32 or Q0.15, [`Numerics::INT8`]); the
 /// camera maps' geometry errors; then `ArenaTooSmall` and the kernels'
 /// errors. After an error the outputs are unspecified.
-pub fn lidar_backbone<B: LidarBackend, E: Executor, O: Observer>(
+pub fn lidar_backbone<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     w: &LidarWeights<'_, B>,
     geom: &LidarGeometry<'_>,
@@ -654,7 +664,8 @@ pub fn lidar_backbone<B: LidarBackend, E: Executor, O: Observer>(
         });
     }
     let t = geom.tables();
-    if (B::CORNERS.f32() && !t.f32()) || (B::CORNERS.q15() && !t.q15()) {
+    // f32 reads the f32 corner tables, int8 the Q0.15 ones.
+    if !(if B::INT8 { t.q15() } else { t.f32() }) {
         return Err(Error::InvalidParameter {
             what: "lidar.geometry",
             reason: "built without this backend's trilinear corner tables",
@@ -713,8 +724,8 @@ pub fn lidar_backbone<B: LidarBackend, E: Executor, O: Observer>(
     let z0 = pre(za, n * wd[0])?;
     ctx.linear::<B>(&stem[1], n, (h, None), z0, "lidar.point_stem.fc2")?;
     let xv = pre(xa, nv[0] * wd[0])?;
-    B::p2v(ctx.exec, &w.p2v, g0.voxel_points(), z0, wd[0], xv)?;
-    let p2v = B::p2v_params(&w.p2v);
+    B::scatter_mean(ctx.exec, &w.p2v, g0.voxel_points(), z0, wd[0], xv)?;
+    let p2v = w.p2v.out_params();
     ctx.observe::<B>("lidar.p2v.s1", p2v, xv, &[nv[0], wd[0]]);
     // Voxel stem.
     let sub = g0.subm3();

@@ -65,7 +65,7 @@ pub const VOXEL_CAPACITY_NAMES: [&str; N_STRIDES] = [
 ];
 
 /// Which trilinear corner tables a geometry holds: the f32 backbone reads
-/// the f32 ones, the int8 backbone the Q0.15 ones (`LidarBackend::CORNERS`
+/// the f32 ones, the int8 backbone the Q0.15 ones (`Numerics::INT8`
 /// says which); `Both` serves both backends (e.g. a harness comparing
 /// them) at 112 instead of 64 / 48 bytes per point and v2p stride.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

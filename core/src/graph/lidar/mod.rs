@@ -1,14 +1,11 @@
 //! The SPVCNN-style LiDAR backbone (paper §3.1, DESIGN.md §1) as one graph
-//! generic over a [`LidarBackend`], so the f32 reference and the int8 path
-//! run the same code.
+//! generic over the backend ([`Numerics`](crate::graph::backend::Numerics)
+//! to run, [`Load`](crate::graph::load::Load) to load), so the f32
+//! reference and the int8 path run the same code.
 //!
 //! - [`geometry`]: [`LidarGeometry`], the backend-independent voxel sets,
 //!   kernel maps, voxel -> points lists and trilinear corners of a clip,
 //!   built once per clip ([`lidar_geometry_plan`] exact).
-//! - [`backend`]: the [`LidarBackend`] extension trait (sparse conv, p2v,
-//!   v2p, bilinear sampling, concat, and their loaders) for
-//!   [`F32Backend`](crate::graph::backend::F32Backend) and
-//!   [`I8Backend`](crate::graph::backend::I8Backend).
 //! - [`weights`]: [`LidarWeights`], [`load_lidar`] and the exact
 //!   [`lidar_load_plan`].
 //! - [`forward`]: [`lidar_backbone`] and the exact [`lidar_scratch_plan`].
@@ -57,7 +54,7 @@
 //! `lidar.fusion{k}.mlp_pseudo.fc1`, `fc2` (ReLU), `fc3` (identity) on the
 //! `N-` others; `lidar.fusion{k}` (`[N, c]`, original point order) merges
 //! them. Both fc3 layers write at the parameters of `lidar.fusion{k}` (int8
-//! loads them with [`LidarBackend::load_linear_as`]), so the merge is an
+//! loads them with [`Load::linear_as`](crate::graph::load::Load::linear_as)), so the merge is an
 //! exact row copy. With no cameras every point takes MLP_pseudo. `N+`
 //! points are grouped by camera (ascending point order within a camera).
 //!
@@ -66,7 +63,7 @@
 //! no bias) as in [`crate::model`]: linear `[c_out, c_in]`; sparse conv
 //! `[c_out, K, c_in]` with `K = 27` (subm k3) or 8 (k2 s2 and the transposed
 //! up conv), which the loader transposes to the kernel's `[K][c_out][c_in]`
-//! (see [`backend`]). int8 models add `L.weight_scale`, `L.qparams` of every
+//! ([`sparse_conv_load_plan`]). int8 models add `L.weight_scale`, `L.qparams` of every
 //! named output (except the fc3 layers, which use `lidar.fusion{k}.qparams`),
 //! and `input.points.qparams`, `image.i4.qparams`.
 //!
@@ -86,12 +83,12 @@
 //! f32 NaN: a NaN point feature propagates through the kernels (linear,
 //! scatter-mean, sparse conv, trilinear) to the rows and voxels it reaches.
 
-pub mod backend;
 pub mod forward;
 pub mod geometry;
 pub mod weights;
 
-pub use backend::{LidarBackend, SparseConvDims};
+pub use crate::graph::backend::SparseConvDims;
+pub use crate::graph::load::sparse_conv_load_plan;
 pub use forward::{
     lidar_backbone, lidar_scratch_bytes, lidar_scratch_plan, CameraFeatures, LidarInputs,
     LidarOutputs, PointPixel, NO_CAMERA,

@@ -7,8 +7,8 @@ use core::fmt::Write;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{Error, Result};
-use crate::graph::lidar::backend::{sparse_conv_load_plan, LidarBackend, SparseConvDims};
-use crate::graph::load::{linear_load_plan, Load};
+use crate::graph::backend::{Numerics, OutParams, SparseConvDims};
+use crate::graph::load::{linear_load_plan, sparse_conv_load_plan, Load};
 use crate::kernels::sparse::kernel_map::{K2_VOLUME, SUBM3_VOLUME};
 use crate::model::Model;
 use crate::quant::Activation;
@@ -47,7 +47,7 @@ pub(crate) fn name(args: core::fmt::Arguments<'_>) -> Name {
 
 /// A residual block: `relu(conv2(relu(conv1(x))) + shortcut(x))`, the
 /// shortcut the identity or a linear projection.
-pub struct ResBlockWeights<'m, B: LidarBackend> {
+pub struct ResBlockWeights<'m, B: Numerics> {
     /// subm k3, ReLU.
     pub conv1: B::SparseConv<'m>,
     /// subm k3, shortcut fused as residual, ReLU.
@@ -57,7 +57,7 @@ pub struct ResBlockWeights<'m, B: LidarBackend> {
 }
 
 /// A down stage: `conv` (k2 s2, ReLU), two residual blocks.
-pub struct DownStageWeights<'m, B: LidarBackend> {
+pub struct DownStageWeights<'m, B: Numerics> {
     /// The strided conv.
     pub conv: B::SparseConv<'m>,
     /// The residual blocks.
@@ -67,7 +67,7 @@ pub struct DownStageWeights<'m, B: LidarBackend> {
 /// An up stage: `deconv` (transposed k2, ReLU), concat with the skip, two
 /// residual blocks (the first with a shortcut projection), and the linear
 /// projection of its output to `D` (V8, V4, V2, V1).
-pub struct UpStageWeights<'m, B: LidarBackend> {
+pub struct UpStageWeights<'m, B: Numerics> {
     /// The transposed conv.
     pub deconv: B::SparseConv<'m>,
     /// `[deconv, skip]`.
@@ -79,7 +79,7 @@ pub struct UpStageWeights<'m, B: LidarBackend> {
 }
 
 /// Point-level image fusion after a point stage.
-pub struct FusionWeights<'m, B: LidarBackend> {
+pub struct FusionWeights<'m, B: Numerics> {
     /// Bilinear sampling of I4 (`lidar.fusion{k}.image`).
     pub image: B::Sample<'m>,
     /// `mlp_fusion.fc1_point` (`c -> c`, bias, identity).
@@ -97,7 +97,7 @@ pub struct FusionWeights<'m, B: LidarBackend> {
 
 /// One point stage `k`: `Z_k = v2p(voxels) + relu(mlp(Z_{k-1}))`, the
 /// image fusion, and (stages 1..3) the re-voxelisation of the fused points.
-pub struct PointStageWeights<'m, B: LidarBackend> {
+pub struct PointStageWeights<'m, B: Numerics> {
     /// `lidar.point{k}.v2p`.
     pub v2p: B::VoxelToPoint<'m>,
     /// `lidar.point{k}.mlp` (ReLU).
@@ -107,11 +107,11 @@ pub struct PointStageWeights<'m, B: LidarBackend> {
     /// `lidar.fusion{k}.*`.
     pub fusion: FusionWeights<'m, B>,
     /// `lidar.point{k}.p2v` (stages 1..3).
-    pub p2v: Option<B::PointToVoxel<'m>>,
+    pub p2v: Option<B::ScatterMean<'m>>,
 }
 
 /// Every prepared layer of the LiDAR backbone.
-pub struct LidarWeights<'m, B: LidarBackend> {
+pub struct LidarWeights<'m, B: Numerics> {
     /// `D`.
     pub d_model: usize,
     /// The nine channel widths.
@@ -119,7 +119,7 @@ pub struct LidarWeights<'m, B: LidarBackend> {
     /// `lidar.point_stem.fc1`, `fc2` (ReLU).
     pub point_stem: [B::Linear<'m>; 2],
     /// `lidar.p2v.s1`.
-    pub p2v: B::PointToVoxel<'m>,
+    pub p2v: B::ScatterMean<'m>,
     /// `lidar.stem.conv1`, `conv2` (subm k3, ReLU).
     pub stem: [B::SparseConv<'m>; 2],
     /// Point stages 1..4.
@@ -161,7 +161,7 @@ fn incomplete() -> Error {
 /// Two residual blocks at width `c` whose input has parameters `input`
 /// and `c_in` channels (`c_in != c` adds the shortcut projection of the
 /// first block). Returns the blocks and the output parameters.
-fn load_res<'m, B: LidarBackend>(
+fn load_res<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
     prefix: &str,
@@ -173,7 +173,7 @@ fn load_res<'m, B: LidarBackend>(
     let mut x = input;
     for r in 1..=2 {
         let ci = if r == 1 { c_in } else { c };
-        let conv1 = B::load_sparse_conv(
+        let conv1 = <B as Load>::sparse_conv(
             m,
             arena,
             &name(format_args!("{prefix}.res{r}.conv1")),
@@ -197,19 +197,19 @@ fn load_res<'m, B: LidarBackend>(
             None
         };
         let res = match &shortcut {
-            Some(s) => B::linear_params(s),
+            Some(s) => s.out_params(),
             None => x,
         };
-        let conv2 = B::load_sparse_conv(
+        let conv2 = <B as Load>::sparse_conv(
             m,
             arena,
             &name(format_args!("{prefix}.res{r}.conv2")),
             subm(c, c),
-            B::sparse_conv_params(&conv1),
+            conv1.out_params(),
             Some(res),
             RELU,
         )?;
-        x = B::sparse_conv_params(&conv2);
+        x = conv2.out_params();
         let _ = blocks.push(ResBlockWeights {
             conv1,
             conv2,
@@ -237,7 +237,7 @@ const fn res_plan(plan: ArenaPlan, c_in: usize, c: usize, int8: bool) -> ArenaPl
 /// Loads point stage `k` (1..4) on `voxels` (parameters of the voxel
 /// features it reads) and `z` (of `Z_{k-1}`).
 #[allow(clippy::too_many_arguments)]
-fn load_point_stage<'m, B: LidarBackend>(
+fn load_point_stage<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
     k: usize,
@@ -247,7 +247,7 @@ fn load_point_stage<'m, B: LidarBackend>(
     z: B::Params,
     image: B::Params,
 ) -> Result<PointStageWeights<'m, B>> {
-    let v2p = B::load_v2p(m, &name(format_args!("lidar.point{k}.v2p")), voxels)?;
+    let v2p = <B as Load>::v2p(m, &name(format_args!("lidar.point{k}.v2p")), voxels)?;
     let mlp = <B as Load>::linear(
         m,
         arena,
@@ -261,14 +261,14 @@ fn load_point_stage<'m, B: LidarBackend>(
     let add = <B as Load>::add(
         m,
         &name(format_args!("lidar.point{k}")),
-        B::v2p_params(&v2p),
-        B::linear_params(&mlp),
+        v2p.out_params(),
+        mlp.out_params(),
         IDENT,
     )?;
-    let zk = B::add_params(&add);
+    let zk = add.out_params();
     let out = name(format_args!("lidar.fusion{k}"));
     let fname = |leaf: &str| name(format_args!("lidar.fusion{k}.{leaf}"));
-    let sample = B::load_sample(m, &fname("image"), image)?;
+    let sample = <B as Load>::sample(m, &fname("image"), image)?;
     let fc1_point = <B as Load>::linear(
         m,
         arena,
@@ -285,8 +285,8 @@ fn load_point_stage<'m, B: LidarBackend>(
         &fname("mlp_fusion.fc1_image"),
         (d, c),
         false,
-        B::sample_params(&sample),
-        Some(B::linear_params(&fc1_point)),
+        sample.out_params(),
+        Some(fc1_point.out_params()),
         RELU,
     )?;
     let f2 = <B as Load>::linear(
@@ -295,18 +295,18 @@ fn load_point_stage<'m, B: LidarBackend>(
         &fname("mlp_fusion.fc2"),
         (c, c),
         true,
-        B::linear_params(&fc1_image),
+        fc1_image.out_params(),
         None,
         RELU,
     )?;
-    let f3 = B::load_linear_as(
+    let f3 = B::linear_as(
         m,
         arena,
         &fname("mlp_fusion.fc3"),
         &out,
         (c, c),
         true,
-        B::linear_params(&f2),
+        f2.out_params(),
         None,
         IDENT,
     )?;
@@ -326,24 +326,24 @@ fn load_point_stage<'m, B: LidarBackend>(
         &fname("mlp_pseudo.fc2"),
         (c, c),
         true,
-        B::linear_params(&p1),
+        p1.out_params(),
         None,
         RELU,
     )?;
-    let p3 = B::load_linear_as(
+    let p3 = B::linear_as(
         m,
         arena,
         &fname("mlp_pseudo.fc3"),
         &out,
         (c, c),
         true,
-        B::linear_params(&p2),
+        p2.out_params(),
         None,
         IDENT,
     )?;
-    let fused = B::linear_params(&p3);
+    let fused = p3.out_params();
     let p2v = if k < 4 {
-        Some(B::load_p2v(
+        Some(<B as Load>::scatter_mean(
             m,
             &name(format_args!("lidar.point{k}.p2v")),
             fused,
@@ -382,8 +382,8 @@ const fn point_stage_plan(plan: ArenaPlan, c: usize, int8: bool) -> ArenaPlan {
 }
 
 /// Output parameters of a point stage (those of `lidar.fusion{k}`).
-fn fused_params<B: LidarBackend>(s: &PointStageWeights<'_, B>) -> B::Params {
-    B::linear_params(&s.fusion.pseudo[2])
+fn fused_params<B: Numerics>(s: &PointStageWeights<'_, B>) -> B::Params {
+    s.fusion.pseudo[2].out_params()
 }
 
 /// Loads every layer of the backbone from `m` (config `m.config()`),
@@ -393,7 +393,7 @@ fn fused_params<B: LidarBackend>(s: &PointStageWeights<'_, B>) -> B::Params {
 ///
 /// Errors: `Error::Tensor` naming the first missing / mismatched tensor,
 /// `ArenaTooSmall`, the kernels' parameter errors.
-pub fn load_lidar<'m, B: LidarBackend>(
+pub fn load_lidar<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
 ) -> Result<LidarWeights<'m, B>> {
@@ -419,31 +419,31 @@ pub fn load_lidar<'m, B: LidarBackend>(
         "lidar.point_stem.fc2",
         (w[0], w[0]),
         true,
-        B::linear_params(&fc1),
+        fc1.out_params(),
         None,
         RELU,
     )?;
-    let z0 = B::linear_params(&fc2);
-    let p2v = B::load_p2v(m, "lidar.p2v.s1", z0)?;
-    let conv1 = B::load_sparse_conv(
+    let z0 = fc2.out_params();
+    let p2v = <B as Load>::scatter_mean(m, "lidar.p2v.s1", z0)?;
+    let conv1 = <B as Load>::sparse_conv(
         m,
         arena,
         "lidar.stem.conv1",
         subm(w[0], w[0]),
-        B::p2v_params(&p2v),
+        p2v.out_params(),
         None,
         RELU,
     )?;
-    let conv2 = B::load_sparse_conv(
+    let conv2 = <B as Load>::sparse_conv(
         m,
         arena,
         "lidar.stem.conv2",
         subm(w[0], w[0]),
-        B::sparse_conv_params(&conv1),
+        conv1.out_params(),
         None,
         RELU,
     )?;
-    let stem_out = B::sparse_conv_params(&conv2);
+    let stem_out = conv2.out_params();
 
     let mut points: heapless::Vec<PointStageWeights<'m, B>, 4> = heapless::Vec::new();
     let mut downs: heapless::Vec<DownStageWeights<'m, B>, 4> = heapless::Vec::new();
@@ -452,14 +452,14 @@ pub fn load_lidar<'m, B: LidarBackend>(
 
     let s1 = load_point_stage::<B>(m, arena, 1, pw[0], d, stem_out, z0, image)?;
     let mut x = match &s1.p2v {
-        Some(p) => B::p2v_params(p),
+        Some(p) => p.out_params(),
         None => return Err(incomplete()),
     };
     let mut z = fused_params(&s1);
     let _ = points.push(s1);
     for s in 1..=4 {
         let prefix = name(format_args!("lidar.down{s}"));
-        let conv = B::load_sparse_conv(
+        let conv = <B as Load>::sparse_conv(
             m,
             arena,
             &name(format_args!("{prefix}.conv")),
@@ -468,8 +468,7 @@ pub fn load_lidar<'m, B: LidarBackend>(
             None,
             RELU,
         )?;
-        let (res, out) =
-            load_res::<B>(m, arena, &prefix, w[s], w[s], B::sparse_conv_params(&conv))?;
+        let (res, out) = load_res::<B>(m, arena, &prefix, w[s], w[s], conv.out_params())?;
         x = out;
         if s < 4 {
             skips[s] = out;
@@ -478,7 +477,7 @@ pub fn load_lidar<'m, B: LidarBackend>(
     }
     let s2 = load_point_stage::<B>(m, arena, 2, pw[1], d, x, z, image)?;
     x = match &s2.p2v {
-        Some(p) => B::p2v_params(p),
+        Some(p) => p.out_params(),
         None => return Err(incomplete()),
     };
     z = fused_params(&s2);
@@ -487,7 +486,7 @@ pub fn load_lidar<'m, B: LidarBackend>(
         let prefix = name(format_args!("lidar.up{u}"));
         let c = w[4 + u];
         let cs = up_skip_width(&w, u);
-        let deconv = B::load_sparse_conv(
+        let deconv = <B as Load>::sparse_conv(
             m,
             arena,
             &name(format_args!("{prefix}.deconv")),
@@ -496,13 +495,13 @@ pub fn load_lidar<'m, B: LidarBackend>(
             None,
             RELU,
         )?;
-        let concat = B::load_concat(
+        let concat = <B as Load>::concat(
             m,
             &name(format_args!("{prefix}.concat")),
-            B::sparse_conv_params(&deconv),
+            deconv.out_params(),
             skips[4 - u],
         )?;
-        let (res, out) = load_res::<B>(m, arena, &prefix, c + cs, c, B::concat_params(&concat))?;
+        let (res, out) = load_res::<B>(m, arena, &prefix, c + cs, c, concat.out_params())?;
         let heads = ["v8", "v4", "v2", "v1"];
         let head = <B as Load>::linear(
             m,
@@ -525,7 +524,7 @@ pub fn load_lidar<'m, B: LidarBackend>(
             let k = if u == 2 { 3 } else { 4 };
             let st = load_point_stage::<B>(m, arena, k, pw[k - 1], d, x, z, image)?;
             if let Some(p) = &st.p2v {
-                x = B::p2v_params(p);
+                x = p.out_params();
             }
             z = fused_params(&st);
             let _ = points.push(st);

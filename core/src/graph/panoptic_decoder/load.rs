@@ -1,17 +1,16 @@
 //! Weights, loader and exact arena plans of the panoptic decoder.
 
-use super::{PanopticBackend, IMAGE_NAMES, POS_NAMES};
+use super::{IMAGE_NAMES, POS_NAMES};
 use crate::arena::{Arena, ArenaPlan};
 use crate::config::Config;
 use crate::error::Result;
+use crate::graph::backend::{mask_logits_i8_scratch_bytes, Numerics, OutParams};
 use crate::graph::decoder::{
     fusion_block_load_plan, fusion_block_plan, load_fusion_block, FusionBlockDims,
     FusionBlockSources, FusionBlockWeights,
 };
-use crate::graph::heads::{
-    mask_head_load_plan, mask_logits_i8_scratch_bytes, mask_pool_plan, HeadLoad,
-};
-use crate::graph::load::{linear_load_plan, Load};
+use crate::graph::heads::mask_pool_plan;
+use crate::graph::load::{linear_load_plan, mask_head_load_plan, Load};
 use crate::kernels::posenc::{PosEnc, POSENC_MAX_ABS_FREQ};
 use crate::model::{Model, TensorName, TensorProblem};
 use crate::quant::Activation;
@@ -124,7 +123,7 @@ pub struct PanopticDecoderParams<P> {
 
 /// The prepared decoder (borrowing the model's tensors and the load
 /// arena for `'m`).
-pub struct PanopticDecoderWeights<'m, B: PanopticBackend> {
+pub struct PanopticDecoderWeights<'m, B: Numerics> {
     /// The model's config (sizes of the scratch plan).
     pub config: Config,
     /// `D`.
@@ -149,39 +148,39 @@ pub struct PanopticDecoderWeights<'m, B: PanopticBackend> {
     /// Parameters of `decoder.pos.s{s}` per block.
     pub pos_params: [B::Params; 4],
     /// Samplers of I4 and I8 per block (output `decoder.image.s{s}`).
-    pub image: [[B::Bilinear; 2]; 4],
+    pub image: [[B::Sample<'m>; 2]; 4],
     /// Mask heads 0..=4.
     pub mask_heads: [B::MaskHead<'m>; 5],
     /// Mask poolings of heads 0..=3 (into the block strides).
-    pub mask_pools: [B::MaskPool<'m>; 4],
+    pub mask_pools: [B::ScatterMean<'m>; 4],
     /// Fusion blocks 0..=3.
     pub blocks: [FusionBlockWeights<'m, B>; 4],
     /// Class head `D -> C + 1`.
     pub class_head: B::Linear<'m>,
 }
 
-impl<B: PanopticBackend> PanopticDecoderWeights<'_, B> {
+impl<B: Numerics> PanopticDecoderWeights<'_, B> {
     /// Parameters of the three outputs.
     pub fn output_params(&self) -> PanopticDecoderParams<B::Params> {
         PanopticDecoderParams {
-            queries: B::layer_norm_params(&self.blocks[3].norm6),
-            mask_logits: B::mask_head_params(&self.mask_heads[4]),
-            class_logits: B::linear_params(&self.class_head),
+            queries: self.blocks[3].norm6.out_params(),
+            mask_logits: self.mask_heads[4].out_params(),
+            class_logits: self.class_head.out_params(),
         }
     }
 }
 
 /// What one block stage loads.
-struct Stage<'m, B: PanopticBackend> {
+struct Stage<'m, B: Numerics> {
     head: B::MaskHead<'m>,
-    pool: B::MaskPool<'m>,
+    pool: B::ScatterMean<'m>,
     pos: B::Params,
-    image: [B::Bilinear; 2],
+    image: [B::Sample<'m>; 2],
     block: FusionBlockWeights<'m, B>,
 }
 
 #[allow(clippy::too_many_arguments)]
-fn load_stage<'m, B: PanopticBackend>(
+fn load_stage<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
     b: usize,
@@ -191,23 +190,22 @@ fn load_stage<'m, B: PanopticBackend>(
     query_pos: B::Params,
     input: &PanopticDecoderInputParams<B::Params>,
 ) -> Result<Stage<'m, B>> {
-    let head =
-        <B as HeadLoad>::mask_head(m, arena, MASK_NAMES[b], (dims.d, t), input.points, queries)?;
-    let pool = <B as HeadLoad>::mask_pool(m, POOL_NAMES[b], B::mask_head_params(&head))?;
+    let head = <B as Load>::mask_head(m, arena, MASK_NAMES[b], (dims.d, t), input.points, queries)?;
+    let pool = <B as Load>::scatter_mean(m, POOL_NAMES[b], head.out_params())?;
     let pos = B::tensor_params(m, POS_NAMES[b])?;
     let image = [
-        B::load_bilinear(m, IMAGE_NAMES[b], input.i4)?,
-        B::load_bilinear(m, IMAGE_NAMES[b], input.i8)?,
+        <B as Load>::sample(m, IMAGE_NAMES[b], input.i4)?,
+        <B as Load>::sample(m, IMAGE_NAMES[b], input.i8)?,
     ];
     let src = FusionBlockSources {
         queries,
         query_pos: Some(query_pos),
         voxels: input.voxels[b],
         voxel_pos: pos,
-        mask: Some(B::mask_pool_params(&pool)),
-        image: B::bilinear_params(&image[0]),
+        mask: Some(pool.out_params()),
+        image: image[0].out_params(),
         image_pos: pos,
-        image_mask: Some(B::mask_pool_params(&pool)),
+        image_mask: Some(pool.out_params()),
     };
     let block = load_fusion_block::<B>(m, arena, b, dims, &src)?;
     Ok(Stage {
@@ -232,7 +230,7 @@ fn load_stage<'m, B: PanopticBackend>(
 /// finite or exceeds [`POSENC_MAX_ABS_FREQ`]: `BadValue`),
 /// `ArenaTooSmall`, and the preparation errors of the layers (bad
 /// parameters).
-pub fn load_panoptic_decoder<'m, B: PanopticBackend>(
+pub fn load_panoptic_decoder<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
     input: &PanopticDecoderInputParams<B::Params>,
@@ -244,8 +242,8 @@ pub fn load_panoptic_decoder<'m, B: PanopticBackend>(
     let bfreq = posenc_tensor(m, POSENC_FOURIER, &[r, 3])?;
     let ffreq = posenc_tensor(m, POSENC_DEPTH, &[r])?;
     let posenc = PosEnc::new(d, bfreq, ffreq)?;
-    let (queries, queries_params) = B::load_embedding(m, "decoder.queries", t, d)?;
-    let (query_pos, query_pos_params) = B::load_embedding(m, "decoder.query_pos", t, d)?;
+    let (queries, queries_params) = B::embedding(m, "decoder.queries", t, d)?;
+    let (query_pos, query_pos_params) = B::embedding(m, "decoder.query_pos", t, d)?;
     let dims = FusionBlockDims {
         d,
         heads: cfg.heads,
@@ -253,14 +251,14 @@ pub fn load_panoptic_decoder<'m, B: PanopticBackend>(
     };
     let qp = query_pos_params;
     let s0 = load_stage::<B>(m, arena, 0, dims, t, queries_params, qp, input)?;
-    let q1 = B::layer_norm_params(&s0.block.norm6);
+    let q1 = s0.block.norm6.out_params();
     let s1 = load_stage::<B>(m, arena, 1, dims, t, q1, qp, input)?;
-    let q2 = B::layer_norm_params(&s1.block.norm6);
+    let q2 = s1.block.norm6.out_params();
     let s2 = load_stage::<B>(m, arena, 2, dims, t, q2, qp, input)?;
-    let q3 = B::layer_norm_params(&s2.block.norm6);
+    let q3 = s2.block.norm6.out_params();
     let s3 = load_stage::<B>(m, arena, 3, dims, t, q3, qp, input)?;
-    let q4 = B::layer_norm_params(&s3.block.norm6);
-    let head4 = <B as HeadLoad>::mask_head(m, arena, MASK_NAMES[4], (d, t), input.points, q4)?;
+    let q4 = s3.block.norm6.out_params();
+    let head4 = <B as Load>::mask_head(m, arena, MASK_NAMES[4], (d, t), input.points, q4)?;
     let class_head = <B as Load>::linear(
         m,
         arena,

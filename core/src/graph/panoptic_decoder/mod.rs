@@ -1,5 +1,6 @@
 //! The whole panoptic decoder (paper §3.2, DESIGN.md §1) as one graph,
-//! generic over a [`PanopticBackend`]: positional encodings, image
+//! generic over [`Numerics`] (loading: [`Load`](crate::graph::load::Load)):
+//! positional encodings, image
 //! features, the five mask heads with their soft masks, the four fusion
 //! blocks and the class head.
 //!
@@ -122,10 +123,7 @@
 //! and the row gathers are sequential. Any part count gives bit-identical
 //! outputs (f32 included).
 
-mod backend;
 mod load;
-
-pub use backend::{BilinearF32, PanopticBackend};
 
 pub use load::{
     load_panoptic_decoder, panoptic_decoder_capacity_plan, panoptic_decoder_load_plan,
@@ -136,7 +134,7 @@ pub use load::{
 use crate::arena::Arena;
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::Observer;
+use crate::graph::backend::{Numerics, Observer, OutParams};
 use crate::graph::ctx::Ctx;
 use crate::graph::decoder::{fusion_block, FusionBlockInputs};
 use crate::graph::heads::{class_logits, mask_logits, mask_pool};
@@ -246,7 +244,7 @@ fn check_map(what: &'static str, geom: &MapGeometry, len: usize, d: usize) -> Re
 }
 
 /// Checks every shape, capacity and centre; returns `M_s` per block.
-fn check_inputs<B: PanopticBackend>(
+fn check_inputs<B: Numerics>(
     w: &PanopticDecoderWeights<'_, B>,
     x: &PanopticDecoderInputs<'_, B::Elem>,
     o: &PanopticDecoderOutputs<'_, B::Elem>,
@@ -332,9 +330,9 @@ struct ImageRows<'a, T> {
 /// [`check_inputs`] counted (`mr`), `image_mask` the `T x M_s` gathered
 /// mask (from `mask`, `T x n_s`); scratch: one frame of `n_s` positions and `n_s`
 /// voxel indices.
-fn image_features<B: PanopticBackend, E: Executor>(
+fn image_features<B: Numerics, E: Executor>(
     (exec, arena): (&E, &mut Arena<'_>),
-    (samplers, cameras): (&[B::Bilinear; 2], &[DecoderCamera<'_, B::Elem>]),
+    (samplers, cameras): (&[B::Sample<'_>; 2], &[DecoderCamera<'_, B::Elem>]),
     centres: &[[f32; 3]],
     (pos, mask): (&[B::Elem], &[B::Elem]),
     (d, mr): (usize, usize),
@@ -374,9 +372,9 @@ fn image_features<B: PanopticBackend, E: Executor>(
         let pos_k = uv.get(..k).ok_or_else(short)?;
         let (a, b, c) = (row * d, (row + k) * d, (row + 2 * k) * d);
         let out4 = image.get_mut(a..b).ok_or_else(short)?;
-        B::bilinear(exec, &samplers[0], cam.i4, &cam.i4_geom, pos_k, out4)?;
+        B::sample(exec, &samplers[0], cam.i4, &cam.i4_geom, pos_k, out4)?;
         let out8 = image.get_mut(b..c).ok_or_else(short)?;
-        B::bilinear(exec, &samplers[1], cam.i8, &cam.i8_geom, pos_k, out8)?;
+        B::sample(exec, &samplers[1], cam.i8, &cam.i8_geom, pos_k, out8)?;
         let (p4, p8) = image_pos
             .get_mut(a..c)
             .ok_or_else(short)?
@@ -428,7 +426,7 @@ fn image_features<B: PanopticBackend, E: Executor>(
 /// `"decoder.camera.i4"` / `".i8"` (length or channels), `"decoder.out.*"`),
 /// the map geometry's `InvalidParameter`, `NonFinite` / `OutOfRange`
 /// (`"decoder.centres.s{s}"`); then `ArenaTooSmall` and the kernels'.
-pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
+pub fn panoptic_decoder<B: Numerics, E: Executor, O: Observer>(
     ctx: &mut Ctx<'_, '_, E, O>,
     w: &PanopticDecoderWeights<'_, B>,
     x: &PanopticDecoderInputs<'_, B::Elem>,
@@ -502,7 +500,7 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
                 mask: &mut *image_mask,
             },
         )?;
-        let sampled = B::bilinear_params(&w.image[b][0]);
+        let sampled = w.image[b][0].out_params();
         ctx.observe::<B>(IMAGE_NAMES[b], sampled, image, &[mr, d]);
         let inputs = FusionBlockInputs {
             t,
