@@ -22,13 +22,14 @@ use fourd_core::arena::{Arena, ArenaPlan, ARENA_ALIGN};
 use fourd_core::config::{Config, ImageBackbone};
 use fourd_core::exec::Sequential;
 use fourd_core::graph::backend::{
-    Backend, Conv2dI8Layer, F32Backend, I8Backend, Observer, UpsampleAddF32, UpsampleAddI8Layer,
+    Conv2dI8Layer, F32Backend, I8Backend, Numerics, Observer, UpsampleAddF32, UpsampleAddI8Layer,
 };
 use fourd_core::graph::image::{
     image_encoder, image_encoder_scratch_bytes, image_graph, image_load_plan, load_image_encoder,
     ImageInput, ImageOutputs, ImageWeights, IMAGE_INPUT,
 };
 use fourd_core::graph::load::Load;
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::upsample::Upsample2xAddI8;
@@ -165,7 +166,7 @@ struct Out<T> {
     i8: Vec<T>,
 }
 
-fn run<B: Backend, O: Observer>(
+fn run<B: Numerics, O: Observer>(
     case: &Case,
     wv: &ImageWeights<'_, B>,
     img: &[B::Elem],
@@ -179,12 +180,10 @@ fn run<B: Backend, O: Observer>(
     let mut buf = vec![0u8; image_encoder_scratch_bytes::<B::Elem>(cfg, h, w) + ARENA_ALIGN];
     let mut arena = Arena::new(&mut buf);
     image_encoder(
-        &Sequential(1),
+        &mut Ctx::new(&Sequential(1), &mut arena, obs),
         cfg,
         wv,
         ImageInput { data: img, h, w },
-        &mut arena,
-        obs,
         ImageOutputs {
             i4: &mut i4,
             i8: &mut i8,

@@ -32,9 +32,11 @@ use fourd_core::exec::{Executor, Sequential};
 use fourd_core::graph::backend::{F32Backend, I8Backend, NoObserver, Observer, TensorView};
 use fourd_core::graph::lidar::{
     lidar_backbone, lidar_geometry_bytes, lidar_geometry_bytes_with, lidar_load_bytes,
-    lidar_scratch_bytes, load_lidar, CameraFeatures, CornerTables, LidarBackend, LidarGeometry,
-    LidarInputs, LidarOutputs, LidarWeights, PointPixel,
+    lidar_scratch_bytes, load_lidar, CameraFeatures, CornerTables, LidarGeometry, LidarInputs,
+    LidarOutputs, LidarWeights, PointPixel,
 };
+use fourd_core::graph::load::Load;
+use fourd_core::graph::Ctx;
 use fourd_core::kernels::bilinear::MapGeometry;
 use fourd_core::kernels::concat::{concat_f32, concat_i8, ConcatI8};
 use fourd_core::model::{
@@ -280,7 +282,7 @@ impl TensorSource for Without<'_> {
     }
 }
 
-fn record_wants<B: LidarBackend>(cfg: Config, prec: Precision, rec: &Recorder) -> Vec<Want> {
+fn record_wants<B: Load>(cfg: Config, prec: Precision, rec: &Recorder) -> Vec<Want> {
     let m = Model::new(cfg, prec, rec).unwrap();
     let mut buf = aligned(lidar_load_bytes(&cfg, prec == Precision::Int8));
     let mut arena = Arena::new(&mut buf.0[buf.1..]);
@@ -400,7 +402,7 @@ struct Out<T> {
 }
 
 /// Runs the backbone with scratch of exactly the planned size.
-fn run<B: LidarBackend, E: Executor, O: Observer>(
+fn run<B: Load, E: Executor, O: Observer>(
     exec: &E,
     cfg: &Config,
     w: &LidarWeights<'_, B>,
@@ -417,12 +419,10 @@ fn run<B: LidarBackend, E: Executor, O: Observer>(
     {
         let [z, v8, v4, v2, v1] = &mut o;
         lidar_backbone::<B, _, _>(
-            exec,
+            &mut Ctx::new(exec, &mut arena, obs),
             w,
             geom,
             x,
-            &mut arena,
-            obs,
             LidarOutputs { z, v8, v4, v2, v1 },
         )?;
     }
@@ -437,7 +437,7 @@ fn inputs_f32<'a>(c: &'a Clip, cams: &'a [CameraFeatures<'a, f32>]) -> LidarInpu
     }
 }
 
-fn load<B: LidarBackend>(
+fn load<B: Load>(
     cfg: Config,
     prec: Precision,
     src: &'static MapSource,
@@ -1084,24 +1084,20 @@ fn arena_plans_are_exact() {
                     let mut o: [Vec<i8>; 5] = lens.map(|n| vec![0; n]);
                     let [z, v8, v4, v2, v1] = &mut o;
                     lidar_backbone::<I8Backend, _, _>(
-                        &Sequential(parts),
+                        &mut Ctx::new(&Sequential(parts), &mut a, &mut NoObserver),
                         &wi,
                         &s.geom,
                         &xq,
-                        &mut a,
-                        &mut NoObserver,
                         LidarOutputs { z, v8, v4, v2, v1 },
                     )
                 } else {
                     let mut o: [Vec<f32>; 5] = lens.map(|n| vec![0.0; n]);
                     let [z, v8, v4, v2, v1] = &mut o;
                     lidar_backbone::<F32Backend, _, _>(
-                        &Sequential(parts),
+                        &mut Ctx::new(&Sequential(parts), &mut a, &mut NoObserver),
                         &wf,
                         &s.geom,
                         &xf,
-                        &mut a,
-                        &mut NoObserver,
                         LidarOutputs { z, v8, v4, v2, v1 },
                     )
                 };
@@ -1266,12 +1262,10 @@ fn bad_inputs_are_rejected() {
         let mut o: [Vec<f32>; 5] = lens.map(|n| vec![0.0; n]);
         let [z, v8, v4, v2, v1] = &mut o;
         lidar_backbone::<F32Backend, _, _>(
-            &Sequential(1),
+            &mut Ctx::new(&Sequential(1), &mut a, &mut NoObserver),
             &wf,
             &s.geom,
             x,
-            &mut a,
-            &mut NoObserver,
             LidarOutputs { z, v8, v4, v2, v1 },
         )
     };

@@ -1,5 +1,5 @@
 //! One fusion block of the panoptic decoder (paper §3.2, DESIGN.md §1),
-//! generic over a [`Backend`], on given inputs.
+//! generic over [`Numerics`], on given inputs.
 //!
 //! For queries `X` (`T x D`, optional query positional embedding `P`), voxel
 //! features `V` (`N x D`) with positional encodings `E_v`, optional mask
@@ -82,14 +82,15 @@ use core::fmt::Write;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::ctx::Ctx;
 use crate::graph::load::{layer_norm_load_plan, linear_load_plan, Load};
 use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
 use crate::model::Model;
 use crate::quant::Activation;
 
 /// The prepared layers of one attention sub-layer.
-pub struct AttentionWeights<'m, B: Backend> {
+pub struct AttentionWeights<'m, B: Numerics> {
     /// `Q + P` (needed exactly when a query positional embedding is given).
     pub qpos: Option<B::Add<'m>>,
     /// Query projection `D -> D`.
@@ -108,7 +109,7 @@ pub struct AttentionWeights<'m, B: Backend> {
 }
 
 /// The prepared layers of one FFN.
-pub struct FfnWeights<'m, B: Backend> {
+pub struct FfnWeights<'m, B: Numerics> {
     /// `D -> ffn` with the activation.
     pub fc1: B::Linear<'m>,
     /// `ffn -> D` with the residual fused.
@@ -116,7 +117,7 @@ pub struct FfnWeights<'m, B: Backend> {
 }
 
 /// A view of one fusion block's weights.
-pub struct FusionBlockWeights<'m, B: Backend> {
+pub struct FusionBlockWeights<'m, B: Numerics> {
     /// Soft-masked cross-attention to the voxel features.
     pub xattn_voxel: AttentionWeights<'m, B>,
     /// LayerNorm after it.
@@ -234,46 +235,7 @@ fn name(b: usize, sub: &str, leaf: &str) -> Name {
     s
 }
 
-/// Runs one linear layer of rows x c_out into `out` and shows it to the
-/// observer as `decoder.block{b}.{sub}.{leaf}`.
-#[allow(clippy::too_many_arguments)]
-fn linear_observed<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    l: &B::Linear<'_>,
-    rows: usize,
-    x: &[B::Elem],
-    residual: Option<&[B::Elem]>,
-    out: &mut [B::Elem],
-    obs: &mut O,
-    (b, sub, leaf): (usize, &str, &str),
-) -> Result<()> {
-    B::linear(be, l, rows, x, residual, out)?;
-    let shape = [rows, B::linear_dims(l).1];
-    obs.observe(
-        &name(b, sub, leaf),
-        B::view(B::linear_params(l), out, &shape),
-    );
-    Ok(())
-}
-
-/// Runs one element-wise add (`rows x d`) into `out` and observes it.
-#[allow(clippy::too_many_arguments)]
-fn add_observed<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    add: &B::Add<'_>,
-    a: &[B::Elem],
-    c: &[B::Elem],
-    out: &mut [B::Elem],
-    shape: &[usize; 2],
-    obs: &mut O,
-    (b, sub, leaf): (usize, &str, &str),
-) -> Result<()> {
-    B::add(be, add, a, c, out)?;
-    obs.observe(&name(b, sub, leaf), B::view(B::add_params(add), out, shape));
-    Ok(())
-}
-
-fn check_linear<B: Backend>(
+fn check_linear<B: Numerics>(
     what: &'static str,
     l: &B::Linear<'_>,
     c_in: usize,
@@ -284,7 +246,7 @@ fn check_linear<B: Backend>(
     check_len(what, c_out, o)
 }
 
-fn check_attention<B: Backend>(
+fn check_attention<B: Numerics>(
     what: &'static str,
     a: &AttentionWeights<'_, B>,
     d: usize,
@@ -323,7 +285,7 @@ fn check_attention<B: Backend>(
 }
 
 /// Checks every weight and input shape of a block; returns `D`.
-fn check_block<B: Backend>(
+fn check_block<B: Numerics>(
     w: &FusionBlockWeights<'_, B>,
     x: &FusionBlockInputs<'_, B::Elem>,
 ) -> Result<usize> {
@@ -397,19 +359,15 @@ struct Memory<'a, T> {
     mask: Option<&'a [T]>,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn attention_sub<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    b: usize,
-    sub: &str,
-    w: &AttentionWeights<'_, B>,
+/// Attention sub-layer `sub` of block `b`: `res = out(attn(q(x [+ P]),
+/// K+E, V')) + x` into `bufs.res`.
+fn attention_sub<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (b, sub, w): (usize, &str, &AttentionWeights<'_, B>),
     (t, d): (usize, usize),
-    x: &[B::Elem],
-    qpos: Option<&[B::Elem]>,
+    (x, qpos): (&[B::Elem], Option<&[B::Elem]>),
     mem: Option<Memory<'_, B::Elem>>,
     bufs: &mut Bufs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    obs: &mut O,
 ) -> Result<()> {
     let td = t * d;
     let shape_t = [t, d];
@@ -417,31 +375,30 @@ fn attention_sub<B: Backend, E: Executor, O: Observer>(
     let qin: &[B::Elem] = match (qpos, &w.qpos) {
         (Some(p), Some(add)) => {
             let buf = bufs.qin.get_mut(..td).unwrap_or(&mut []);
-            add_observed::<B, _, _>(be, add, x, p, buf, &shape_t, obs, (b, sub, "qpos"))?;
+            ctx.add::<B>(add, (x, p), buf, &name(b, sub, "qpos"), &shape_t)?;
             buf
         }
         _ => x,
     };
     let q = bufs.q.get_mut(..td).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.q, t, qin, None, q, obs, (b, sub, "q"))?;
+    ctx.linear::<B>(&w.q, t, (qin, None), q, &name(b, sub, "q"))?;
     let (nk, kin, vin, pos, mask) = match &mem {
         Some(m) => (m.rows, m.feats, m.feats, Some(m.pos), m.mask),
         None => (t, qin, x, None, None),
     };
     let nkd = nk * d;
-    let shape_k = [nk, d];
     let k = bufs.k.get_mut(..nkd).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.k, nk, kin, None, k, obs, (b, sub, "k"))?;
+    ctx.linear::<B>(&w.k, nk, (kin, None), k, &name(b, sub, "k"))?;
     let ke: &[B::Elem] = match (pos, &w.ke) {
         (Some(e), Some(add)) => {
             let buf = bufs.ke.get_mut(..nkd).unwrap_or(&mut []);
-            add_observed::<B, _, _>(be, add, k, e, buf, &shape_k, obs, (b, sub, "ke"))?;
+            ctx.add::<B>(add, (k, e), buf, &name(b, sub, "ke"), &[nk, d])?;
             buf
         }
         _ => k,
     };
     let v = bufs.v.get_mut(..nkd).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.v, nk, vin, None, v, obs, (b, sub, "v"))?;
+    ctx.linear::<B>(&w.v, nk, (vin, None), v, &name(b, sub, "v"))?;
     let attn = bufs.attn.get_mut(..td).unwrap_or(&mut []);
     let inputs = AttentionInputs {
         tq: t,
@@ -451,70 +408,56 @@ fn attention_sub<B: Backend, E: Executor, O: Observer>(
         v,
         mask,
     };
-    B::attention(be, &w.attn, &inputs, attn, arena)?;
-    obs.observe(
-        &name(b, sub, "attn"),
-        B::view(B::attention_params(&w.attn), attn, &shape_t),
-    );
+    B::attention(ctx.exec, &w.attn, &inputs, attn, ctx.arena)?;
+    let params = w.attn.out_params();
+    ctx.observe::<B>(&name(b, sub, "attn"), params, attn, &shape_t);
     let res = bufs.res.get_mut(..td).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.out, t, attn, Some(x), res, obs, (b, sub, "out"))?;
-    Ok(())
+    ctx.linear::<B>(&w.out, t, (attn, Some(x)), res, &name(b, sub, "out"))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn ffn_sub<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    b: usize,
-    sub: &str,
-    w: &FfnWeights<'_, B>,
+/// FFN sub-layer `sub` of block `b`: `res = fc2(fc1(x)) + x` into
+/// `bufs.res`.
+fn ffn_sub<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (b, sub, w): (usize, &str, &FfnWeights<'_, B>),
     (t, d, ffn): (usize, usize, usize),
     x: &[B::Elem],
     bufs: &mut Bufs<'_, B::Elem>,
-    obs: &mut O,
 ) -> Result<()> {
     let hid = bufs.hid.get_mut(..t * ffn).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.fc1, t, x, None, hid, obs, (b, sub, "fc1"))?;
+    ctx.linear::<B>(&w.fc1, t, (x, None), hid, &name(b, sub, "fc1"))?;
     let res = bufs.res.get_mut(..t * d).unwrap_or(&mut []);
-    linear_observed::<B, _, _>(be, &w.fc2, t, hid, Some(x), res, obs, (b, sub, "fc2"))?;
-    Ok(())
+    ctx.linear::<B>(&w.fc2, t, (hid, Some(x)), res, &name(b, sub, "fc2"))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn norm_sub<B: Backend, E: Executor, O: Observer>(
-    be: &E,
-    b: usize,
-    sub: &str,
-    ln: &B::LayerNorm<'_>,
+/// LayerNorm `norm` of block `b` of the pre-norm sum `res` into `out`.
+fn norm_sub<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    (b, norm, ln): (usize, &str, &B::LayerNorm<'_>),
     (t, d): (usize, usize),
     res: &[B::Elem],
     out: &mut [B::Elem],
-    obs: &mut O,
 ) -> Result<()> {
-    B::layer_norm(be, ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
-    obs.observe(
-        &name(b, sub, ""),
-        B::view(B::layer_norm_params(ln), out, &[t, d]),
-    );
+    B::layer_norm(ctx.exec, ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
+    ctx.observe::<B>(&name(b, norm, ""), ln.out_params(), out, &[t, d]);
     Ok(())
 }
 
 /// Runs fusion block `b` (used in the layer names) on `x`, writing the
 /// block output (`t x D`, the `norm6` output) to `out`. Every layer output
-/// goes to `observer` (names in the module docs). Scratch: one frame of
-/// `arena` ([`fusion_block_scratch_bytes`] with `parts =
-/// be.part_count(t)`), released on return.
+/// goes to `ctx.obs` (names in the module docs). Scratch: one frame of
+/// `ctx.arena` ([`fusion_block_scratch_bytes`] with `parts =
+/// exec.part_count(t)`), released on return.
 ///
 /// Errors: `ShapeMismatch` for any weight or input shape (checked before
 /// any work), `InvalidParameter` for a missing qpos / K+E add or a mask
 /// (voxel or image) whose presence differs from the prepared attention,
 /// `ArenaTooSmall`, and the kernels' errors. `t == 0` returns Ok.
-pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
-    be: &E,
+pub fn fusion_block<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
     b: usize,
     w: &FusionBlockWeights<'_, B>,
     x: &FusionBlockInputs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: &mut [B::Elem],
 ) -> Result<()> {
     let d = check_block::<B>(w, x)?;
@@ -527,7 +470,7 @@ pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
     let nk = max_keys(t, x.n, x.m);
     let nkd = checked_mul("decoder.keys", nk, d)?;
     let tf = checked_mul("decoder.ffn", t, ffn)?;
-    let mut frame = arena.frame();
+    let mut frame = ctx.arena.frame();
     let mut bufs = Bufs {
         qin: frame.alloc::<B::Elem>(t * d)?,
         q: frame.alloc::<B::Elem>(t * d)?,
@@ -538,9 +481,10 @@ pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
         ke: frame.alloc::<B::Elem>(nkd)?,
         v: frame.alloc::<B::Elem>(nkd)?,
     };
-    let obs = observer;
+    let ctx = &mut Ctx::new(ctx.exec, &mut frame, &mut *ctx.obs);
     let td = (t, d);
     let qp = x.query_pos;
+    let bufs = &mut bufs;
     // The residual stream lives in `out`.
     out.copy_from_slice(x.queries);
     let voxel = Memory {
@@ -549,53 +493,26 @@ pub fn fusion_block<B: Backend, E: Executor, O: Observer>(
         pos: x.voxel_pos,
         mask: x.mask,
     };
-    attention_sub(
-        be,
-        b,
-        "xattn_voxel",
-        &w.xattn_voxel,
-        td,
-        out,
-        qp,
-        Some(voxel),
-        &mut bufs,
-        &mut frame,
-        obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm1", &w.norm1, td, bufs.res, out, obs)?;
-    attention_sub(
-        be, b, "sattn1", &w.sattn1, td, out, qp, None, &mut bufs, &mut frame, obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm2", &w.norm2, td, bufs.res, out, obs)?;
-    ffn_sub::<B, _, _>(be, b, "ffn1", &w.ffn1, (t, d, ffn), out, &mut bufs, obs)?;
-    norm_sub::<B, _, _>(be, b, "norm3", &w.norm3, td, bufs.res, out, obs)?;
     let image = Memory {
         rows: x.m,
         feats: x.image,
         pos: x.image_pos,
         mask: x.image_mask,
     };
-    attention_sub(
-        be,
-        b,
-        "xattn_image",
-        &w.xattn_image,
-        td,
-        out,
-        qp,
-        Some(image),
-        &mut bufs,
-        &mut frame,
-        obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm4", &w.norm4, td, bufs.res, out, obs)?;
-    attention_sub(
-        be, b, "sattn2", &w.sattn2, td, out, qp, None, &mut bufs, &mut frame, obs,
-    )?;
-    norm_sub::<B, _, _>(be, b, "norm5", &w.norm5, td, bufs.res, out, obs)?;
-    ffn_sub::<B, _, _>(be, b, "ffn2", &w.ffn2, (t, d, ffn), out, &mut bufs, obs)?;
-    norm_sub::<B, _, _>(be, b, "norm6", &w.norm6, td, bufs.res, out, obs)?;
-    Ok(())
+    let xv = (b, "xattn_voxel", &w.xattn_voxel);
+    attention_sub(ctx, xv, td, (out, qp), Some(voxel), bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm1", &w.norm1), td, bufs.res, out)?;
+    attention_sub(ctx, (b, "sattn1", &w.sattn1), td, (out, qp), None, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm2", &w.norm2), td, bufs.res, out)?;
+    ffn_sub(ctx, (b, "ffn1", &w.ffn1), (t, d, ffn), out, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm3", &w.norm3), td, bufs.res, out)?;
+    let xi = (b, "xattn_image", &w.xattn_image);
+    attention_sub(ctx, xi, td, (out, qp), Some(image), bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm4", &w.norm4), td, bufs.res, out)?;
+    attention_sub(ctx, (b, "sattn2", &w.sattn2), td, (out, qp), None, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm5", &w.norm5), td, bufs.res, out)?;
+    ffn_sub(ctx, (b, "ffn2", &w.ffn2), (t, d, ffn), out, bufs)?;
+    norm_sub::<B, _, _>(ctx, (b, "norm6", &w.norm6), td, bufs.res, out)
 }
 
 // ---------------------------------------------------------------------------
@@ -690,7 +607,7 @@ fn load_attention<'m, B: Load>(
         None => None,
     };
     let qin = match &qpos {
-        Some(a) => B::add_params(a),
+        Some(a) => a.out_params(),
         None => x,
     };
     let q = <B as Load>::linear(m, arena, &name(b, sub, "q"), (d, d), true, qin, None, id)?;
@@ -703,7 +620,7 @@ fn load_attention<'m, B: Load>(
         Some((_, e)) => Some(<B as Load>::add(
             m,
             &name(b, sub, "ke"),
-            B::linear_params(&k),
+            k.out_params(),
             e,
             id,
         )?),
@@ -711,16 +628,16 @@ fn load_attention<'m, B: Load>(
     };
     let v = <B as Load>::linear(m, arena, &name(b, sub, "v"), (d, d), true, vin, None, id)?;
     let ke_params = match &ke {
-        Some(a) => B::add_params(a),
-        None => B::linear_params(&k),
+        Some(a) => a.out_params(),
+        None => k.out_params(),
     };
     let attn = <B as Load>::attention(
         m,
         &name(b, sub, "attn"),
         (d, dims.heads),
-        B::linear_params(&q),
+        q.out_params(),
         ke_params,
-        B::linear_params(&v),
+        v.out_params(),
         mask,
     )?;
     let out = <B as Load>::linear(
@@ -729,7 +646,7 @@ fn load_attention<'m, B: Load>(
         &name(b, sub, "out"),
         (d, d),
         true,
-        B::attention_params(&attn),
+        attn.out_params(),
         Some(x),
         id,
     )?;
@@ -769,7 +686,7 @@ fn load_ffn<'m, B: Load>(
         &name(b, sub, "fc2"),
         (f, d),
         true,
-        B::linear_params(&fc1),
+        fc1.out_params(),
         Some(x),
         Activation::Identity,
     )?;
@@ -786,7 +703,7 @@ fn load_norm<'m, B: Load>(
     d: usize,
     after: &B::Linear<'m>,
 ) -> Result<B::LayerNorm<'m>> {
-    <B as Load>::layer_norm(m, arena, &name(b, norm, ""), d, B::linear_params(after))
+    <B as Load>::layer_norm(m, arena, &name(b, norm, ""), d, after.out_params())
 }
 
 /// Loads fusion block `b` (names in the module docs) for `dims`, fed by
@@ -815,13 +732,13 @@ pub fn load_fusion_block<'m, B: Load>(
         src.mask,
     )?;
     let norm1 = load_norm::<B>(m, arena, b, "norm1", d, &xattn_voxel.out)?;
-    let x1 = B::layer_norm_params(&norm1);
+    let x1 = norm1.out_params();
     let sattn1 = load_attention::<B>(m, arena, b, "sattn1", dims, x1, qp, None, None)?;
     let norm2 = load_norm::<B>(m, arena, b, "norm2", d, &sattn1.out)?;
-    let x2 = B::layer_norm_params(&norm2);
+    let x2 = norm2.out_params();
     let ffn1 = load_ffn::<B>(m, arena, b, "ffn1", dims, x2)?;
     let norm3 = load_norm::<B>(m, arena, b, "norm3", d, &ffn1.fc2)?;
-    let x3 = B::layer_norm_params(&norm3);
+    let x3 = norm3.out_params();
     let xattn_image = load_attention::<B>(
         m,
         arena,
@@ -834,10 +751,10 @@ pub fn load_fusion_block<'m, B: Load>(
         src.image_mask,
     )?;
     let norm4 = load_norm::<B>(m, arena, b, "norm4", d, &xattn_image.out)?;
-    let x4 = B::layer_norm_params(&norm4);
+    let x4 = norm4.out_params();
     let sattn2 = load_attention::<B>(m, arena, b, "sattn2", dims, x4, qp, None, None)?;
     let norm5 = load_norm::<B>(m, arena, b, "norm5", d, &sattn2.out)?;
-    let x5 = B::layer_norm_params(&norm5);
+    let x5 = norm5.out_params();
     let ffn2 = load_ffn::<B>(m, arena, b, "ffn2", dims, x5)?;
     let norm6 = load_norm::<B>(m, arena, b, "norm6", d, &ffn2.fc2)?;
     Ok(FusionBlockWeights {

@@ -1,7 +1,7 @@
 //! The camera network (paper §3.1): a ResNet-18 (basic blocks `[2, 2, 2, 2]`)
 //! or ResNet-50 (bottleneck blocks `[3, 4, 6, 3]`) with an FPN, giving the
 //! `D`-channel maps I4 (stride 4) and I8 (stride 8) of one camera image.
-//! Written once, generic over [`Backend`], for the f32 reference and int8.
+//! Written once, generic over [`Numerics`], for the f32 reference and int8.
 //!
 //! # Structure (torchvision ResNet v1.5, BN folded into the convs)
 //! - Stem: conv 7x7 s2 p3 (3 -> `W = config.image_width`) + ReLU, then
@@ -55,7 +55,9 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::config::{Config, ImageBackbone};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Backend, Observer};
+use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::ctx::Ctx;
+use crate::graph::load::{conv2d_load_plan, Load};
 use crate::kernels::conv2d::Conv2dShape;
 use crate::kernels::pool::MaxPool2dShape;
 use crate::kernels::upsample::Upsample2xShape;
@@ -521,14 +523,14 @@ pub fn image_encoder_macs(cfg: &Config, h: usize, w: usize) -> Result<u64> {
 
 /// The prepared image-encoder layers of one backend (see the module docs
 /// for the order).
-pub struct ImageWeights<'m, B: Backend> {
+pub struct ImageWeights<'m, B: Numerics> {
     /// Convolutions in execution order ([`ImageGraph::convs`]).
     pub convs: heapless::Vec<B::Conv2d<'m>, MAX_IMAGE_CONVS>,
     /// Upsample-adds p4, p3, p2.
     pub upsamples: heapless::Vec<B::UpsampleAdd<'m>, FPN_UPSAMPLES>,
 }
 
-impl<'m, B: Backend> ImageWeights<'m, B> {
+impl<'m, B: Numerics> ImageWeights<'m, B> {
     /// An empty view (fill `convs` and `upsamples` in graph order).
     pub const fn new() -> Self {
         ImageWeights {
@@ -538,7 +540,7 @@ impl<'m, B: Backend> ImageWeights<'m, B> {
     }
 }
 
-impl<'m, B: Backend> Default for ImageWeights<'m, B> {
+impl<'m, B: Numerics> Default for ImageWeights<'m, B> {
     fn default() -> Self {
         Self::new()
     }
@@ -587,12 +589,12 @@ fn head_mut<T>(buf: &mut [T], n: usize) -> Result<&mut [T]> {
 
 /// Hands out the prepared convolutions in order, checking each against the
 /// shape the graph expects.
-struct Convs<'w, 'm, B: Backend> {
+struct Convs<'w, 'm, B: Numerics> {
     layers: &'w [B::Conv2d<'m>],
     next: usize,
 }
 
-impl<'w, 'm, B: Backend> Convs<'w, 'm, B> {
+impl<'w, 'm, B: Numerics> Convs<'w, 'm, B> {
     fn take(&mut self, name: &'static str, shape: &Conv2dShape) -> Result<&'w B::Conv2d<'m>> {
         let want = shape.validate()?;
         let layer = self.layers.get(self.next).ok_or(Error::ShapeMismatch {
@@ -611,30 +613,21 @@ impl<'w, 'm, B: Backend> Convs<'w, 'm, B> {
     }
 }
 
-/// Runs one conv and reports its output.
-#[allow(clippy::too_many_arguments)]
-fn conv<B: Backend, E: Executor, O: Observer>(
-    be: &E,
+/// Runs one conv and reports its output; returns its output length.
+fn conv<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
     convs: &mut Convs<'_, '_, B>,
-    obs: &mut O,
     name: &'static str,
     shape: &Conv2dShape,
-    input: &[B::Elem],
-    residual: Option<&[B::Elem]>,
+    (input, residual): (&[B::Elem], Option<&[B::Elem]>),
     out: &mut [B::Elem],
 ) -> Result<usize> {
     let layer = convs.take(name, shape)?;
     let d = B::conv2d_dims(layer);
     let out = head_mut(out, d.output_len)?;
-    B::conv2d(be, layer, input, residual, out)?;
-    obs.observe(
-        name,
-        B::view(
-            B::conv2d_params(layer),
-            out,
-            &[d.out_h, d.out_w, shape.c_out],
-        ),
-    );
+    B::conv2d(ctx.exec, layer, input, residual, out)?;
+    let shape = [d.out_h, d.out_w, shape.c_out];
+    ctx.observe::<B>(name, layer.out_params(), out, &shape);
     Ok(d.output_len)
 }
 
@@ -645,36 +638,56 @@ struct BlockScratch<'s, T> {
     sc: &'s mut [T],
 }
 
-#[allow(clippy::too_many_arguments)]
-fn block<B: Backend, E: Executor, O: Observer>(
-    be: &E,
+fn block<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
     convs: &mut Convs<'_, '_, B>,
-    obs: &mut O,
-    names: &[&'static str; 4],
-    bs: &BlockShapes,
+    (names, bs): (&[&'static str; 4], &BlockShapes),
     input: &[B::Elem],
     out: &mut [B::Elem],
     s: &mut BlockScratch<'_, B::Elem>,
 ) -> Result<()> {
     let shortcut: &[B::Elem] = match &bs.downsample {
         Some(ds) => {
-            let n = conv::<B, _, _>(be, convs, obs, names[3], ds, input, None, s.sc)?;
+            let n = conv(ctx, convs, names[3], ds, (input, None), s.sc)?;
             head(s.sc, n)?
         }
         None => input,
     };
-    let n1 = conv::<B, _, _>(be, convs, obs, names[0], &bs.conv1, input, None, s.t1)?;
+    let n1 = conv(ctx, convs, names[0], &bs.conv1, (input, None), s.t1)?;
     let t1 = head(s.t1, n1)?;
     match &bs.conv3 {
         None => {
-            conv::<B, _, _>(be, convs, obs, names[1], &bs.conv2, t1, Some(shortcut), out)?;
+            conv(ctx, convs, names[1], &bs.conv2, (t1, Some(shortcut)), out)?;
         }
         Some(c3) => {
-            let n2 = conv::<B, _, _>(be, convs, obs, names[1], &bs.conv2, t1, None, s.t2)?;
+            let n2 = conv(ctx, convs, names[1], &bs.conv2, (t1, None), s.t2)?;
             let t2 = head(s.t2, n2)?;
-            conv::<B, _, _>(be, convs, obs, names[2], c3, t2, Some(shortcut), out)?;
+            conv(ctx, convs, names[2], c3, (t2, Some(shortcut)), out)?;
         }
     }
+    Ok(())
+}
+
+/// FPN level `lvl`'s `P = lateral + upsample2x(coarse)` with the next
+/// prepared upsample-add, observed as `image.fpn.p{lvl + 2}`.
+fn fpn_up<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
+    layer: Option<&B::UpsampleAdd<'_>>,
+    (dims, lvl): (&ImageDims, usize),
+    (coarse, lateral): (&[B::Elem], &[B::Elem]),
+    out: &mut [B::Elem],
+) -> Result<()> {
+    let layer = layer.ok_or(Error::ShapeMismatch {
+        what: "image.weights.upsamples",
+        expected: FPN_UPSAMPLES,
+        got: 0,
+    })?;
+    let (sh, sw, _) = dims.stages[lvl];
+    let d = dims.i4.2;
+    let shape = Upsample2xShape { h: sh, w: sw, c: d };
+    let o = head_mut(out, sh * sw * d)?;
+    B::upsample2x_add(ctx.exec, layer, &shape, coarse, lateral, o)?;
+    ctx.observe::<B>(P_NAMES[lvl], layer.out_params(), o, &[sh, sw, d]);
     Ok(())
 }
 
@@ -686,8 +699,8 @@ enum Src {
 }
 
 /// Runs the camera network on one image: `out.i4` and `out.i8` receive the
-/// FPN maps; every layer output is reported to `observer` (names in the
-/// module docs). Scratch comes from one frame of `arena`, released on
+/// FPN maps; every layer output is reported to `ctx.obs` (names in the
+/// module docs). Scratch comes from one frame of `ctx.arena`, released on
 /// return ([`image_encoder_scratch_bytes`] bytes).
 ///
 /// Errors (all checked before any work): `CapacityExceeded` for
@@ -697,13 +710,11 @@ enum Src {
 /// (layer counts), and, named after the layer, a prepared layer whose sizes
 /// do not match the graph; `ArenaTooSmall` with the exact total; the
 /// kernels' errors (e.g. an int8 residual that was not prepared).
-pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
-    backend: &E,
+pub fn image_encoder<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
     cfg: &Config,
     weights: &ImageWeights<'_, B>,
     image: ImageInput<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: ImageOutputs<'_, B::Elem>,
 ) -> Result<()> {
     let (h, w) = (image.h, image.w);
@@ -731,7 +742,7 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
     for_each_conv(cfg, &dims, h, w, |c| pre.take(c.name, &c.shape).map(|_| ()))?;
     let (bb, width) = (cfg.backbone, cfg.image_width);
 
-    let mut frame = arena.frame();
+    let mut frame = ctx.arena.frame();
     let mut cbuf = [
         frame.alloc::<B::Elem>(dims.stage_lens[0])?,
         frame.alloc::<B::Elem>(dims.stage_lens[1])?,
@@ -745,31 +756,39 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
         t2: frame.alloc::<B::Elem>(dims.work)?,
         sc: frame.alloc::<B::Elem>(dims.work)?,
     };
+    let ctx = &mut Ctx::new(ctx.exec, &mut frame, &mut *ctx.obs);
     let mut convs = Convs::<B> {
         layers: &weights.convs,
         next: 0,
     };
-    let obs = observer;
 
-    // Stem: conv 7x7 s2 + ReLU into t1, max-pool into a.
+    // Stem: conv 7x7 s2 + ReLU into t1, max-pool into a (the pool keeps
+    // the stem's output parameters).
     let stem_shape = cs(h, w, IMAGE_CHANNELS, width, 7, 2);
-    let stem = convs.take("image.stem", &stem_shape)?;
-    let sd = B::conv2d_dims(stem);
-    let stem_params = B::conv2d_params(stem);
-    {
-        let t = head_mut(s.t1, sd.output_len)?;
-        B::conv2d(backend, stem, image.data, None, t)?;
-        obs.observe(
-            "image.stem",
-            B::view(stem_params, t, &[sd.out_h, sd.out_w, width]),
-        );
-    }
+    let stem_len = conv(
+        ctx,
+        &mut convs,
+        "image.stem",
+        &stem_shape,
+        (image.data, None),
+        s.t1,
+    )?;
+    // Checked above: the first layer is the stem.
+    let (sd, stem_params) = match weights.convs.first() {
+        Some(l) => (B::conv2d_dims(l), l.out_params()),
+        None => {
+            return Err(Error::InvalidParameter {
+                what: "image.weights.convs",
+                reason: "no stem",
+            })
+        }
+    };
     let pool = MaxPool2dShape::resnet_stem(sd.out_h, sd.out_w, width);
     let (ph, pw, _, plen) = pool.validate()?;
     {
         let p = head_mut(a, plen)?;
-        B::max_pool(backend, &pool, head(s.t1, sd.output_len)?, p)?;
-        obs.observe("image.pool", B::view(stem_params, p, &[ph, pw, width]));
+        B::max_pool(ctx.exec, &pool, head(s.t1, stem_len)?, p)?;
+        ctx.observe::<B>("image.pool", stem_params, p, &[ph, pw, width]);
     }
 
     // Stages: block outputs ping-pong between a and b; the last block of
@@ -800,7 +819,7 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
                 (Src::Prev, false) => (head(prev, in_len)?, &mut a[..]),
                 (Src::Prev, true) => (head(prev, in_len)?, &mut cbuf_cur[..]),
             };
-            block::<B, _, _>(backend, &mut convs, obs, bn, &bs, input, out, &mut s)?;
+            block(ctx, &mut convs, (bn, &bs), input, out, &mut s)?;
             src = match src {
                 Src::A => Src::B,
                 Src::B | Src::Prev => Src::A,
@@ -817,99 +836,50 @@ pub fn image_encoder<B: Backend, E: Executor, O: Observer>(
         cs(sh, sw, sc, d, 1, 1)
     };
     let len = |lvl: usize| dims.stages[lvl].0 * dims.stages[lvl].1 * d;
+    let ups = &mut weights.upsamples.iter();
     let c5v = head(c5, dims.stage_lens[3])?;
-    conv(
-        backend,
-        &mut convs,
-        obs,
-        LATERAL_NAMES[3],
-        &lat(3),
-        c5v,
-        None,
-        a,
-    )?;
-    let mut ups = weights.upsamples.iter();
-    let mut up = |lvl: usize,
-                  coarse: &[B::Elem],
-                  lateral: &[B::Elem],
-                  out: &mut [B::Elem],
-                  obs: &mut O|
-     -> Result<()> {
-        let layer = ups.next().ok_or(Error::ShapeMismatch {
-            what: "image.weights.upsamples",
-            expected: FPN_UPSAMPLES,
-            got: 0,
-        })?;
-        let (sh, sw, _) = dims.stages[lvl];
-        let shape = Upsample2xShape { h: sh, w: sw, c: d };
-        let o = head_mut(out, len(lvl))?;
-        B::upsample2x_add(backend, layer, &shape, coarse, lateral, o)?;
-        obs.observe(
-            P_NAMES[lvl],
-            B::view(B::upsample_params(layer), o, &[sh, sw, d]),
-        );
-        Ok(())
-    };
+    conv(ctx, &mut convs, LATERAL_NAMES[3], &lat(3), (c5v, None), a)?;
     let c4v = head(c4, dims.stage_lens[2])?;
     conv(
-        backend,
+        ctx,
         &mut convs,
-        obs,
         LATERAL_NAMES[2],
         &lat(2),
-        c4v,
-        None,
+        (c4v, None),
         s.t1,
     )?;
-    up(2, head(a, len(3))?, head(s.t1, len(2))?, b, obs)?;
+    let io = (head(a, len(3))?, head(s.t1, len(2))?);
+    fpn_up::<B, _, _>(ctx, ups.next(), (&dims, 2), io, b)?;
     let c3v = head(c3, dims.stage_lens[1])?;
     conv(
-        backend,
+        ctx,
         &mut convs,
-        obs,
         LATERAL_NAMES[1],
         &lat(1),
-        c3v,
-        None,
+        (c3v, None),
         s.t1,
     )?;
-    up(1, head(b, len(2))?, head(s.t1, len(1))?, s.t2, obs)?;
+    let io = (head(b, len(2))?, head(s.t1, len(1))?);
+    fpn_up::<B, _, _>(ctx, ups.next(), (&dims, 1), io, s.t2)?;
     let c2v = head(c2, dims.stage_lens[0])?;
     conv(
-        backend,
+        ctx,
         &mut convs,
-        obs,
         LATERAL_NAMES[0],
         &lat(0),
-        c2v,
-        None,
+        (c2v, None),
         s.t1,
     )?;
-    up(0, head(s.t2, len(1))?, head(s.t1, len(0))?, s.sc, obs)?;
+    let io = (head(s.t2, len(1))?, head(s.t1, len(0))?);
+    fpn_up::<B, _, _>(ctx, ups.next(), (&dims, 0), io, s.sc)?;
     let p2 = head(s.sc, len(0))?;
     let p3 = head(s.t2, len(1))?;
     let (s2h, s2w, _) = dims.stages[0];
     let (s3h, s3w, _) = dims.stages[1];
-    conv(
-        backend,
-        &mut convs,
-        obs,
-        "image.i4",
-        &cs(s2h, s2w, d, d, 3, 1),
-        p2,
-        None,
-        out.i4,
-    )?;
-    conv(
-        backend,
-        &mut convs,
-        obs,
-        "image.i8",
-        &cs(s3h, s3w, d, d, 3, 1),
-        p3,
-        None,
-        out.i8,
-    )?;
+    let i4 = cs(s2h, s2w, d, d, 3, 1);
+    conv(ctx, &mut convs, "image.i4", &i4, (p2, None), out.i4)?;
+    let i8 = cs(s3h, s3w, d, d, 3, 1);
+    conv(ctx, &mut convs, "image.i8", &i8, (p3, None), out.i8)?;
     Ok(())
 }
 
@@ -929,7 +899,7 @@ pub const fn image_load_plan(
     // (saturating, as `block_shapes`: no overflow for absurd widths).
     let d = cfg.d_model;
     let width = cfg.image_width;
-    let mut plan = crate::graph::load::conv2d_load_plan(plan, width);
+    let mut plan = conv2d_load_plan(plan, width);
     let blocks = stage_blocks(cfg.backbone);
     let exp = expansion(cfg.backbone);
     let mut c_prev = width;
@@ -941,14 +911,14 @@ pub const fn image_load_plan(
         while b < blocks[s] {
             let stride = if s > 0 && b == 0 { 2 } else { 1 };
             if stride != 1 || c_prev != c_out {
-                plan = crate::graph::load::conv2d_load_plan(plan, c_out);
+                plan = conv2d_load_plan(plan, c_out);
             }
-            plan = crate::graph::load::conv2d_load_plan(plan, planes);
+            plan = conv2d_load_plan(plan, planes);
             if exp == 1 {
-                plan = crate::graph::load::conv2d_load_plan(plan, c_out);
+                plan = conv2d_load_plan(plan, c_out);
             } else {
-                plan = crate::graph::load::conv2d_load_plan(plan, planes);
-                plan = crate::graph::load::conv2d_load_plan(plan, c_out);
+                plan = conv2d_load_plan(plan, planes);
+                plan = conv2d_load_plan(plan, c_out);
             }
             c_prev = c_out;
             b += 1;
@@ -958,7 +928,7 @@ pub const fn image_load_plan(
     // 4 laterals + I4 + I8, all D wide.
     let mut i = 0;
     while i < 6 {
-        plan = crate::graph::load::conv2d_load_plan(plan, d);
+        plan = conv2d_load_plan(plan, d);
         i += 1;
     }
     let _ = (h, w);
@@ -969,7 +939,7 @@ pub const fn image_load_plan(
 /// layer names + `.weight` / `.bias`, see [`crate::model`]; the int8
 /// image input parameters are `image.input.qparams`). Prepared convs are
 /// bound to `h x w` ([`image_graph`]).
-pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
+pub fn load_image_encoder<'m, B: Load>(
     m: &crate::model::Model<'m>,
     arena: &mut Arena<'m>,
     h: usize,
@@ -987,10 +957,7 @@ pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
         requested: MAX_IMAGE_CONVS + 9,
     };
     params
-        .push((
-            IMAGE_INPUT,
-            <B as crate::graph::load::Load>::tensor_params(m, IMAGE_INPUT)?,
-        ))
+        .push((IMAGE_INPUT, <B as Load>::tensor_params(m, IMAGE_INPUT)?))
         .map_err(|_| full("image.load"))?;
     let find = |params: &[(&'static str, B::Params)], name: &str| {
         params
@@ -1015,14 +982,14 @@ pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
         // FPN: p4 / p3 / p2 are produced between the laterals.
         while up < FPN_UPSAMPLES && find(&params, c.input).is_err() {
             let u = &graph.upsamples[up];
-            let layer = <B as crate::graph::load::Load>::upsample_add(
+            let layer = <B as Load>::upsample_add(
                 m,
                 u.name,
                 find(&params, u.coarse)?,
                 find(&params, u.lateral)?,
             )?;
             params
-                .push((u.name, B::upsample_params(&layer)))
+                .push((u.name, layer.out_params()))
                 .map_err(|_| full("image.load"))?;
             weights
                 .upsamples
@@ -1035,11 +1002,9 @@ pub fn load_image_encoder<'m, B: crate::graph::load::Load>(
             Some(r) => Some(find(&params, r)?),
             None => None,
         };
-        let layer = <B as crate::graph::load::Load>::conv2d(
-            m, arena, c.name, c.shape, input, residual, c.act,
-        )?;
+        let layer = <B as Load>::conv2d(m, arena, c.name, c.shape, input, residual, c.act)?;
         params
-            .push((c.name, B::conv2d_params(&layer)))
+            .push((c.name, layer.out_params()))
             .map_err(|_| full("image.load"))?;
         weights
             .convs

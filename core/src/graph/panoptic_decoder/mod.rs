@@ -1,5 +1,6 @@
 //! The whole panoptic decoder (paper §3.2, DESIGN.md §1) as one graph,
-//! generic over a [`PanopticBackend`]: positional encodings, image
+//! generic over [`Numerics`] (loading: [`Load`](crate::graph::load::Load)):
+//! positional encodings, image
 //! features, the five mask heads with their soft masks, the four fusion
 //! blocks and the class head.
 //!
@@ -122,10 +123,7 @@
 //! and the row gathers are sequential. Any part count gives bit-identical
 //! outputs (f32 included).
 
-mod backend;
 mod load;
-
-pub use backend::{BilinearF32, PanopticBackend};
 
 pub use load::{
     load_panoptic_decoder, panoptic_decoder_capacity_plan, panoptic_decoder_load_plan,
@@ -136,7 +134,8 @@ pub use load::{
 use crate::arena::Arena;
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::Observer;
+use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::ctx::Ctx;
 use crate::graph::decoder::{fusion_block, FusionBlockInputs};
 use crate::graph::heads::{class_logits, mask_logits, mask_pool};
 use crate::kernels::attention::ATTENTION_MAX_KEYS;
@@ -245,7 +244,7 @@ fn check_map(what: &'static str, geom: &MapGeometry, len: usize, d: usize) -> Re
 }
 
 /// Checks every shape, capacity and centre; returns `M_s` per block.
-fn check_inputs<B: PanopticBackend>(
+fn check_inputs<B: Numerics>(
     w: &PanopticDecoderWeights<'_, B>,
     x: &PanopticDecoderInputs<'_, B::Elem>,
     o: &PanopticDecoderOutputs<'_, B::Elem>,
@@ -318,25 +317,32 @@ fn check_inputs<B: PanopticBackend>(
     Ok(m_rows)
 }
 
+/// What [`image_features`] writes: the sampled rows, their voxels'
+/// encodings and the gathered mask columns.
+struct ImageRows<'a, T> {
+    feats: &'a mut [T],
+    pos: &'a mut [T],
+    mask: &'a mut [T],
+}
+
 /// Samples stride `b`'s image features and gathers their encodings and
 /// mask columns. `image` and `image_pos` hold exactly the `M_s` rows
 /// [`check_inputs`] counted (`mr`), `image_mask` the `T x M_s` gathered
 /// mask (from `mask`, `T x n_s`); scratch: one frame of `n_s` positions and `n_s`
 /// voxel indices.
-#[allow(clippy::too_many_arguments)]
-fn image_features<B: PanopticBackend, E: Executor>(
-    exec: &E,
-    samplers: &[B::Bilinear; 2],
-    cameras: &[DecoderCamera<'_, B::Elem>],
+fn image_features<B: Numerics, E: Executor>(
+    (exec, arena): (&E, &mut Arena<'_>),
+    (samplers, cameras): (&[B::Sample<'_>; 2], &[DecoderCamera<'_, B::Elem>]),
     centres: &[[f32; 3]],
-    pos: &[B::Elem],
-    mask: &[B::Elem],
+    (pos, mask): (&[B::Elem], &[B::Elem]),
     (d, mr): (usize, usize),
-    image: &mut [B::Elem],
-    image_pos: &mut [B::Elem],
-    image_mask: &mut [B::Elem],
-    arena: &mut Arena<'_>,
+    out: ImageRows<'_, B::Elem>,
 ) -> Result<()> {
+    let ImageRows {
+        feats: image,
+        pos: image_pos,
+        mask: image_mask,
+    } = out;
     let nv = centres.len();
     let mut frame = arena.frame();
     let uv = frame.alloc::<[f32; 2]>(nv)?;
@@ -366,9 +372,9 @@ fn image_features<B: PanopticBackend, E: Executor>(
         let pos_k = uv.get(..k).ok_or_else(short)?;
         let (a, b, c) = (row * d, (row + k) * d, (row + 2 * k) * d);
         let out4 = image.get_mut(a..b).ok_or_else(short)?;
-        B::bilinear(exec, &samplers[0], cam.i4, &cam.i4_geom, pos_k, out4)?;
+        B::sample(exec, &samplers[0], cam.i4, &cam.i4_geom, pos_k, out4)?;
         let out8 = image.get_mut(b..c).ok_or_else(short)?;
-        B::bilinear(exec, &samplers[1], cam.i8, &cam.i8_geom, pos_k, out8)?;
+        B::sample(exec, &samplers[1], cam.i8, &cam.i8_geom, pos_k, out8)?;
         let (p4, p8) = image_pos
             .get_mut(a..c)
             .ok_or_else(short)?
@@ -408,7 +414,7 @@ fn image_features<B: PanopticBackend, E: Executor>(
 
 /// Runs the whole decoder (see the module docs) on `x`, writing the final
 /// queries, mask logits and class logits to `out`. Every named layer goes
-/// to `observer`. Scratch: one frame of `arena`
+/// to `ctx.obs`. Scratch: one frame of `ctx.arena`
 /// ([`panoptic_decoder_scratch_plan`] with `parts = exec.part_count(T)`),
 /// released on return.
 ///
@@ -420,12 +426,10 @@ fn image_features<B: PanopticBackend, E: Executor>(
 /// `"decoder.camera.i4"` / `".i8"` (length or channels), `"decoder.out.*"`),
 /// the map geometry's `InvalidParameter`, `NonFinite` / `OutOfRange`
 /// (`"decoder.centres.s{s}"`); then `ArenaTooSmall` and the kernels'.
-pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
-    exec: &E,
+pub fn panoptic_decoder<B: Numerics, E: Executor, O: Observer>(
+    ctx: &mut Ctx<'_, '_, E, O>,
     w: &PanopticDecoderWeights<'_, B>,
     x: &PanopticDecoderInputs<'_, B::Elem>,
-    arena: &mut Arena<'_>,
-    observer: &mut O,
     out: &mut PanopticDecoderOutputs<'_, B::Elem>,
 ) -> Result<()> {
     let m_rows = check_inputs(w, x, out)?;
@@ -442,23 +446,20 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
         n,
         n_voxels,
         m_rows,
-        exec.part_count(t),
+        ctx.exec.part_count(t),
         B::INT8,
     )
     .bytes();
     {
-        let mut probe = arena.frame();
+        let mut probe = ctx.arena.frame();
         probe.alloc::<u8>(need)?;
     }
-    let obs = observer;
     let td = [t, d];
-    obs.observe("decoder.queries", B::view(w.queries_params, w.queries, &td));
-    obs.observe(
-        "decoder.query_pos",
-        B::view(w.query_pos_params, w.query_pos, &td),
-    );
-    let mut frame = arena.frame();
+    ctx.observe::<B>("decoder.queries", w.queries_params, w.queries, &td);
+    ctx.observe::<B>("decoder.query_pos", w.query_pos_params, w.query_pos, &td);
+    let mut frame = ctx.arena.frame();
     let qa = frame.alloc::<B::Elem>(t * d)?;
+    let ctx = &mut Ctx::new(ctx.exec, &mut frame, &mut *ctx.obs);
     for b in 0..4 {
         let st = &x.strides[b];
         let nv = st.map.n_voxels();
@@ -472,55 +473,35 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
             2 => (&*out.queries, &mut *qa),
             _ => (&*qa, &mut *out.queries),
         };
-        let mut f = frame.frame();
-        mask_logits::<B, _, _>(
-            exec,
-            &w.mask_heads[b],
-            HEAD_PREFIXES[b],
-            n,
-            x.points,
-            src,
-            &mut f,
-            obs,
-            out.mask_logits,
-        )?;
-        let mask = f.alloc::<B::Elem>(t * nv)?;
-        mask_pool::<B, _, _>(
-            exec,
-            &w.mask_pools[b],
-            HEAD_PREFIXES[b],
-            BLOCK_STRIDES[b],
-            &st.map,
-            t,
-            out.mask_logits,
-            &mut f,
-            obs,
-            mask,
-        )?;
-        let pos = f.alloc::<B::Elem>(nv * d)?;
+        let mut f = ctx.arena.frame();
+        let ctx = &mut Ctx::new(ctx.exec, &mut f, &mut *ctx.obs);
+        let head = (HEAD_PREFIXES[b], &w.mask_heads[b]);
+        mask_logits::<B, _, _>(ctx, head, n, (x.points, src), out.mask_logits)?;
+        let mask = ctx.arena.alloc::<B::Elem>(t * nv)?;
+        let pool = (HEAD_PREFIXES[b], &w.mask_pools[b]);
+        let map = (BLOCK_STRIDES[b], &st.map);
+        mask_pool::<B, _, _>(ctx, pool, map, t, out.mask_logits, mask)?;
+        let pos = ctx.arena.alloc::<B::Elem>(nv * d)?;
         let centres: &[f32] = bytemuck::cast_slice(st.centres);
-        B::posenc(exec, &w.posenc, w.pos_params[b], centres, nv, pos)?;
-        obs.observe(POS_NAMES[b], B::view(w.pos_params[b], pos, &[nv, d]));
-        let image = f.alloc::<B::Elem>(mr * d)?;
-        let image_pos = f.alloc::<B::Elem>(mr * d)?;
-        let image_mask = f.alloc::<B::Elem>(t * mr)?;
+        B::posenc(ctx.exec, &w.posenc, w.pos_params[b], centres, nv, pos)?;
+        ctx.observe::<B>(POS_NAMES[b], w.pos_params[b], pos, &[nv, d]);
+        let image = ctx.arena.alloc::<B::Elem>(mr * d)?;
+        let image_pos = ctx.arena.alloc::<B::Elem>(mr * d)?;
+        let image_mask = ctx.arena.alloc::<B::Elem>(t * mr)?;
         image_features::<B, E>(
-            exec,
-            &w.image[b],
-            x.cameras,
+            (ctx.exec, &mut *ctx.arena),
+            (&w.image[b], x.cameras),
             st.centres,
-            pos,
-            mask,
+            (pos, mask),
             (d, mr),
-            image,
-            image_pos,
-            image_mask,
-            &mut f,
+            ImageRows {
+                feats: &mut *image,
+                pos: &mut *image_pos,
+                mask: &mut *image_mask,
+            },
         )?;
-        obs.observe(
-            IMAGE_NAMES[b],
-            B::view(B::bilinear_params(&w.image[b][0]), image, &[mr, d]),
-        );
+        let sampled = w.image[b][0].out_params();
+        ctx.observe::<B>(IMAGE_NAMES[b], sampled, image, &[mr, d]);
         let inputs = FusionBlockInputs {
             t,
             n: nv,
@@ -534,27 +515,10 @@ pub fn panoptic_decoder<B: PanopticBackend, E: Executor, O: Observer>(
             image_pos,
             image_mask: Some(image_mask),
         };
-        fusion_block::<B, _, _>(exec, b, &w.blocks[b], &inputs, &mut f, obs, dst)?;
+        fusion_block::<B, _, _>(ctx, b, &w.blocks[b], &inputs, dst)?;
     }
-    mask_logits::<B, _, _>(
-        exec,
-        &w.mask_heads[4],
-        HEAD_PREFIXES[4],
-        n,
-        x.points,
-        out.queries,
-        &mut frame,
-        obs,
-        out.mask_logits,
-    )?;
-    class_logits::<B, _, _>(
-        exec,
-        &w.class_head,
-        HEAD_PREFIXES[4],
-        t,
-        out.queries,
-        obs,
-        out.class_logits,
-    )?;
-    Ok(())
+    let head = (HEAD_PREFIXES[4], &w.mask_heads[4]);
+    mask_logits::<B, _, _>(ctx, head, n, (x.points, out.queries), out.mask_logits)?;
+    let class = (HEAD_PREFIXES[4], &w.class_head);
+    class_logits::<B, _, _>(ctx, class, t, out.queries, out.class_logits)
 }
