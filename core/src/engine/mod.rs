@@ -568,28 +568,13 @@ impl<'m, B: Load> Engine<'m, B> {
             &PanopticDecoderInputs {
                 n_points: n,
                 points: z,
-                strides: [
+                strides: [(v8, s8), (v4, s4), (v2, s2), (v1, s1)].map(|(voxels, s)| {
                     DecoderStride {
-                        voxels: v8,
-                        centres: s8.centres(),
-                        map: *s8.voxel_points(),
-                    },
-                    DecoderStride {
-                        voxels: v4,
-                        centres: s4.centres(),
-                        map: *s4.voxel_points(),
-                    },
-                    DecoderStride {
-                        voxels: v2,
-                        centres: s2.centres(),
-                        map: *s2.voxel_points(),
-                    },
-                    DecoderStride {
-                        voxels: v1,
-                        centres: s1.centres(),
-                        map: *s1.voxel_points(),
-                    },
-                ],
+                        voxels,
+                        centres: s.centres(),
+                        map: *s.voxel_points(),
+                    }
+                }),
                 cameras: &dec_cams,
             },
             &mut PanopticDecoderOutputs {

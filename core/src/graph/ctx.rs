@@ -20,7 +20,7 @@
 //! graph modules do not each write that pair of calls again.
 
 use crate::arena::Arena;
-use crate::error::Result;
+use crate::error::{check_len, checked_mul, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Numerics, Observer, OutParams};
 
@@ -84,4 +84,18 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
         self.observe::<B>(name, l.out_params(), out, shape);
         Ok(())
     }
+}
+
+/// Checks that a `rows x cols` tensor named `what` has `len` elements (the
+/// product checked for overflow); returns `rows * cols`. The shape check
+/// every forward function runs on its inputs and outputs before any work.
+pub(crate) fn check_shape(
+    what: &'static str,
+    rows: usize,
+    cols: usize,
+    len: usize,
+) -> Result<usize> {
+    let n = checked_mul(what, rows, cols)?;
+    check_len(what, n, len)?;
+    Ok(n)
 }

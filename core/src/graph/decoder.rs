@@ -720,17 +720,9 @@ pub fn load_fusion_block<'m, B: Load>(
     let d = dims.d;
     let qp = src.query_pos;
     let x0 = src.queries;
-    let xattn_voxel = load_attention::<B>(
-        m,
-        arena,
-        b,
-        "xattn_voxel",
-        dims,
-        x0,
-        qp,
-        Some((src.voxels, src.voxel_pos)),
-        src.mask,
-    )?;
+    let voxel = Some((src.voxels, src.voxel_pos));
+    let xattn_voxel =
+        load_attention::<B>(m, arena, b, "xattn_voxel", dims, x0, qp, voxel, src.mask)?;
     let norm1 = load_norm::<B>(m, arena, b, "norm1", d, &xattn_voxel.out)?;
     let x1 = norm1.out_params();
     let sattn1 = load_attention::<B>(m, arena, b, "sattn1", dims, x1, qp, None, None)?;
@@ -739,17 +731,9 @@ pub fn load_fusion_block<'m, B: Load>(
     let ffn1 = load_ffn::<B>(m, arena, b, "ffn1", dims, x2)?;
     let norm3 = load_norm::<B>(m, arena, b, "norm3", d, &ffn1.fc2)?;
     let x3 = norm3.out_params();
-    let xattn_image = load_attention::<B>(
-        m,
-        arena,
-        b,
-        "xattn_image",
-        dims,
-        x3,
-        qp,
-        Some((src.image, src.image_pos)),
-        src.image_mask,
-    )?;
+    let image = Some((src.image, src.image_pos));
+    let xi = "xattn_image";
+    let xattn_image = load_attention::<B>(m, arena, b, xi, dims, x3, qp, image, src.image_mask)?;
     let norm4 = load_norm::<B>(m, arena, b, "norm4", d, &xattn_image.out)?;
     let x4 = norm4.out_params();
     let sattn2 = load_attention::<B>(m, arena, b, "sattn2", dims, x4, qp, None, None)?;

@@ -80,7 +80,7 @@ use crate::arena::ArenaPlan;
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Numerics, Observer, OutParams};
-use crate::graph::ctx::Ctx;
+use crate::graph::ctx::{check_shape, Ctx};
 use crate::kernels::scatter_mean::VoxelPoints;
 
 // The prepared head layers live with the other layer types (the backend
@@ -140,16 +140,8 @@ pub fn mask_logits<B: Numerics, E: Executor, O: Observer>(
 ) -> Result<()> {
     check_prefix(prefix)?;
     let (d, t) = B::mask_head_dims(layer);
-    check_len(
-        "decoder.mask_logits.points",
-        checked_mul("decoder.mask_logits.points", n, d)?,
-        z.len(),
-    )?;
-    check_len(
-        "decoder.mask_logits.queries",
-        checked_mul("decoder.mask_logits.queries", t, d)?,
-        q.len(),
-    )?;
+    check_shape("decoder.mask_logits.points", n, d, z.len())?;
+    check_shape("decoder.mask_logits.queries", t, d, q.len())?;
     let nt = checked_mul("decoder.mask_logits.out", n, t)?;
     check_len("decoder.mask_logits.out", nt, out.len())?;
     if nt > 0 {
@@ -176,16 +168,8 @@ pub fn class_logits<B: Numerics, E: Executor, O: Observer>(
 ) -> Result<()> {
     check_prefix(prefix)?;
     let (d, c1) = B::linear_dims(layer);
-    check_len(
-        "decoder.class_logits.queries",
-        checked_mul("decoder.class_logits.queries", t, d)?,
-        q.len(),
-    )?;
-    check_len(
-        "decoder.class_logits.out",
-        checked_mul("decoder.class_logits.out", t, c1)?,
-        out.len(),
-    )?;
+    check_shape("decoder.class_logits.queries", t, d, q.len())?;
+    check_shape("decoder.class_logits.out", t, c1, out.len())?;
     let name = head_name(prefix, "class_logits", None);
     if c1 == 0 {
         ctx.observe::<B>(&name, layer.out_params(), out, &[t, c1]);

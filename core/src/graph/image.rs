@@ -956,9 +956,14 @@ pub fn load_image_encoder<'m, B: Load>(
         capacity: MAX_IMAGE_CONVS + 8,
         requested: MAX_IMAGE_CONVS + 9,
     };
-    params
-        .push((IMAGE_INPUT, <B as Load>::tensor_params(m, IMAGE_INPUT)?))
-        .map_err(|_| full("image.load"))?;
+    let push = |params: &mut heapless::Vec<_, { MAX_IMAGE_CONVS + 8 }>, name, p| {
+        params.push((name, p)).map_err(|_| full("image.load"))
+    };
+    push(
+        &mut params,
+        IMAGE_INPUT,
+        <B as Load>::tensor_params(m, IMAGE_INPUT)?,
+    )?;
     let find = |params: &[(&'static str, B::Params)], name: &str| {
         params
             .iter()
@@ -975,26 +980,16 @@ pub fn load_image_encoder<'m, B: Load>(
         // The max-pool keeps the stem's parameters.
         if c.input == "image.pool" && find(&params, "image.pool").is_err() {
             let p = find(&params, "image.stem")?;
-            params
-                .push(("image.pool", p))
-                .map_err(|_| full("image.load"))?;
+            push(&mut params, "image.pool", p)?;
         }
         // FPN: p4 / p3 / p2 are produced between the laterals.
         while up < FPN_UPSAMPLES && find(&params, c.input).is_err() {
             let u = &graph.upsamples[up];
-            let layer = <B as Load>::upsample_add(
-                m,
-                u.name,
-                find(&params, u.coarse)?,
-                find(&params, u.lateral)?,
-            )?;
-            params
-                .push((u.name, layer.out_params()))
-                .map_err(|_| full("image.load"))?;
-            weights
-                .upsamples
-                .push(layer)
-                .map_err(|_| full("image.weights.upsamples"))?;
+            let (coarse, lateral) = (find(&params, u.coarse)?, find(&params, u.lateral)?);
+            let layer = <B as Load>::upsample_add(m, u.name, coarse, lateral)?;
+            push(&mut params, u.name, layer.out_params())?;
+            let full = |_| full("image.weights.upsamples");
+            weights.upsamples.push(layer).map_err(full)?;
             up += 1;
         }
         let input = find(&params, c.input)?;
@@ -1003,13 +998,9 @@ pub fn load_image_encoder<'m, B: Load>(
             None => None,
         };
         let layer = <B as Load>::conv2d(m, arena, c.name, c.shape, input, residual, c.act)?;
-        params
-            .push((c.name, layer.out_params()))
-            .map_err(|_| full("image.load"))?;
-        weights
-            .convs
-            .push(layer)
-            .map_err(|_| full("image.weights.convs"))?;
+        push(&mut params, c.name, layer.out_params())?;
+        let full = |_| full("image.weights.convs");
+        weights.convs.push(layer).map_err(full)?;
     }
     // I4 and I8 read p2 and p3, so every upsample-add was loaded above.
     check_len("image.weights.upsamples", FPN_UPSAMPLES, up)?;

@@ -444,6 +444,19 @@ impl Load for F32Backend {
     }
 }
 
+/// An int8 layer prepared by value from its output `{name}.qparams`.
+fn i8_op<K>(
+    m: &Model<'_>,
+    name: &str,
+    prepare: impl FnOnce(QuantParams) -> Result<K>,
+) -> Result<I8Op<K>> {
+    let output = m.qparams(name)?;
+    Ok(I8Op {
+        kernel: prepare(output)?,
+        output,
+    })
+}
+
 impl Load for I8Backend {
     const PRECISION: Precision = Precision::Int8;
 
@@ -551,9 +564,9 @@ impl Load for I8Backend {
         coarse: QuantParams,
         lateral: QuantParams,
     ) -> Result<I8Op<Upsample2xAddI8>> {
-        let output = m.qparams(name)?;
-        let kernel = Upsample2xAddI8::prepare(coarse, lateral, output)?;
-        Ok(I8Op { kernel, output })
+        i8_op(m, name, |out| {
+            Upsample2xAddI8::prepare(coarse, lateral, out)
+        })
     }
 
     fn add<'m>(
@@ -563,9 +576,7 @@ impl Load for I8Backend {
         b: QuantParams,
         act: Activation,
     ) -> Result<I8Op<AddI8>> {
-        let output = m.qparams(name)?;
-        let kernel = AddI8::prepare(a, b, output, act)?;
-        Ok(I8Op { kernel, output })
+        i8_op(m, name, |out| AddI8::prepare(a, b, out, act))
     }
 
     fn layer_norm<'m>(
@@ -678,15 +689,11 @@ impl Load for I8Backend {
     }
 
     fn v2p<'m>(m: &Model<'m>, name: &str, input: QuantParams) -> Result<I8Op<TrilinearI8>> {
-        let output = m.qparams(name)?;
-        let kernel = TrilinearI8::new(input, output)?;
-        Ok(I8Op { kernel, output })
+        i8_op(m, name, |out| TrilinearI8::new(input, out))
     }
 
     fn sample<'m>(m: &Model<'m>, name: &str, input: QuantParams) -> Result<I8Op<BilinearQ8>> {
-        let output = m.qparams(name)?;
-        let kernel = BilinearQ8::new(input, output)?;
-        Ok(I8Op { kernel, output })
+        i8_op(m, name, |out| BilinearQ8::new(input, out))
     }
 
     fn concat<'m>(
@@ -695,9 +702,7 @@ impl Load for I8Backend {
         a: QuantParams,
         b: QuantParams,
     ) -> Result<I8Op<ConcatI8>> {
-        let output = m.qparams(name)?;
-        let kernel = ConcatI8::prepare(a, b, output)?;
-        Ok(I8Op { kernel, output })
+        i8_op(m, name, |out| ConcatI8::prepare(a, b, out))
     }
 
     fn embedding<'m>(

@@ -6,7 +6,7 @@ use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::{Executor, MAX_PARTS};
 use crate::graph::backend::{Numerics, Observer, OutParams};
-use crate::graph::ctx::Ctx;
+use crate::graph::ctx::{check_shape, Ctx};
 use crate::graph::lidar::geometry::{LidarGeometry, StrideGeometry, N_STRIDES};
 use crate::graph::lidar::weights::{
     name, point_stage_widths, DownStageWeights, FusionWeights, LidarWeights, PointStageWeights,
@@ -304,28 +304,15 @@ fn conv_obs<B: Numerics, E: Executor, O: Observer>(
     Ok(())
 }
 
-/// Copies rows `idx` of `src` (`c` wide) into consecutive rows of `dst`.
-fn gather<T: Copy>(src: &[T], c: usize, idx: &[u32], dst: &mut [T]) {
-    if c == 0 {
-        return;
-    }
-    for (row, &p) in dst.chunks_exact_mut(c).zip(idx) {
+/// Copies `c`-wide rows between `src` and `dst` by `idx`: gather
+/// (`dst[k] = src[idx[k]]`) or, with `scatter`, `dst[idx[k]] = src[k]`.
+/// Rows out of range are skipped (lengths are checked by the caller).
+fn permute_rows<T: Copy>(src: &[T], dst: &mut [T], c: usize, idx: &[u32], scatter: bool) {
+    for (k, &p) in idx.iter().enumerate() {
         let p = p as usize;
-        if let Some(s) = src.get(p * c..(p + 1) * c) {
-            row.copy_from_slice(s);
-        }
-    }
-}
-
-/// Copies consecutive rows of `src` into rows `idx` of `dst`.
-fn scatter<T: Copy>(src: &[T], c: usize, idx: &[u32], dst: &mut [T]) {
-    if c == 0 {
-        return;
-    }
-    for (row, &p) in src.chunks_exact(c).zip(idx) {
-        let p = p as usize;
-        if let Some(d) = dst.get_mut(p * c..(p + 1) * c) {
-            d.copy_from_slice(row);
+        let (s, d) = if scatter { (k, p) } else { (p, k) };
+        if let (Some(a), Some(b)) = (src.get(s * c..(s + 1) * c), dst.get_mut(d * c..(d + 1) * c)) {
+            b.copy_from_slice(a);
         }
     }
 }
@@ -419,7 +406,7 @@ fn fusion<B: Numerics, E: Executor, O: Observer>(
     let order = fx.order.get(..n).ok_or_else(short)?;
     let z = pre(z, n * c)?;
     let grouped = pre(bufs.b1, n * c)?;
-    gather(z, c, order, grouped);
+    permute_rows(z, grouped, c, order, false);
     let (plus, minus) = grouped.split_at_mut(np * c);
     // Z+ <- MLP_fusion([Z+, bilinear(I4)]), fc1 split into point + image.
     let im = pre(bufs.img, np * d)?;
@@ -455,7 +442,7 @@ fn fusion<B: Numerics, E: Executor, O: Observer>(
     let p3 = &fname("mlp_pseudo.fc3");
     ctx.linear::<B>(&fw.pseudo[2], nm, (t, None), minus, p3)?;
     // Back to the original point order.
-    scatter(grouped, c, order, z);
+    permute_rows(grouped, z, c, order, true);
     let fused = fw.pseudo[2].out_params();
     ctx.observe::<B>(&name(format_args!("lidar.fusion{k}")), fused, z, &[n, c]);
     Ok(())
@@ -635,11 +622,7 @@ pub fn lidar_backbone<B: Numerics, E: Executor, O: Observer>(
     let d = w.d_model;
     let n = geom.n_points();
     let nv = geom.n_voxels();
-    check_len(
-        "lidar.points",
-        checked_mul("lidar.points", n, POINT_FEATURES)?,
-        x.points.len(),
-    )?;
+    check_shape("lidar.points", n, POINT_FEATURES, x.points.len())?;
     if !x.pixels.is_empty() {
         check_len("lidar.pixels", n, x.pixels.len())?;
     }

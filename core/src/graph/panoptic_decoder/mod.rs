@@ -135,7 +135,7 @@ use crate::arena::Arena;
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::graph::backend::{Numerics, Observer, OutParams};
-use crate::graph::ctx::Ctx;
+use crate::graph::ctx::{check_shape, Ctx};
 use crate::graph::decoder::{fusion_block, FusionBlockInputs};
 use crate::graph::heads::{class_logits, mask_logits, mask_pool};
 use crate::kernels::attention::ATTENTION_MAX_KEYS;
@@ -253,17 +253,9 @@ fn check_inputs<B: Numerics>(
     let lim = &w.limits;
     let n = x.n_points;
     check_capacity("decoder.points", lim.max_points, n)?;
-    check_len(
-        "decoder.points",
-        checked_mul("decoder.points", n, d)?,
-        x.points.len(),
-    )?;
+    check_shape("decoder.points", n, d, x.points.len())?;
     check_len("decoder.out.queries", t * d, o.queries.len())?;
-    check_len(
-        "decoder.out.mask_logits",
-        checked_mul("decoder.out.mask_logits", n, t)?,
-        o.mask_logits.len(),
-    )?;
+    check_shape("decoder.out.mask_logits", n, t, o.mask_logits.len())?;
     check_len("decoder.out.class_logits", t * c1, o.class_logits.len())?;
     check_capacity("decoder.cameras", lim.max_cameras, x.cameras.len())?;
     for cam in x.cameras {
