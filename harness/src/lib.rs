@@ -8,9 +8,10 @@
 //! - models: model files ([`models`]), calibration into the int8 blob
 //!   ([`mod@calibrate`]), the firmware's smoke run ([`firmware`]);
 //! - comparisons: the f32-vs-int8 lockstep ([`compare`]), the eval
-//!   pipeline and report ([`eval`]), the devkit metrics ([`metrics`]), the
-//!   golden results ([`golden`]), reference traces for the PyTorch
-//!   implementation ([`trace`]), pictures ([`render`]);
+//!   pipeline and report ([`eval`]), the no-data demo on it ([`demo`]), the
+//!   devkit metrics ([`metrics`]), the golden results ([`golden`]),
+//!   reference traces for the PyTorch implementation ([`trace`]), pictures
+//!   ([`render`]);
 //! - leaves: option names ([`options`]), a config as JSON
 //!   ([`mod@config_json`]), the std-thread executor ([`threads`]).
 
@@ -24,6 +25,7 @@ pub mod cmd;
 pub mod compare;
 pub mod config_json;
 pub mod data;
+pub mod demo;
 pub mod eval;
 pub mod firmware;
 pub mod golden;

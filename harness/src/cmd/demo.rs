@@ -1,44 +1,17 @@
 //! `fourd demo [--json] [--out DIR] [--frames N] [--seed S] [--model FILE |
 //! --seeded [--config C]] [--calib-seed S] [--calib-frames N] [--points N]
-//! [--threads N]`: the README's main command, needing no data: a short
-//! simulated drive of held-out seed [`DEFAULT_SEED`] (one camera at the
-//! config's image size), the trained float model `models/small.safetensors`
-//! (or `--model`, or with `--seeded` the seeded untrained model of
-//! `--config`), its int8 model calibrated on another simulated drive (a
-//! training seed, MSE ranges), both through [`crate::eval::run_pipeline`],
-//! the comparison table, and a report folder (`report.json` in the shape of
-//! `fourd eval`'s, the int8 `NNNNNN.label` files, and the pictures of
-//! [`crate::render::pictures`]).
-//!
-//! The simulated HDL-32E sweeps (~32k points) are thinned evenly to
-//! [`DEFAULT_POINTS`] per scan, [`DEFAULT_FRAMES`] frames.
+//! [--threads N]`: the options looked up into [`DemoOptions`], then
+//! [`crate::demo::demo`] (the README's main command, needing no data).
 
 use std::path::PathBuf;
-use std::time::Instant;
 
-use fourd_core::config::ClassSet;
-use fourd_quant::RangeMethod;
-
-use crate::eval::sources::simulate_sequence;
-use crate::eval::{
-    calibrated_int8, run_pipeline_after, seeded_config, seeded_models, write_outputs, EvalRun,
-    PipelineArgs, Sequence,
+pub use crate::demo::{
+    Demo, DEFAULT_CALIB_FRAMES, DEFAULT_CALIB_SEED, DEFAULT_FRAMES, DEFAULT_POINTS, DEFAULT_SEED,
 };
-use crate::models::{read_float_model, shipped_model_path};
-use crate::options::{bar, check_threads, config_by_name};
-use crate::render::pictures::write_pictures;
+use crate::demo::{DemoModel, DemoOptions};
+use crate::models::shipped_model_path;
+use crate::options::config_by_name;
 
-/// Frames of the default drive.
-pub const DEFAULT_FRAMES: usize = 3;
-/// Points per scan of the default drive (sweeps thinned evenly).
-pub const DEFAULT_POINTS: usize = 16384;
-/// Seed of the default drive: held out (the shipped model was trained on
-/// seeds 1 to 8 and calibrated on seed 1; see models/README.md).
-pub const DEFAULT_SEED: u64 = 1001;
-/// Seed of the calibration drive: one of the training drives.
-pub const DEFAULT_CALIB_SEED: u64 = 1;
-/// Frames of the calibration drive.
-pub const DEFAULT_CALIB_FRAMES: usize = 4;
 /// Arguments of `fourd demo`.
 #[derive(clap::Args, Clone, Debug)]
 pub struct DemoArgs {
@@ -82,6 +55,28 @@ pub struct DemoArgs {
     pub threads: usize,
 }
 
+impl DemoArgs {
+    /// The options with the model looked up (`--seeded --config`, or
+    /// `--model`, default the shipped model).
+    pub fn options(&self) -> Result<DemoOptions, String> {
+        let model = if self.seeded {
+            DemoModel::Seeded(config_by_name(&self.config)?)
+        } else {
+            DemoModel::Trained(self.model.clone().unwrap_or_else(shipped_model_path))
+        };
+        Ok(DemoOptions {
+            out: self.out.clone(),
+            frames: self.frames,
+            seed: self.seed,
+            model,
+            calib_seed: self.calib_seed,
+            calib_frames: self.calib_frames,
+            points: self.points,
+            threads: self.threads,
+        })
+    }
+}
+
 impl Default for DemoArgs {
     /// The CLI defaults.
     fn default() -> Self {
@@ -101,126 +96,15 @@ impl Default for DemoArgs {
     }
 }
 
-/// What the demo produced.
-pub struct Demo {
-    /// The simulated (thinned) drive.
-    pub seq: Sequence,
-    /// The comparison.
-    pub run: EvalRun,
-    /// The report JSON written to `report.json`.
-    pub json: serde_json::Value,
-    /// Files written.
-    pub written: Vec<PathBuf>,
-    /// Wall time up to the report, seconds.
-    pub wall_s: f64,
-}
-
-/// Runs the demo and writes its folder.
+/// Runs the demo ([`crate::demo::demo`]) and writes its folder.
 pub fn demo(args: &DemoArgs, progress: bool) -> Result<Demo, String> {
-    let start = Instant::now();
-    if args.frames == 0 {
-        return Err("--frames 0: the drive needs at least 1 frame".into());
-    }
-    check_threads(args.threads)?;
-    if args.points == 0 {
-        return Err("--points 0: keep at least 1 point per scan".into());
-    }
-    let (cfg, trained) = if args.seeded {
-        let (cfg, note) = seeded_config(&config_by_name(&args.config)?);
-        (cfg, Err(note))
-    } else {
-        let path = args.model.clone().unwrap_or_else(shipped_model_path);
-        let (cfg, float) = read_float_model(&path)?;
-        (cfg, Ok((path, float)))
-    };
-    if cfg.classes != ClassSet::NuScenes {
-        return Err(format!(
-            "config {}: the simulator labels nuScenes classes",
-            cfg.name
-        ));
-    }
-    if args.calib_frames == 0 {
-        return Err("--calib-frames 0: calibrate on at least 1 frame".into());
-    }
-    let (w, h) = cfg.capacities.max_image;
-    let cams = cfg.capacities.max_cameras.min(1);
-    let points = args.points.min(cfg.capacities.max_points);
-    let pb = bar(0, "simulating the drive", progress);
-    let mut seq = simulate_sequence(args.seed, args.frames, cams, (w as u32, h as u32))?;
-    pb.finish_and_clear();
-    seq.thin_to(points);
-    let sim_s = start.elapsed().as_secs_f64();
-    let t0 = Instant::now();
-    let (float, int8, model) = match trained {
-        Err(note) => {
-            seq.notes.push(note);
-            seeded_models(&cfg, 0, &seq, RangeMethod::Mse, args.threads, progress)?
-        }
-        Ok((path, float)) => {
-            let mut calib = simulate_sequence(
-                args.calib_seed,
-                args.calib_frames,
-                cams,
-                (w as u32, h as u32),
-            )?;
-            calib.thin_to(points);
-            let (int8, how) = calibrated_int8(
-                &cfg,
-                &float,
-                &calib,
-                RangeMethod::Mse,
-                args.threads,
-                progress,
-            )?;
-            let what = format!(
-                "trained float model {}, int8 calibrated on simulated drive seed {} ({how})",
-                path.display(),
-                args.calib_seed
-            );
-            (float, int8, what)
-        }
-    };
-    let calib_s = t0.elapsed().as_secs_f64();
-    let run = run_pipeline_after(
-        &seq,
-        &PipelineArgs::new(cfg, &float, &int8, model, args.threads, progress),
-        [("simulate", sim_s), ("model + calibration", calib_s)],
-    )?;
-    let wall_s = start.elapsed().as_secs_f64();
-    let mut json = run.report.to_json();
-    json["wall_s"] = serde_json::json!(wall_s);
-    let mut written = write_outputs(&args.out, &run, &json)?;
-    written.extend(write_pictures(&args.out, &seq, &run)?);
-    Ok(Demo {
-        seq,
-        run,
-        json,
-        written,
-        wall_s,
-    })
+    crate::demo::demo(&args.options()?, progress)
 }
 
 /// `fourd demo`: the table and what was written (or with `--json` the
 /// report JSON alone).
 pub fn run(args: &DemoArgs) -> Result<String, String> {
-    let d = demo(args, !args.json)?;
-    if args.json {
-        return serde_json::to_string(&d.json).map_err(|e| e.to_string());
-    }
-    let files: Vec<String> = d
-        .written
-        .iter()
-        .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
-        .collect();
-    Ok(format!(
-        "{}\nwrote {} to {} ({} files: {})\ndemo wall time {:.1} s",
-        d.run.report.table(),
-        "the report",
-        args.out.display(),
-        files.len(),
-        files.join(", "),
-        d.wall_s
-    ))
+    crate::demo::demo_printout(&args.options()?, args.json)
 }
 
 /// Parses `fourd demo`'s arguments (`argv` without the program and

@@ -1,12 +1,10 @@
 //! `fourd sim --seed S --frames N --out DIR [--lidar hdl32|hdl64]
 //! [--cameras K] [--image WxH] [--threads T]`: a simulated drive written
 //! as a SemanticKITTI sequence folder ([`crate::sim::files`] has the
-//! layout, [`files::write_drive`] writes it), with a progress bar.
+//! layout, [`files::write_drive_printout`] writes it with a progress bar).
 
 use std::path::PathBuf;
-use std::time::Instant;
 
-use crate::options::{bar, check_threads};
 use crate::sim::{files, LidarModel, SimConfig};
 
 /// Arguments of `fourd sim`.
@@ -62,26 +60,8 @@ pub fn sim_config(args: &SimArgs) -> Result<SimConfig, String> {
     Ok(cfg)
 }
 
-/// `fourd sim`: writes the drive with a progress bar; the line to print.
+/// `fourd sim`: writes the drive with a progress bar
+/// ([`files::write_drive_printout`]); the line to print.
 pub fn run(args: &SimArgs) -> Result<String, String> {
-    let cfg = sim_config(args)?;
-    check_threads(args.threads)?;
-    let bar = bar(cfg.frames, "sim", true);
-    let t0 = Instant::now();
-    let summary = files::write_drive(&cfg, &args.out, args.threads, &bar)?;
-    bar.finish_and_clear();
-    let secs = t0.elapsed().as_secs_f64();
-    Ok(format!(
-        "wrote a {} drive (seed {}, {} frames, {} camera(s), {} classes) to {} in {secs:.1} s: \
-         {} points ({:.1} % ego-body returns, label 0), {} files",
-        cfg.lidar.name(),
-        cfg.seed,
-        summary.frames,
-        cfg.cameras,
-        crate::metrics::classes::dataset_name(cfg.lidar.class_set()),
-        args.out.display(),
-        summary.points,
-        100.0 * summary.ego_points as f64 / summary.points.max(1) as f64,
-        summary.files
-    ))
+    files::write_drive_printout(&sim_config(args)?, &args.out, args.threads)
 }

@@ -2,21 +2,14 @@
 //! [--model FLOAT.safetensors | --seed S] [--config NAME] [--classes SET]
 //! [--frames K] [--max-points N] [--cameras C] [--score-threshold X]
 //! [--inputs-only] --out T.safetensors`: the reference trace of the f32
-//! engine ([`crate::trace`] has the file's layout): the options read into
-//! [`TraceInputs`], then [`record_trace`] and [`write_trace`].
+//! engine ([`crate::trace`] has the file's layout): the options looked up
+//! into [`TraceOptions`], then [`crate::trace::trace_to_file`].
 
 use std::path::PathBuf;
 
-use fourd_core::config::ClassSet;
-
 use super::SourceArgs;
-use crate::eval::sources::{
-    max_cameras, read_nuscenes_with, read_semantickitti_with, sequence_class_set,
-    simulate_sequence, Source,
-};
-use crate::eval::SEEDED_SCORE_THRESHOLD;
-use crate::options::{class_set_by_name, class_set_name, config_by_name};
-use crate::trace::{record_trace, write_trace, TraceInputs, DEFAULT_TRACE_FRAMES};
+use crate::options::{class_set_by_name, config_by_name};
+use crate::trace::{TraceInputs, TraceOptions};
 
 /// Arguments of `fourd trace`.
 #[derive(clap::Args, Clone, Debug)]
@@ -80,124 +73,40 @@ impl TraceArgs {
             out,
         }
     }
+
+    /// The options with their names looked up (the source, `--config`,
+    /// `--classes`).
+    pub fn options(&self) -> Result<TraceOptions, String> {
+        Ok(TraceOptions {
+            source: self.source.source()?,
+            config: config_by_name(&self.config)?,
+            classes: self
+                .classes
+                .as_deref()
+                .map(|name| class_set_by_name("--classes", name))
+                .transpose()?,
+            model: self.model.clone(),
+            seed: self.seed,
+            frames: self.frames,
+            max_points: self.max_points,
+            cameras: self.cameras,
+            score_threshold: self.score_threshold,
+            inputs_only: self.inputs_only,
+            out: self.out.clone(),
+        })
+    }
 }
 
-/// Reads the config, the model and the sequence `args` name.
+/// Reads the config, the model and the sequence `args` name
+/// ([`crate::trace::trace_inputs`]).
 pub fn trace_inputs(args: &TraceArgs) -> Result<TraceInputs, String> {
-    let source = args.source.source()?;
-    let mut cfg = config_by_name(&args.config)?;
-    let classes = match (&args.classes, &source) {
-        (Some(name), _) => class_set_by_name("--classes", name)?,
-        (None, Source::SemanticKitti(dir)) => sequence_class_set(dir)?,
-        (None, _) => ClassSet::NuScenes,
-    };
-    cfg = cfg.with_classes(classes);
-    let threshold = args.score_threshold.unwrap_or(SEEDED_SCORE_THRESHOLD);
-    if !(0.0..=1.0).contains(&threshold) {
-        return Err(format!("--score-threshold {threshold}: must be in [0, 1]"));
-    }
-    cfg.score_threshold = threshold;
-    let cap = cfg.capacities.max_points;
-    let max_points = args.max_points.unwrap_or(cap);
-    if max_points == 0 || max_points > cap {
-        return Err(format!(
-            "--max-points {max_points}: the {} config takes 1..={cap} points per scan",
-            cfg.name
-        ));
-    }
-    let frames = args.frames.unwrap_or(match source {
-        Source::NuScenes(_) => 1,
-        _ => DEFAULT_TRACE_FRAMES,
-    });
-    if frames == 0 {
-        return Err("--frames 0: trace at least 1 step".into());
-    }
-    let max_cams = max_cameras(&cfg, args.cameras)?;
-    let cams = args.cameras.unwrap_or(max_cams);
-    let (w, h) = cfg.capacities.max_image;
-    let image = (w as u32, h as u32);
-    let mut seq = match &source {
-        Source::SemanticKitti(dir) => {
-            let seq = read_semantickitti_with(dir, Some(frames), Some(image), cams)?;
-            let found = seq.cameras.first().map_or(0, Vec::len);
-            if args.cameras.is_some_and(|c| found < c) {
-                return Err(format!(
-                    "--cameras {cams} with --semantickitti {}: the folder has {found} camera(s)",
-                    dir.display(),
-                ));
-            }
-            if seq.scans.len() < frames {
-                return Err(format!(
-                    "--semantickitti {}: {} frames, fewer than --frames {frames}",
-                    dir.display(),
-                    seq.scans.len()
-                ));
-            }
-            seq
-        }
-        Source::NuScenes(dir) => {
-            if frames != 1 {
-                return Err(format!(
-                    "--frames {frames} with --nuscenes {}: the folder holds one sample, give \
-                     --frames 1",
-                    dir.display()
-                ));
-            }
-            read_nuscenes_with(dir, image, cams, true)?
-        }
-        Source::Sim(seed) => simulate_sequence(*seed, frames, cams, image)
-            .map_err(|e| format!("--sim {seed}: {e}"))?,
-    };
-    seq.thin_to(max_points);
-    seq.validate()?;
-    let (model, model_desc) = match &args.model {
-        Some(path) => (
-            crate::models::read_float_model_for(path, &cfg)?,
-            path.display().to_string(),
-        ),
-        None => (
-            fourd_quant::seeded_engine_model(&cfg, args.seed).map_err(|e| e.to_string())?,
-            format!(
-                "seeded float model (config {}, {} classes, seed {}, not trained)",
-                cfg.name,
-                class_set_name(cfg.classes),
-                args.seed
-            ),
-        ),
-    };
-    Ok(TraceInputs {
-        config: cfg,
-        model,
-        model_desc,
-        seq,
-    })
+    crate::trace::trace_inputs(&args.options()?)
 }
 
 /// `fourd trace`: reads the inputs, records the trace, writes `--out`;
 /// returns the summary line.
 pub fn run(args: &TraceArgs) -> Result<String, String> {
-    let inputs = trace_inputs(args)?;
-    let trace = record_trace(&inputs, args.inputs_only)?;
-    write_trace(&trace, &args.out)?;
-    let bytes = std::fs::metadata(&args.out).map_or(0, |m| m.len());
-    let layers: usize = trace.layers.iter().map(Vec::len).sum();
-    Ok(format!(
-        "wrote {} ({} steps, {} tensors of which {layers} layer outputs, {bytes} bytes); {}; \
-         model: {}; config {} ({} classes), score threshold {}{}",
-        args.out.display(),
-        trace.layers.len(),
-        trace.tensors.len(),
-        inputs.seq.source,
-        inputs.model_desc,
-        inputs.config.name,
-        class_set_name(inputs.config.classes),
-        inputs.config.score_threshold,
-        if inputs.seq.notes.is_empty() {
-            String::new()
-        } else {
-            format!("; {}", inputs.seq.notes.join("; "))
-        }
-    ))
+    crate::trace::trace_to_file(&args.options()?)
 }
 
 /// Parses `fourd trace`'s arguments (`argv` without the program and

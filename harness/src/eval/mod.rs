@@ -9,7 +9,8 @@
 //!   the even thinning that fits scans into a config;
 //! - [`pipeline`]: [`run_pipeline`], predictions as packed labels
 //!   ([`to_labels`]);
-//! - [`report`]: [`EvalReport`], its JSON and table.
+//! - [`report`]: [`EvalReport`], its JSON and table;
+//! - [`mod@run`]: the `fourd eval` run ([`eval()`] on [`EvalOptions`]).
 //!
 //! How things are measured:
 //! - clip `k` is (scan `k`, scan `k - 1`) with scan `k`'s cameras, one
@@ -39,6 +40,7 @@
 
 pub mod pipeline;
 pub mod report;
+pub mod run;
 pub mod sources;
 
 use std::path::{Path, PathBuf};
@@ -48,6 +50,7 @@ use fourd_quant::{RangeMethod, TensorMap};
 
 pub use pipeline::{run_pipeline, to_labels, EvalRun, PipelineArgs};
 pub use report::{EvalReport, FrameRow, LayerRow};
+pub use run::{eval, eval_printout, EvalOptions, DEFAULT_SIM_FRAMES};
 pub use sources::Sequence;
 
 use crate::clips::{camera_inputs, CalibData};

@@ -30,11 +30,13 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 use fourd_core::config::ClassSet;
 use fourd_core::engine::clip::{invert_rigid, mul4};
 
 use super::{SimConfig, Simulator};
+use crate::options::{bar, check_threads};
 
 /// `sim.json`'s `format`.
 pub const FORMAT: &str = "fourd-sim/1";
@@ -258,4 +260,29 @@ fn write_frame(
         .map_err(|e| format!("writing {}: {e}", path.display()))?;
     }
     Ok((f.scan.points.len(), f.labels))
+}
+
+/// What `fourd sim` does: [`write_drive`] with a progress bar, after
+/// checking `threads`; returns the line to print (what was written, how
+/// many points, how long it took).
+pub fn write_drive_printout(cfg: &SimConfig, dir: &Path, threads: usize) -> Result<String, String> {
+    check_threads(threads)?;
+    let bar = bar(cfg.frames, "sim", true);
+    let t0 = Instant::now();
+    let summary = write_drive(cfg, dir, threads, &bar)?;
+    bar.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    Ok(format!(
+        "wrote a {} drive (seed {}, {} frames, {} camera(s), {} classes) to {} in {secs:.1} s: \
+         {} points ({:.1} % ego-body returns, label 0), {} files",
+        cfg.lidar.name(),
+        cfg.seed,
+        summary.frames,
+        cfg.cameras,
+        crate::metrics::classes::dataset_name(cfg.lidar.class_set()),
+        dir.display(),
+        summary.points,
+        100.0 * summary.ego_points as f64 / summary.points.max(1) as f64,
+        summary.files
+    ))
 }

@@ -19,8 +19,8 @@
 //! `--max-points` (default the config's capacity) with
 //! [`Sequence::thin_to`]. Clip `k` is (scan `k`, scan `k - 1`) with scan
 //! `k`'s cameras, built as `fourd calibrate` / eval / golden build them
-//! ([`CalibData::clips`]); `fourd trace` ([`crate::cmd::trace`]) reads
-//! the options into [`TraceInputs`]. The model is `--model` (float safetensors,
+//! ([`CalibData::clips`]); [`trace_inputs`] reads them into
+//! [`TraceInputs`] from the options ([`TraceOptions`]). The model is `--model` (float safetensors,
 //! checked against the network) or the seeded model of the config
 //! (`--seed`, default 0). The score threshold defaults to what eval uses
 //! for the seeded model, [`crate::eval::SEEDED_SCORE_THRESHOLD`] (0.05), with or without
@@ -68,6 +68,10 @@ use crate::clips::{camera_inputs, CalibData};
 use crate::config_json::config_json;
 use crate::eval::Sequence;
 use crate::threads::StdThreads;
+
+pub mod inputs;
+
+pub use inputs::{trace_inputs, trace_to_file, TraceOptions};
 
 /// `fourd.format` of a trace file.
 pub const TRACE_FORMAT: &str = "fourd-trace/1";
