@@ -46,7 +46,7 @@ pub enum DemoModel {
     Trained(PathBuf),
     /// The seeded, untrained model of this preset (score threshold lowered
     /// so that not every point is void).
-    Seeded(Config),
+    Seeded(Box<Config>),
 }
 
 /// What the demo runs (`fourd demo`'s options).

@@ -60,7 +60,7 @@ impl DemoArgs {
     /// `--model`, default the shipped model).
     pub fn options(&self) -> Result<DemoOptions, String> {
         let model = if self.seeded {
-            DemoModel::Seeded(config_by_name(&self.config)?)
+            DemoModel::Seeded(Box::new(config_by_name(&self.config)?))
         } else {
             DemoModel::Trained(self.model.clone().unwrap_or_else(shipped_model_path))
         };
