@@ -722,7 +722,7 @@ fn conv2d_i8_prepare_errors() {
     let mut bad = c;
     bad.output.scale = 0.0;
     let e = prepare_wb(&bad, &w, None, &mut rq).unwrap_err();
-    assert_err!(e, InvalidParameter, "quant.scale");
+    assert_err!(e, InvalidParameter, "conv2d.output");
     let mut bad = c;
     bad.input.zero_point = 200;
     assert!(matches!(

@@ -1285,7 +1285,7 @@ fn conv_shape_and_parameter_errors() {
                 input: bad_zp,
                 ..spec
             },
-            "sparse_conv.input.zero_point",
+            "sparse_conv.input",
             0,
         ),
     ];

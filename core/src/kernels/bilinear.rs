@@ -35,7 +35,7 @@
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fmath;
-use crate::quant::{requantize_i8, QuantParams, Requant};
+use crate::quant::{requantize_i8, QuantParams, Requant, Rescale};
 
 /// Largest feature-map height / width: 2^20, which keeps sample coordinates
 /// and their fractional parts exact in f32.
@@ -203,9 +203,7 @@ impl BilinearQ8 {
     /// requantisation `s_in / s_out / 2^15` (the accumulator is in units of
     /// `s_in * 2^-15`).
     pub fn new(input: QuantParams, output: QuantParams) -> Result<Self> {
-        let input = QuantParams::new(input.scale, input.zero_point)?;
-        let output = QuantParams::new(output.scale, output.zero_point)?;
-        let rq = Requant::from_real(input.scale as f64 / output.scale as f64 / Q15_ONE as f64)?;
+        let Rescale { input, output, rq } = Rescale::new(input, output, Q15_ONE as f64)?;
         Ok(BilinearQ8 { input, output, rq })
     }
 }

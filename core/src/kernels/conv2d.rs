@@ -40,7 +40,7 @@
 //! `k*k*c_in*128*127 < 2^31`, i.e. `k*k*c_in <= 132104`).
 //!
 //! # int8 output stage
-//! The shared [`EpilogueI8`] (bounds derived in `kernels/epilogue.rs`):
+//! The shared [`EpilogueI8`](crate::kernels::epilogue::EpilogueI8) (bounds derived in `kernels/epilogue.rs`):
 //! - No residual: `q = sat_i8(Requant(s_in*s_w[c]/s_out)(acc) + zp_out)`: one
 //!   rounding, `|q - y/s_out - zp_out| <= 1/2 + 2^-31 |y|/s_out` LSB before
 //!   saturation (y the exact real output).
@@ -68,8 +68,8 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
-use crate::kernels::epilogue::{ActI8, EpilogueI8};
-use crate::quant::{Activation, ChannelScales, QuantParams, Requant};
+use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
+use crate::quant::{Activation, QuantParams, Requant};
 
 /// Output size of a convolution or pooling window along one dimension:
 /// `(input + 2 * pad - k) / stride + 1` (floor), `Some(0)` for `input == 0`,
@@ -420,24 +420,8 @@ impl<'a> Conv2dI8<'a> {
     pub fn prepare(cfg: &Conv2dI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
         let (shape, weights, bias) = (cfg.shape, cfg.weights, cfg.bias);
         let dims = shape.validate()?;
-        check_len("conv2d.weights", dims.weights_len, weights.len())?;
-        check_len("conv2d.weight_scales", shape.c_out, cfg.weight_scales.len())?;
-        if let Some(b) = bias {
-            check_len("conv2d.bias", shape.c_out, b.len())?;
-        }
-        check_len("conv2d.requant", shape.c_out, requant.len())?;
-        let input = QuantParams::new(cfg.input.scale, cfg.input.zero_point)?;
-        let output = QuantParams::new(cfg.output.scale, cfg.output.zero_point)?;
-        ChannelScales::new(cfg.weight_scales)?;
-        if let Some(i) = weights.iter().position(|&w| w == i8::MIN) {
-            return Err(Error::OutOfRange {
-                what: "conv2d.weights",
-                index: i,
-                value: -128,
-                min: -127,
-                max: 127,
-            });
-        }
+        let epilogue = prepare_i8_layer!("conv2d", cfg, dims.weights_len, shape.c_out, requant)?;
+        let input = cfg.input;
         // Accumulator bound (u64, exact): max|bias| + k*k*c_in * 127 * X.
         let x_max = (127 - input.zero_point).max(128 + input.zero_point) as u64;
         let taps = (shape.k as u64)
@@ -454,14 +438,6 @@ impl<'a> Conv2dI8<'a> {
                 requested: usize::try_from(bound).unwrap_or(usize::MAX),
             });
         }
-        let epilogue = EpilogueI8::prepare(
-            input.scale,
-            cfg.weight_scales,
-            output,
-            cfg.residual,
-            cfg.act,
-            requant,
-        )?;
         Ok(Conv2dI8 {
             shape,
             dims,
@@ -488,7 +464,7 @@ impl<'a> Conv2dI8<'a> {
     /// parameters. Errors: `ShapeMismatch` for `"conv2d.input"`,
     /// `"conv2d.output"`, `"conv2d.residual"`; `InvalidParameter`
     /// (`"conv2d.residual"`) for a residual missing although prepared, or
-    /// given although not prepared ([`EpilogueI8::check_residual`]).
+    /// given although not prepared ([`EpilogueI8::check_residual`](crate::kernels::epilogue::EpilogueI8::check_residual)).
     pub fn run<E: Executor>(
         &self,
         exec: &E,

@@ -132,6 +132,118 @@ pub fn check_quant_params(what: &'static str, p: QuantParams) -> Result<()> {
     check_zero_point(what, p.zero_point)
 }
 
+/// The error names of one int8 dot-product layer's config checks
+/// ([`I8Layer::prepare`]), built from the op's name by `prepare_i8_layer!`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct I8LayerNames {
+    pub weights: &'static str,
+    pub weight_scales: &'static str,
+    pub bias: &'static str,
+    pub requant: &'static str,
+    pub input: &'static str,
+    pub output: &'static str,
+    pub residual: &'static str,
+}
+
+/// [`I8Layer::prepare`] of the int8 layer config `$cfg` (a
+/// `LinearI8Config`, `Conv2dI8Config` or `SparseConvI8Config`: the same
+/// quantisation fields) of the op `$op`, its errors named `"$op.weights"`,
+/// `"$op.input"`, ...
+macro_rules! prepare_i8_layer {
+    ($op:literal, $cfg:expr, $weights_len:expr, $c_out:expr, $requant:expr) => {
+        $crate::kernels::epilogue::I8Layer {
+            weights_len: $weights_len,
+            c_out: $c_out,
+            weights: $cfg.weights,
+            bias: $cfg.bias,
+            weight_scales: $cfg.weight_scales,
+            input: $cfg.input,
+            output: $cfg.output,
+            residual: $cfg.residual,
+            act: $cfg.act,
+        }
+        .prepare(
+            &$crate::kernels::epilogue::I8LayerNames {
+                weights: concat!($op, ".weights"),
+                weight_scales: concat!($op, ".weight_scales"),
+                bias: concat!($op, ".bias"),
+                requant: concat!($op, ".requant"),
+                input: concat!($op, ".input"),
+                output: concat!($op, ".output"),
+                residual: concat!($op, ".residual"),
+            },
+            $requant,
+        )
+    };
+}
+pub(crate) use prepare_i8_layer;
+
+/// The float-side quantisation every int8 dot-product layer config carries
+/// (the same-named fields of `LinearI8Config`, `Conv2dI8Config` and
+/// `SparseConvI8Config`), with the lengths its shape implies.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct I8Layer<'a> {
+    /// Expected `weights.len()` (from the layer's shape).
+    pub weights_len: usize,
+    /// Output channels: the length of `weight_scales`, `bias`, `requant`.
+    pub c_out: usize,
+    /// The layer's tensors, then their quantisation (fields as in the
+    /// configs).
+    pub weights: &'a [i8],
+    pub bias: Option<&'a [i32]>,
+    pub weight_scales: &'a [f32],
+    pub input: QuantParams,
+    pub output: QuantParams,
+    pub residual: Option<QuantParams>,
+    pub act: ActI8<'a>,
+}
+
+impl<'a> I8Layer<'a> {
+    /// The one prepare-time check of an int8 dot-product layer (linear,
+    /// conv2d, sparse conv), then its output stage ([`EpilogueI8::prepare`]
+    /// into `requant`). Checks, in order: `ShapeMismatch` for the lengths of
+    /// weights, weight scales, bias and `requant`; `OutOfRange` for a weight
+    /// of -128 (symmetric weights keep `|w| <= 127`, which the accumulator
+    /// bounds assume); [`check_quant_params`] of input, output and residual;
+    /// weight scales finite and `> 0`. Each error names the `names` entry.
+    pub(crate) fn prepare(
+        &self,
+        names: &I8LayerNames,
+        requant: &'a mut [Requant],
+    ) -> Result<EpilogueI8<'a>> {
+        let l = self;
+        check_len(names.weights, l.weights_len, l.weights.len())?;
+        check_len(names.weight_scales, l.c_out, l.weight_scales.len())?;
+        if let Some(b) = l.bias {
+            check_len(names.bias, l.c_out, b.len())?;
+        }
+        check_len(names.requant, l.c_out, requant.len())?;
+        if let Some(i) = l.weights.iter().position(|&w| w == i8::MIN) {
+            return Err(Error::OutOfRange {
+                what: names.weights,
+                index: i,
+                value: -128,
+                min: -127,
+                max: 127,
+            });
+        }
+        check_quant_params(names.input, l.input)?;
+        check_quant_params(names.output, l.output)?;
+        if let Some(r) = l.residual {
+            check_quant_params(names.residual, r)?;
+        }
+        ChannelScales::named(names.weight_scales, l.weight_scales)?;
+        EpilogueI8::prepare(
+            l.input.scale,
+            l.weight_scales,
+            l.output,
+            l.residual,
+            l.act,
+            requant,
+        )
+    }
+}
+
 // ---------------------------------------------------------------------------
 // Activation
 // ---------------------------------------------------------------------------

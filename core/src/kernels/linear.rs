@@ -61,7 +61,7 @@ use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
-use crate::kernels::epilogue::{ActI8, EpilogueI8};
+use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
 use crate::quant::{Activation, QuantParams, Requant};
 
 /// Largest magnitude of an int8 activation (`-128`).
@@ -344,36 +344,9 @@ impl<'a> LinearI8<'a> {
         folded_bias: &'a mut [i32],
     ) -> Result<Self> {
         let (c_in, c_out) = (cfg.c_in, cfg.c_out);
-        check_len(
-            "linear.weights",
-            checked_mul("linear.weights", c_out, c_in)?,
-            cfg.weights.len(),
-        )?;
-        check_len("linear.weight_scales", c_out, cfg.weight_scales.len())?;
-        if let Some(b) = cfg.bias {
-            check_len("linear.bias", c_out, b.len())?;
-        }
-        check_len("linear.requant", c_out, requant.len())?;
         check_len("linear.folded_bias", c_out, folded_bias.len())?;
-        check_quant_params("linear.input", cfg.input)?;
-        check_quant_params("linear.output", cfg.output)?;
-        for (i, s) in cfg.weight_scales.iter().enumerate() {
-            if !s.is_finite() {
-                return Err(Error::NonFinite {
-                    what: "linear.weight_scales",
-                    index: i,
-                });
-            }
-            if *s <= 0.0 {
-                return Err(Error::InvalidParameter {
-                    what: "linear.weight_scales",
-                    reason: "must be > 0",
-                });
-            }
-        }
-        if let Some(rp) = cfg.residual {
-            check_quant_params("linear.residual", rp)?;
-        }
+        let n_w = checked_mul("linear.weights", c_out, c_in)?;
+        let epilogue = prepare_i8_layer!("linear", cfg, n_w, c_out, requant)?;
         let zp_in = cfg.input.zero_point as i64;
         for o in 0..c_out {
             let w = row(cfg.weights, o, c_in);
@@ -392,14 +365,6 @@ impl<'a> LinearI8<'a> {
                 *slot = folded;
             }
         }
-        let epilogue = EpilogueI8::prepare(
-            cfg.input.scale,
-            cfg.weight_scales,
-            cfg.output,
-            cfg.residual,
-            cfg.act,
-            requant,
-        )?;
         LinearI8::new(LinearI8Parts {
             c_in,
             c_out,

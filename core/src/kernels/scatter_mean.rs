@@ -28,7 +28,7 @@
 use crate::arena::Arena;
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::quant::{sat_i32, sat_i8, QuantParams, Requant};
+use crate::quant::{sat_i32, sat_i8, QuantParams, Requant, Rescale};
 
 /// Marks a point that belongs to no voxel (skipped by the scatter).
 pub const NOT_VOXELISED: u32 = u32::MAX;
@@ -342,9 +342,7 @@ pub struct ScatterMeanI8 {
 impl ScatterMeanI8 {
     /// Derives the multiplier `s_in / s_out` (validating both parameter sets).
     pub fn new(input: QuantParams, output: QuantParams) -> Result<Self> {
-        let input = QuantParams::new(input.scale, input.zero_point)?;
-        let output = QuantParams::new(output.scale, output.zero_point)?;
-        let rq = Requant::from_real(input.scale as f64 / output.scale as f64)?;
+        let Rescale { input, output, rq } = Rescale::new(input, output, 1.0)?;
         // shift in [-31, 30] so n = 31 - shift in [1, 62]; clamp as
         // Requant::apply does for hand-built values.
         let n = (31 - rq.shift).clamp(1, 62) as u32;

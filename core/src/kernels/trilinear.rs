@@ -41,7 +41,7 @@
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor, MAX_PARTS};
 use crate::fmath;
-use crate::quant::{requantize_i8, QuantParams, Requant};
+use crate::quant::{requantize_i8, QuantParams, Requant, Rescale};
 
 /// Corner index of a missing corner.
 pub const NO_VOXEL: u32 = u32::MAX;
@@ -520,11 +520,9 @@ pub struct TrilinearI8 {
 impl TrilinearI8 {
     /// Derives the multiplier (validating both parameter sets).
     pub fn new(input: QuantParams, output: QuantParams) -> Result<Self> {
-        let input = QuantParams::new(input.scale, input.zero_point)?;
-        let output = QuantParams::new(output.scale, output.zero_point)?;
-        let r = input.scale as f64 / output.scale as f64 / Q15_ONE as f64;
+        let Rescale { input, output, rq } = Rescale::new(input, output, Q15_ONE as f64)?;
         Ok(TrilinearI8 {
-            rq: Requant::from_real(r)?,
+            rq,
             zp_in: input.zero_point,
             zp_out: output.zero_point,
         })

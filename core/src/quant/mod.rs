@@ -14,6 +14,6 @@ mod requant;
 mod saturate;
 
 pub use lut::{Activation, Lut256};
-pub use params::{ChannelScales, QuantParams};
+pub use params::{ChannelScales, QuantParams, Rescale};
 pub use requant::{requantize_i8, Requant, REQUANT_MAX_SHIFT, REQUANT_MIN_SHIFT};
 pub use saturate::{sat_i16, sat_i32, sat_i8, sat_u8};

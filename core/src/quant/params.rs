@@ -2,6 +2,7 @@
 
 use crate::error::{Error, Result};
 use crate::fmath;
+use crate::quant::requant::Requant;
 
 /// Per-tensor affine int8 parameters: `real = scale * (q - zero_point)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -87,6 +88,31 @@ impl QuantParams {
     }
 }
 
+/// Two validated parameter sets and the multiplier from the first to the
+/// second, `s_in / s_out / divisor` (the `divisor` names the accumulator's
+/// extra fixed-point unit, e.g. 2^15 for Q0.15 weights; 1 for none): the
+/// one-time part shared by the int8 resampling kernels' constructors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rescale {
+    /// Input parameters (checked).
+    pub input: QuantParams,
+    /// Output parameters (checked).
+    pub output: QuantParams,
+    /// `s_in / s_out / divisor` as a Q0.31 multiplier and shift.
+    pub rq: Requant,
+}
+
+impl Rescale {
+    /// Checks both parameter sets ([`QuantParams::new`]) and derives the
+    /// multiplier ([`Requant::from_real`]'s errors).
+    pub fn new(input: QuantParams, output: QuantParams, divisor: f64) -> Result<Self> {
+        let input = QuantParams::new(input.scale, input.zero_point)?;
+        let output = QuantParams::new(output.scale, output.zero_point)?;
+        let rq = Requant::from_real(input.scale as f64 / output.scale as f64 / divisor)?;
+        Ok(Rescale { input, output, rq })
+    }
+}
+
 /// Per-output-channel symmetric weight scales (zero point 0).
 #[derive(Clone, Copy, Debug)]
 pub struct ChannelScales<'a> {
@@ -97,16 +123,18 @@ pub struct ChannelScales<'a> {
 impl<'a> ChannelScales<'a> {
     /// Checked view: every scale finite and > 0.
     pub fn new(scales: &'a [f32]) -> Result<Self> {
+        Self::named("weight scale", scales)
+    }
+
+    /// [`ChannelScales::new`] with the errors naming `what`.
+    pub fn named(what: &'static str, scales: &'a [f32]) -> Result<Self> {
         for (i, s) in scales.iter().enumerate() {
             if !s.is_finite() {
-                return Err(Error::NonFinite {
-                    what: "weight scale",
-                    index: i,
-                });
+                return Err(Error::NonFinite { what, index: i });
             }
             if *s <= 0.0 {
                 return Err(Error::InvalidParameter {
-                    what: "weight scale",
+                    what,
                     reason: "must be > 0",
                 });
             }

@@ -50,9 +50,9 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::dot::{DotPolicy, F32Dot};
-use crate::kernels::epilogue::{check_zero_point, ActI8, EpilogueI8};
+use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
 use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::quant::{Activation, ChannelScales, QuantParams, Requant};
+use crate::quant::{Activation, QuantParams, Requant};
 
 /// Output rows per gather block (the tile height).
 pub const TILE_ROWS: usize = 64;
@@ -92,15 +92,10 @@ pub const fn sparse_conv_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> Arena
     plan.slice::<Requant>(c_out)
 }
 
-pub(crate) fn check_weights_shape(
-    volume: usize,
-    c_in: usize,
-    c_out: usize,
-    got: usize,
-) -> Result<()> {
+/// `volume * c_out * c_in`, the weights' length.
+fn weights_len(volume: usize, c_in: usize, c_out: usize) -> Result<usize> {
     let n = checked_mul("sparse_conv.weights", volume, c_out)?;
-    let n = checked_mul("sparse_conv.weights", n, c_in)?;
-    check_len("sparse_conv.weights", n, got)
+    checked_mul("sparse_conv.weights", n, c_in)
 }
 
 pub(crate) fn check_io(
@@ -416,7 +411,11 @@ impl<'a> SparseConvF32<'a> {
         bias: &'a [f32],
         act: Activation,
     ) -> Result<Self> {
-        check_weights_shape(volume, c_in, c_out, weights.len())?;
+        check_len(
+            "sparse_conv.weights",
+            weights_len(volume, c_in, c_out)?,
+            weights.len(),
+        )?;
         check_len("sparse_conv.bias", c_out, bias.len())?;
         Ok(SparseConvF32 {
             volume,
@@ -552,17 +551,6 @@ pub struct SparseConvI8<'a> {
     epi: EpilogueI8<'a>,
 }
 
-fn check_scale(what: &'static str, s: f32) -> Result<()> {
-    if s.is_finite() && s > 0.0 {
-        Ok(())
-    } else {
-        Err(Error::InvalidParameter {
-            what,
-            reason: "scale must be finite and > 0",
-        })
-    }
-}
-
 impl<'a> SparseConvI8<'a> {
     /// One-time parameter math: checks shapes, weight range ([-127, 127]),
     /// zero points, the accumulator bound `K * c_in * 255 * 127 <= i32::MAX`
@@ -572,40 +560,10 @@ impl<'a> SparseConvI8<'a> {
     /// residual's Q19.12 rescaling).
     pub fn prepare(cfg: &SparseConvI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
         let (vol, c_in, c_out) = (cfg.volume, cfg.c_in, cfg.c_out);
-        check_weights_shape(vol, c_in, c_out, cfg.weights.len())?;
-        if let Some(b) = cfg.bias {
-            check_len("sparse_conv.bias", c_out, b.len())?;
-        }
-        check_len("sparse_conv.weight_scales", c_out, cfg.weight_scales.len())?;
-        check_len("sparse_conv.requant", c_out, requant.len())?;
+        let n_w = weights_len(vol, c_in, c_out)?;
+        let epi = prepare_i8_layer!("sparse_conv", cfg, n_w, c_out, requant)?;
         let terms = checked_mul("sparse_conv.accumulator_terms", vol, c_in)?;
         crate::error::check_capacity("sparse_conv.accumulator_terms", MAX_I8_TERMS, terms)?;
-        if let Some(i) = cfg.weights.iter().position(|&w| w == i8::MIN) {
-            return Err(Error::OutOfRange {
-                what: "sparse_conv.weights",
-                index: i,
-                value: -128,
-                min: -127,
-                max: 127,
-            });
-        }
-        check_zero_point("sparse_conv.input.zero_point", cfg.input.zero_point)?;
-        check_zero_point("sparse_conv.output.zero_point", cfg.output.zero_point)?;
-        check_scale("sparse_conv.input.scale", cfg.input.scale)?;
-        check_scale("sparse_conv.output.scale", cfg.output.scale)?;
-        ChannelScales::new(cfg.weight_scales)?;
-        if let Some(p) = cfg.residual {
-            check_zero_point("sparse_conv.residual.zero_point", p.zero_point)?;
-            check_scale("sparse_conv.residual.scale", p.scale)?;
-        }
-        let epi = EpilogueI8::prepare(
-            cfg.input.scale,
-            cfg.weight_scales,
-            cfg.output,
-            cfg.residual,
-            cfg.act,
-            requant,
-        )?;
         Ok(SparseConvI8 {
             volume: vol,
             c_in,
