@@ -336,6 +336,16 @@ pub fn check_capacity(what: &'static str, capacity: usize, requested: usize) -> 
     }
 }
 
+/// The `CapacityExceeded` error of a store of `capacity` entries asked for
+/// one more (`requested = capacity + 1`, saturating).
+pub fn capacity_full(what: &'static str, capacity: usize) -> Error {
+    Error::CapacityExceeded {
+        what,
+        capacity,
+        requested: capacity.saturating_add(1),
+    }
+}
+
 /// `OutOfRange` naming element `index` unless `value < len`: `value`
 /// indexes something of `len` elements (`[0, len - 1]`).
 #[inline]

@@ -243,26 +243,19 @@ fn rd_u64(bytes: &[u8], at: usize) -> Option<u64> {
     get::<8>(bytes, at).map(u64::from_le_bytes)
 }
 
+/// `BlobProblem::Truncated`: `needed` bytes, `got` present, found at `at`.
+fn truncated(needed: usize, got: usize, at: usize) -> Error {
+    blob_err(BlobProblem::Truncated { needed, got }, at)
+}
+
 /// A u32 field of the (already length-checked) header.
 fn hdr_u32(bytes: &[u8], at: usize) -> Result<u32> {
-    rd_u32(bytes, at).ok_or(blob_err(
-        BlobProblem::Truncated {
-            needed: at + 4,
-            got: bytes.len(),
-        },
-        at,
-    ))
+    rd_u32(bytes, at).ok_or(truncated(at + 4, bytes.len(), at))
 }
 
 /// A u64 header field as `usize` (`BadHeader` when it does not fit).
 fn hdr_usize64(bytes: &[u8], at: usize) -> Result<usize> {
-    let v = rd_u64(bytes, at).ok_or(blob_err(
-        BlobProblem::Truncated {
-            needed: at + 8,
-            got: bytes.len(),
-        },
-        at,
-    ))?;
+    let v = rd_u64(bytes, at).ok_or(truncated(at + 8, bytes.len(), at))?;
     usize::try_from(v).map_err(|_| blob_err(BlobProblem::BadHeader, at))
 }
 
@@ -431,13 +424,7 @@ fn stored_name(cfg: &[u8]) -> Option<&str> {
 /// gives the stored one.
 pub fn decode_config(cfg: &[u8], at: usize) -> Result<Config> {
     if cfg.len() < CONFIG_BYTES {
-        return Err(blob_err(
-            BlobProblem::Truncated {
-                needed: at + CONFIG_BYTES,
-                got: at + cfg.len(),
-            },
-            at,
-        ));
+        return Err(truncated(at + CONFIG_BYTES, at + cfg.len(), at));
     }
     let name = stored_name(cfg).ok_or(blob_err(BlobProblem::BadConfig, at))?;
     let name = match Config::preset(name) {
@@ -644,13 +631,7 @@ fn meta_crc(bytes: &[u8], payload: usize) -> Option<u32> {
 /// regions do not fit `bytes`.
 pub fn seal(bytes: &mut [u8]) -> Result<()> {
     if bytes.len() < HEADER_BYTES {
-        return Err(blob_err(
-            BlobProblem::Truncated {
-                needed: HEADER_BYTES,
-                got: bytes.len(),
-            },
-            0,
-        ));
+        return Err(truncated(HEADER_BYTES, bytes.len(), 0));
     }
     let payload = hdr_usize64(bytes, H_PAYLOAD_OFFSET)?;
     let payload_len = hdr_usize64(bytes, H_PAYLOAD_LEN)?;
@@ -660,16 +641,10 @@ pub fn seal(bytes: &mut [u8]) -> Result<()> {
     let needed = payload
         .checked_add(payload_len)
         .ok_or(blob_err(BlobProblem::BadHeader, H_PAYLOAD_LEN))?;
-    let truncated = blob_err(
-        BlobProblem::Truncated {
-            needed,
-            got: bytes.len(),
-        },
-        H_PAYLOAD_LEN,
-    );
-    let p = payload_crc(bytes, payload, payload_len).ok_or(truncated)?;
+    let short = truncated(needed, bytes.len(), H_PAYLOAD_LEN);
+    let p = payload_crc(bytes, payload, payload_len).ok_or(short)?;
     put(bytes, H_PAYLOAD_CRC, &p.to_le_bytes())?;
-    let m = meta_crc(bytes, payload).ok_or(truncated)?;
+    let m = meta_crc(bytes, payload).ok_or(short)?;
     put(bytes, H_META_CRC, &m.to_le_bytes())?;
     Ok(())
 }
@@ -787,13 +762,7 @@ impl<'m> BlobSource<'m> {
             }
         }
         if len < HEADER_BYTES {
-            return Err(blob_err(
-                BlobProblem::Truncated {
-                    needed: HEADER_BYTES,
-                    got: len,
-                },
-                len,
-            ));
+            return Err(truncated(HEADER_BYTES, len, len));
         }
         let addr = bytes.as_ptr() as usize;
         if addr % ALIGN != 0 {
@@ -826,48 +795,31 @@ impl<'m> BlobSource<'m> {
             // Checked before the lengths so that a huge count or names
             // length is a header error, not a "truncated" one.
             if names_end > len {
-                return Err(blob_err(
-                    BlobProblem::Truncated {
-                        needed: names_end,
-                        got: len,
-                    },
-                    H_TENSOR_COUNT,
-                ));
+                return Err(truncated(names_end, len, H_TENSOR_COUNT));
             }
             return Err(bad(H_PAYLOAD_OFFSET));
         }
         let end = payload.checked_add(payload_len).ok_or(bad(H_PAYLOAD_LEN))?;
         if end > len {
-            return Err(blob_err(
-                BlobProblem::Truncated {
-                    needed: end,
-                    got: len,
-                },
-                H_PAYLOAD_LEN,
-            ));
+            return Err(truncated(end, len, H_PAYLOAD_LEN));
         }
         let m_crc = meta_crc(bytes, payload).ok_or(bad(H_PAYLOAD_OFFSET))?;
         let p_crc = payload_crc(bytes, payload, payload_len).ok_or(bad(H_PAYLOAD_LEN))?;
-        let stored_meta = hdr_u32(bytes, H_META_CRC)?;
-        if stored_meta != m_crc {
-            return Err(blob_err(
-                BlobProblem::MetaChecksumMismatch {
-                    expected: stored_meta,
-                    got: m_crc,
-                },
-                H_META_CRC,
-            ));
-        }
-        let stored_payload = hdr_u32(bytes, H_PAYLOAD_CRC)?;
-        if stored_payload != p_crc {
-            return Err(blob_err(
-                BlobProblem::ChecksumMismatch {
-                    expected: stored_payload,
-                    got: p_crc,
-                },
-                H_PAYLOAD_CRC,
-            ));
-        }
+        // The header field at `at` must hold `got`; `problem` names a mismatch.
+        let check_crc = |at, got, problem: fn(u32, u32) -> BlobProblem| {
+            let stored = hdr_u32(bytes, at)?;
+            if stored == got {
+                Ok(())
+            } else {
+                Err(blob_err(problem(stored, got), at))
+            }
+        };
+        check_crc(H_META_CRC, m_crc, |expected, got| {
+            BlobProblem::MetaChecksumMismatch { expected, got }
+        })?;
+        check_crc(H_PAYLOAD_CRC, p_crc, |expected, got| {
+            BlobProblem::ChecksumMismatch { expected, got }
+        })?;
         Ok(Regions {
             count,
             names,

@@ -21,7 +21,7 @@
 //! further checks.
 
 use crate::arena::ArenaPlan;
-use crate::error::{check_index, check_len, Error, Result};
+use crate::error::{capacity_full, check_index, check_len, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::sparse::hash::{CoordHash, MAX_VOXELS};
 use crate::kernels::sparse::voxelize::{child_offset, parent_coord};
@@ -348,11 +348,7 @@ pub fn build_down2<'a>(
     check_len("kernel_map.down2.offset", fine.len(), offset.len())?;
     coarse_hash.clear();
     let cap = coarse.len().min(coarse_hash.capacity());
-    let full = Error::CapacityExceeded {
-        what: "kernel_map.down2.coarse",
-        capacity: cap,
-        requested: cap + 1,
-    };
+    let full = capacity_full("kernel_map.down2.coarse", cap);
     let mut n_coarse = 0usize;
     for (f, c) in fine.iter().enumerate() {
         let pc = parent_coord(*c);

@@ -14,7 +14,7 @@
 //! Both are sequential by design: first-seen order is defined by the input
 //! order, and building it in one pass keeps it deterministic.
 
-use crate::error::{check_len, Error, Result};
+use crate::error::{capacity_full, check_len, Error, Result};
 use crate::fmath;
 use crate::kernels::sparse::hash::{CoordHash, COORD_MAX, COORD_MIN};
 
@@ -168,11 +168,7 @@ pub fn voxelize(
             continue;
         }
         let c = voxel_of(p, grid.voxel_size);
-        let full = Error::CapacityExceeded {
-            what: "voxelize.voxels",
-            capacity: cap,
-            requested: cap + 1,
-        };
+        let full = capacity_full("voxelize.voxels", cap);
         let (idx, inserted) = match hash.insert_or_get(c) {
             Ok(r) => r,
             Err(Error::CapacityExceeded { .. }) => return Err(full),
@@ -217,11 +213,7 @@ pub fn downsample2(
     check_len("downsample.parent", fine.len(), parent.len())?;
     hash.clear();
     let cap = coarse.len().min(hash.capacity());
-    let full = Error::CapacityExceeded {
-        what: "downsample.voxels",
-        capacity: cap,
-        requested: cap + 1,
-    };
+    let full = capacity_full("downsample.voxels", cap);
     let mut n = 0;
     for (c, p) in fine.iter().zip(parent.iter_mut()) {
         let pc = parent_coord(*c);
