@@ -336,6 +336,34 @@ pub fn check_capacity(what: &'static str, capacity: usize, requested: usize) -> 
     }
 }
 
+/// `InvalidParameter` ("must be >= 1") naming `what` when `n` is 0 (a
+/// stride, a kernel size, a head count).
+pub fn check_nonzero(what: &'static str, n: usize) -> Result<()> {
+    if n == 0 {
+        Err(Error::InvalidParameter {
+            what,
+            reason: "must be >= 1",
+        })
+    } else {
+        Ok(())
+    }
+}
+
+/// `NonFinite` naming `what` unless `x` is finite, then `InvalidParameter`
+/// unless `x >= 0` (an epsilon, a minimum depth).
+pub fn check_non_negative(what: &'static str, x: f32) -> Result<()> {
+    if !x.is_finite() {
+        return Err(Error::NonFinite { what, index: 0 });
+    }
+    if x < 0.0 {
+        return Err(Error::InvalidParameter {
+            what,
+            reason: "must be >= 0",
+        });
+    }
+    Ok(())
+}
+
 /// The `CapacityExceeded` error of a store of `capacity` entries asked for
 /// one more (`requested = capacity + 1`, saturating).
 pub fn capacity_full(what: &'static str, capacity: usize) -> Error {

@@ -70,7 +70,7 @@
 //! f32). **Tq = 0** or **D = 0**: nothing to compute, Ok.
 
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fmath;
 use crate::kernels::softmax::{self, SoftmaxParams};
@@ -114,12 +114,7 @@ pub struct AttentionConfig {
 impl AttentionConfig {
     /// `d = D / H`, checking `H >= 1`, `D % H == 0` and a finite `alpha`.
     pub fn head_dim(&self) -> Result<usize> {
-        if self.heads == 0 {
-            return Err(Error::InvalidParameter {
-                what: "attention.heads",
-                reason: "must be >= 1",
-            });
-        }
+        check_nonzero("attention.heads", self.heads)?;
         check_len("attention.d_model % heads", 0, self.d_model % self.heads)?;
         if !self.alpha.is_finite() {
             return Err(Error::NonFinite {

@@ -65,7 +65,7 @@
 //! bit-identical results, f32 included. No scratch is needed.
 
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_len, checked_mul, Error, Result};
+use crate::error::{check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
@@ -163,12 +163,7 @@ impl Conv2dShape {
     /// or zero `k` (`"conv2d.k"`), a kernel larger than the padded input
     /// (`"conv2d.k"`); `CapacityExceeded` when a size overflows `usize`.
     pub fn validate(&self) -> Result<Conv2dDims> {
-        if self.stride == 0 {
-            return Err(Error::InvalidParameter {
-                what: "conv2d.stride",
-                reason: "must be >= 1",
-            });
-        }
+        check_nonzero("conv2d.stride", self.stride)?;
         if self.k % 2 == 0 {
             return Err(Error::InvalidParameter {
                 what: "conv2d.k",

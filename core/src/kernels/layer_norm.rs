@@ -49,7 +49,7 @@
 //! `eps == 0`) `inv` is 0 and the row outputs `beta`, never dividing by
 //! zero. A NaN or infinite element makes its whole row NaN.
 
-use crate::error::{check_capacity, check_len, Error, Result};
+use crate::error::{check_capacity, check_len, check_non_negative, Error, Result};
 use crate::exec::Executor;
 use crate::fmath;
 use crate::kernels::epilogue::check_quant_params;
@@ -166,7 +166,7 @@ impl<'a> LayerNormI8<'a> {
         check_len("layer_norm.beta", c, beta.len())?;
         check_quant_params("layer_norm.input", input)?;
         check_quant_params("layer_norm.output", output)?;
-        check_eps(eps)?;
+        check_non_negative("layer_norm.eps", eps)?;
         check_finite("layer_norm.gamma", gamma)?;
         check_finite("layer_norm.beta", beta)?;
         let s_in = input.scale as f64;
@@ -222,22 +222,6 @@ impl<'a> LayerNormI8<'a> {
     pub fn eps_fx(&self) -> u64 {
         self.eps_fx
     }
-}
-
-fn check_eps(eps: f32) -> Result<()> {
-    if !eps.is_finite() {
-        return Err(Error::NonFinite {
-            what: "layer_norm.eps",
-            index: 0,
-        });
-    }
-    if eps < 0.0 {
-        return Err(Error::InvalidParameter {
-            what: "layer_norm.eps",
-            reason: "must be >= 0",
-        });
-    }
-    Ok(())
 }
 
 fn check_finite(what: &'static str, v: &[f32]) -> Result<()> {
@@ -319,7 +303,7 @@ impl<'a> LayerNormF32<'a> {
     /// and `>= 0`. Non-finite gamma or beta propagate to their channel.
     pub fn new(gamma: &'a [f32], beta: &'a [f32], eps: f32) -> Result<Self> {
         check_len("layer_norm.beta", gamma.len(), beta.len())?;
-        check_eps(eps)?;
+        check_non_negative("layer_norm.eps", eps)?;
         Ok(LayerNormF32 { gamma, beta, eps })
     }
     /// Channels per row.

@@ -29,7 +29,7 @@
 //! Output rows are split into parts; every output depends on its window
 //! only, so any part count gives identical results. No scratch.
 
-use crate::error::{check_len, Error, Result};
+use crate::error::{check_len, check_nonzero, Error, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
 use crate::kernels::conv2d::{len3, tap_range, window_out_hw};
 
@@ -69,18 +69,8 @@ impl MaxPool2dShape {
     /// `"max_pool2d.k"` (0, or larger than the padded input),
     /// `"max_pool2d.pad"` (> k / 2); `CapacityExceeded` on size overflow.
     pub fn validate(&self) -> Result<(usize, usize, usize, usize)> {
-        if self.stride == 0 {
-            return Err(Error::InvalidParameter {
-                what: "max_pool2d.stride",
-                reason: "must be >= 1",
-            });
-        }
-        if self.k == 0 {
-            return Err(Error::InvalidParameter {
-                what: "max_pool2d.k",
-                reason: "must be >= 1",
-            });
-        }
+        check_nonzero("max_pool2d.stride", self.stride)?;
+        check_nonzero("max_pool2d.k", self.k)?;
         if self.pad > self.k / 2 {
             return Err(Error::InvalidParameter {
                 what: "max_pool2d.pad",

@@ -32,7 +32,7 @@
 //! [`Executor`]; each row depends only on its point, so any part count gives
 //! bit-identical results.
 
-use crate::error::{check_len, checked_mul, Error, Result};
+use crate::error::{check_len, check_non_negative, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 
 /// Default minimum depth (metres, camera z) for a valid projection.
@@ -245,18 +245,7 @@ impl PinholeCamera {
     /// `NonFinite("camera.min_depth")`, and `>= 0`, else
     /// `InvalidParameter("camera.min_depth")`.
     pub fn with_min_depth(mut self, min_depth: f32) -> Result<Self> {
-        if !min_depth.is_finite() {
-            return Err(Error::NonFinite {
-                what: "camera.min_depth",
-                index: 0,
-            });
-        }
-        if min_depth < 0.0 {
-            return Err(Error::InvalidParameter {
-                what: "camera.min_depth",
-                reason: "must be >= 0",
-            });
-        }
+        check_non_negative("camera.min_depth", min_depth)?;
         self.min_depth = min_depth;
         Ok(self)
     }
