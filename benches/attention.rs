@@ -6,11 +6,11 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::exec::SingleThread;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::attention::{
     attention_f32, attention_f32_scratch_bytes, attention_i8, attention_scratch_bytes,
     AttentionConfig, AttentionI8, AttentionInputs, AttentionQuant,
 };
-use fourd_core::quant::QuantParams;
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
 

@@ -10,9 +10,9 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::SingleThread;
+use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape};
 use fourd_core::kernels::epilogue::ActI8;
-use fourd_core::quant::{Activation, QuantParams, Requant};
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
 

@@ -6,12 +6,12 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::SingleThread;
+use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::layer_norm::{
     layer_norm_f32, layer_norm_i8, LayerNormChannelI8, LayerNormF32, LayerNormI8,
 };
 use fourd_core::kernels::linear::{linear_f32, linear_i8, LinearF32, LinearI8, LinearI8Config};
-use fourd_core::quant::{Activation, QuantParams, Requant};
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
 

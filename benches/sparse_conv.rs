@@ -11,12 +11,12 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::arena::Arena;
 use fourd_core::exec::{Executor, SingleThread};
+use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::{hash_slots, CoordHash};
 use fourd_core::kernels::sparse::kernel_map::*;
 use fourd_core::kernels::sparse::voxelize::{voxelize, VoxelGrid};
-use fourd_core::quant::{Activation, QuantParams, Requant};
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
 
@@ -56,7 +56,7 @@ fn benches(c: &mut Criterion) {
         g.throughput(Throughput::Elements(vox.len() as u64));
         g.bench_function("subm3_kitti0_voxels", |b| {
             b.iter(|| {
-                build_subm3(black_box(vox), &h, &mut table, &exec)
+                build_subm3(&exec, black_box(vox), &h, &mut table)
                     .unwrap()
                     .total_pairs()
             })
@@ -76,7 +76,7 @@ fn benches(c: &mut Criterion) {
         g.finish();
     }
 
-    let map = build_subm3(vox, &h, &mut table, &exec).unwrap();
+    let map = build_subm3(&exec, vox, &h, &mut table).unwrap();
     eprintln!(
         "kitti scan 0 at 0.1 m: {} voxels, {} subm k3 pairs",
         map.n_out(),
@@ -100,13 +100,13 @@ fn benches(c: &mut Criterion) {
             let mut arena = Arena::new(&mut buf);
             b.iter(|| {
                 sparse_conv_f32(
+                    &exec,
                     &conv,
                     &map,
                     black_box(&x),
                     None,
                     &mut out,
                     &mut arena,
-                    &exec,
                 )
                 .unwrap()
             })
@@ -138,13 +138,13 @@ fn benches(c: &mut Criterion) {
             let mut arena = Arena::new(&mut buf);
             b.iter(|| {
                 sparse_conv_i8(
+                    &exec,
                     &conv,
                     &map,
                     black_box(&xi),
                     None,
                     &mut oi,
                     &mut arena,
-                    &exec,
                 )
                 .unwrap()
             })

@@ -2,8 +2,8 @@
 //! rules, bad input.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::argmax::{argmax_f32, argmax_i8};
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use proptest::prelude::*;
 use std::cmp::Ordering;

@@ -3,11 +3,11 @@
 
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::exec::{Executor, Sequential, MAX_PARTS};
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::attention::{
     attention_f32, attention_f32_scratch_bytes, attention_i8, attention_scratch_bytes,
     AttentionConfig, AttentionI8, AttentionInputs, AttentionQuant, ATTENTION_MAX_KEYS,
 };
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

@@ -8,7 +8,7 @@
 
 use fourd_core::config::{ClassSet, Config};
 use fourd_core::exec::Sequential;
-use fourd_core::quant::QuantParams;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_quant::calibrate::{
     entropy_threshold, network_ranges, observed, ranges, tensor_range, CalibWarning,
     HistogramObserver, MovingMinMax, RangeMethod, TensorHistogram, HIST_BINS,

@@ -26,13 +26,13 @@ use asserts::bits;
 
 use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::conv2d::{
     conv2d_i8_prepare_plan, conv_out_dim, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
 };
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
 use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8, Upsample2xShape};
-use fourd_core::quant::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

@@ -16,6 +16,7 @@ use std::collections::HashMap;
 
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::exec::{Executor, Sequential};
+use fourd_core::fixedpoint::Activation;
 use fourd_core::graph::backend::{
     AddF32, AddI8Layer, AttentionI8Layer, F32Backend, I8Backend, LayerNormI8Layer, LinearI8Layer,
     NoObserver, Numerics, Observer,
@@ -30,7 +31,6 @@ use fourd_core::kernels::attention::{AttentionConfig, AttentionQuant};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::layer_norm::{LayerNormChannelI8, LayerNormF32, LayerNormI8};
 use fourd_core::kernels::linear::{LinearF32, LinearI8, LinearI8Config};
-use fourd_core::quant::Activation;
 use fourd_core::Error;
 use fourd_testkit::calib::{
     layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,

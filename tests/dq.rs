@@ -8,6 +8,7 @@
 
 use fourd_core::arena::Arena;
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::{Activation, QuantParams};
 use fourd_core::kernels::attention::{
     attention_f32, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs, AttentionQuant,
 };
@@ -21,7 +22,6 @@ use fourd_core::kernels::sparse::conv::{sparse_conv_f32_ref, SparseConvF32};
 use fourd_core::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
 use fourd_core::kernels::sparse::hash::{hash_slots, CoordHash};
 use fourd_core::kernels::sparse::kernel_map::{build_subm3, subm3_table_len, KernelMap, MapKind};
-use fourd_core::quant::{Activation, QuantParams};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;
@@ -141,7 +141,7 @@ fn subm_map_table(rng: &mut Rng, n: usize) -> (usize, Vec<u32>) {
         h.insert_or_get(*c).unwrap();
     }
     let mut table = vec![0u32; subm3_table_len(coords.len())];
-    build_subm3(&coords, &h, &mut table, &Sequential(1)).unwrap();
+    build_subm3(&Sequential(1), &coords, &h, &mut table).unwrap();
     (coords.len(), table)
 }
 
@@ -169,12 +169,12 @@ fn check_sparse(seed: u64, n: usize, c_in: usize, c_out: usize, res: bool, act: 
     let res_f = res.then(|| deq(pr, &r));
     let mut want = vec![0.0f32; n * c_out];
     sparse_conv_f32_ref(
+        &Sequential(1),
         &f,
         &map,
         &deq(pi, &x),
         res_f.as_deref(),
         &mut want,
-        &Sequential(1),
     )
     .unwrap();
     let want = quant(po, &want);
@@ -183,12 +183,12 @@ fn check_sparse(seed: u64, n: usize, c_in: usize, c_out: usize, res: bool, act: 
     for parts in PARTS {
         let mut got = vec![0i8; n * c_out];
         sparse_conv_dq(
+            &Sequential(parts),
             &dq,
             &map,
             &x,
             res.then_some(&r[..]),
             &mut got,
-            &Sequential(parts),
         )
         .unwrap();
         assert_eq!(got, want, "parts {parts}");

@@ -11,6 +11,7 @@
 
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::{Activation, QuantParams};
 use fourd_core::graph::backend::{
     F32Backend, I8Backend, LinearI8Layer, NoObserver, NoParams, Numerics, Observer,
 };
@@ -22,7 +23,6 @@ use fourd_core::graph::Ctx;
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::linear::{LinearF32, LinearI8, LinearI8Config};
 use fourd_core::kernels::scatter_mean::{scatter_mean_scratch_len, VoxelPoints, NOT_VOXELISED};
-use fourd_core::quant::{Activation, QuantParams};
 use fourd_core::Error;
 use fourd_testkit::calib::{
     layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,

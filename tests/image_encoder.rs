@@ -16,6 +16,7 @@ use std::collections::HashMap;
 use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::config::{Config, ImageBackbone};
 use fourd_core::exec::{Sequential, SingleThread};
+use fourd_core::fixedpoint::Activation;
 use fourd_core::graph::backend::{
     Conv2dI8Layer, F32Backend, I8Backend, NoObserver, Numerics, Observer, UpsampleAddF32,
     UpsampleAddI8Layer,
@@ -29,7 +30,6 @@ use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8};
-use fourd_core::quant::Activation;
 use fourd_core::Error;
 use fourd_testkit::calib::{
     layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,

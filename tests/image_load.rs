@@ -21,6 +21,7 @@ use std::sync::OnceLock;
 use fourd_core::arena::{Arena, ArenaPlan, ARENA_ALIGN};
 use fourd_core::config::{Config, ImageBackbone};
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
 use fourd_core::graph::backend::{
     Conv2dI8Layer, F32Backend, I8Backend, Numerics, Observer, UpsampleAddF32, UpsampleAddI8Layer,
 };
@@ -34,7 +35,6 @@ use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::upsample::Upsample2xAddI8;
 use fourd_core::model::{DType, Model, Precision, TensorProblem};
-use fourd_core::quant::{Activation, QuantParams, Requant};
 use fourd_core::Error;
 use fourd_quant::{quantise_per_tensor, seeded_float_model, MinMax, TensorMap};
 use fourd_testkit::calib::{layer_sqnr_db, Record};

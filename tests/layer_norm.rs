@@ -4,11 +4,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use fourd_core::exec::{Sequential, SingleThread};
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::layer_norm::{
     isqrt_u64, layer_norm_f32, layer_norm_i8, LayerNormChannelI8, LayerNormF32, LayerNormI8,
     LAYER_NORM_MAX_CHANNELS,
 };
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

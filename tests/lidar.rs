@@ -29,6 +29,7 @@ use std::sync::OnceLock;
 use fourd_core::arena::Arena;
 use fourd_core::config::Config;
 use fourd_core::exec::{Executor, Sequential};
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::graph::backend::{F32Backend, I8Backend, NoObserver, Observer, TensorView};
 use fourd_core::graph::lidar::{
     lidar_backbone, lidar_geometry_bytes, lidar_geometry_bytes_with, lidar_load_bytes,
@@ -42,7 +43,6 @@ use fourd_core::kernels::concat::{concat_f32, concat_i8, ConcatI8};
 use fourd_core::model::{
     DType, Model, Precision, TensorData, TensorProblem, TensorSource, TensorWant,
 };
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::calib::{quantise_bias, quantise_weights_per_channel, Ranges};
 use fourd_testkit::data::{data_dir, kitti_scan};

@@ -10,13 +10,13 @@ use asserts::bits;
 
 use fourd_core::arena::{Arena, ArenaPlan};
 use fourd_core::exec::{Sequential, SingleThread};
+use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::add::{add_f32, add_f32_inplace, add_i8, add_i8_inplace, AddI8};
 use fourd_core::kernels::epilogue::{ActI8, AddTerm, EpilogueI8};
 use fourd_core::kernels::linear::{
     linear_f32, linear_i8, linear_i8_prepare_plan, LinearF32, LinearI8, LinearI8Config,
     LinearI8Parts,
 };
-use fourd_core::quant::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

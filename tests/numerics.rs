@@ -2,7 +2,7 @@
 //! its edge cases (0, +-1, i32::MIN/MAX, shifts at the limits), saturating
 //! casts and LUTs against f64 evaluations.
 
-use fourd_core::quant::{
+use fourd_core::fixedpoint::{
     requantize_i8, Activation, Lut256, QuantParams, Requant, REQUANT_MAX_SHIFT, REQUANT_MIN_SHIFT,
 };
 use fourd_core::Error;

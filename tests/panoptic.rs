@@ -4,12 +4,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::panoptic::{
     panoptic_instances, panoptic_points_f32, panoptic_points_i8, panoptic_queries_f32,
     panoptic_queries_i8, PanopticI8, PanopticPoints, PANOPTIC_NO_QUERY, PANOPTIC_VOID,
 };
 use fourd_core::kernels::softmax::softmax_row_f32;
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

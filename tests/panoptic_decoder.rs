@@ -26,6 +26,7 @@ use std::collections::HashMap;
 use fourd_core::arena::{Arena, ArenaPlan, ARENA_ALIGN};
 use fourd_core::config::Config;
 use fourd_core::exec::{Executor, Sequential};
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::graph::backend::{F32Backend, I8Backend, NoObserver, Observer};
 use fourd_core::graph::decoder::{fusion_block, fusion_block_scratch_bytes, FusionBlockInputs};
 use fourd_core::graph::load::Load;
@@ -43,7 +44,6 @@ use fourd_core::kernels::scatter_mean::VoxelPoints;
 use fourd_core::model::{
     DType, Model, Precision, TensorData, TensorProblem, TensorSource, TensorWant,
 };
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::calib::{
     layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,

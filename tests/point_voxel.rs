@@ -14,6 +14,7 @@
 
 use fourd_core::arena::Arena;
 use fourd_core::exec::{Executor, Sequential, SingleThread};
+use fourd_core::fixedpoint::{requantize_i8, QuantParams, Requant};
 use fourd_core::kernels::scatter_mean::{
     scatter_mean_f32, scatter_mean_i8, scatter_mean_scratch_bytes, scatter_mean_scratch_len,
     ScatterMeanI8, VoxelPoints, MAX_POINTS_PER_VOXEL_I8, NOT_VOXELISED,
@@ -22,7 +23,6 @@ use fourd_core::kernels::trilinear::{
     trilinear_f32, trilinear_i8, trilinear_weights_f32, trilinear_weights_q15, TrilinearCorners,
     TrilinearCornersQ15, TrilinearI8, VoxelLookup, NO_VOXEL,
 };
-use fourd_core::quant::{requantize_i8, QuantParams, Requant};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

@@ -3,11 +3,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::posenc::{
     posenc_default_params, posenc_f32, posenc_i8, PosEnc, POSENC_LN_WAVELENGTH_RATIO,
     POSENC_MAX_WAVELENGTH_M, POSENC_MIN_WAVELENGTH_M,
 };
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

@@ -3,11 +3,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use fourd_core::exec::{Sequential, SingleThread};
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::bilinear::{
     bilinear_sample_f32, bilinear_sample_i8, q15_weights, taps, BilinearQ8, MapGeometry, Q15_ONE,
 };
 use fourd_core::kernels::projection::{project_points, PinholeCamera, Projected};
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::data::{data_dir, nuscenes_lidar};
 use fourd_testkit::rng::Rng;

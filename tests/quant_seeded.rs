@@ -15,12 +15,12 @@
 use fourd_core::arena::Arena;
 use fourd_core::config::Config;
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::{Activation, QuantParams};
 use fourd_core::graph::backend::{
     F32Backend, I8Backend, NoObserver, Numerics, Observer, OutParams, TensorView,
 };
 use fourd_core::graph::load::Load;
 use fourd_core::model::{DType, Model, Precision, TensorProblem};
-use fourd_core::quant::{Activation, QuantParams};
 use fourd_quant::{
     quantise_per_tensor, record_wants, seeded_float_model, seeded_tensor, Error, MinMax,
     RangeWarning, SplitMix64, TensorBuf, TensorMap, DEFAULT_QPARAMS, ZERO_ROW_WEIGHT_SCALE,

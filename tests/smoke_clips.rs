@@ -17,9 +17,9 @@ use fourd_core::engine::smoke::{
 };
 use fourd_core::engine::{Clip, Engine, NetBackend, PointCounts, StepOutput};
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::graph::backend::{F32Backend, I8Backend, Observer, TensorView};
 use fourd_core::model::{Model, Precision};
-use fourd_core::quant::QuantParams;
 use fourd_core::track::StepSummary;
 use fourd_core::Error;
 use fourd_harness::firmware::run_smoke;

@@ -2,11 +2,11 @@
 //! f64, partition invariance, bad input, NaN.
 
 use fourd_core::exec::Sequential;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::softmax::{
     exp_q31, reciprocal, softmax_f32, softmax_i8, softmax_row_f32, softmax_row_i32, softmax_row_i8,
     SoftmaxParams, SOFTMAX_OUTPUT,
 };
-use fourd_core::quant::QuantParams;
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;

@@ -12,12 +12,12 @@
 
 use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::{Executor, Sequential};
+use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::epilogue::ActI8;
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::*;
 use fourd_core::kernels::sparse::kernel_map::*;
 use fourd_core::kernels::sparse::voxelize::*;
-use fourd_core::quant::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;
@@ -57,7 +57,7 @@ fn subm_table(coords: &[[i32; 3]], exec: &impl Executor) -> Vec<u32> {
         assert_eq!(h.insert_or_get(*c).unwrap(), (i as u32, true));
     }
     let mut table = vec![0u32; subm3_table_len(coords.len())];
-    build_subm3(coords, &h, &mut table, exec).unwrap();
+    build_subm3(exec, coords, &h, &mut table).unwrap();
     table
 }
 
@@ -319,12 +319,12 @@ fn run_f32(
     let mut out = vec![f32::from_bits(0x7fc0_dead); map.n_out() * c_out];
     let exec = Sequential(parts);
     if reference {
-        sparse_conv_f32_ref(&conv, &map, x, res, &mut out, &exec).unwrap();
+        sparse_conv_f32_ref(&exec, &conv, &map, x, res, &mut out).unwrap();
     } else {
         let bytes = sparse_conv_f32_scratch_bytes(c_in, exec.part_count(map.n_out()));
         let mut buf = arena_vec(bytes);
         let mut arena = Arena::new(&mut buf);
-        sparse_conv_f32(&conv, &map, x, res, &mut out, &mut arena, &exec).unwrap();
+        sparse_conv_f32(&exec, &conv, &map, x, res, &mut out, &mut arena).unwrap();
     }
     out
 }
@@ -493,7 +493,7 @@ fn check_i8_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, wi
     ));
     let mut arena = Arena::new(&mut buf);
     let resv = with_res.then_some(&res[..]);
-    sparse_conv_i8(&conv, &map, &x, resv, &mut got, &mut arena, &exec).unwrap();
+    sparse_conv_i8(&exec, &conv, &map, &x, resv, &mut got, &mut arena).unwrap();
 
     let so = outp.scale as f64;
     let zp = outp.zero_point as f64;
@@ -622,12 +622,12 @@ fn run_i8(
     let mut out = vec![0x55i8; map.n_out() * c_out];
     let exec = Sequential(parts);
     if reference {
-        sparse_conv_i8_ref(&conv, &map, x, resv, &mut out, &exec).unwrap();
+        sparse_conv_i8_ref(&exec, &conv, &map, x, resv, &mut out).unwrap();
     } else {
         let bytes = sparse_conv_i8_scratch_bytes(c_in, c_out, exec.part_count(map.n_out()));
         let mut buf = arena_vec(bytes);
         let mut arena = Arena::new(&mut buf);
-        sparse_conv_i8(&conv, &map, x, resv, &mut out, &mut arena, &exec).unwrap();
+        sparse_conv_i8(&exec, &conv, &map, x, resv, &mut out, &mut arena).unwrap();
     }
     out
 }
@@ -976,7 +976,7 @@ fn kernel_map_errors_and_empty_sets() {
     }
     let mut t = vec![0u32; 80];
     assert!(matches!(
-        build_subm3(&coords, &h, &mut t, &Sequential(2)),
+        build_subm3(&Sequential(2), &coords, &h, &mut t),
         Err(Error::ShapeMismatch {
             what: "kernel_map.subm3.table",
             expected: 81,
@@ -987,20 +987,20 @@ fn kernel_map_errors_and_empty_sets() {
     let other = [[5, 5, 5], [1, 0, 0], [0, 0, 0]];
     let mut t = vec![0u32; 81];
     assert!(matches!(
-        build_subm3(&other, &h, &mut t, &Sequential(2)),
+        build_subm3(&Sequential(2), &other, &h, &mut t),
         Err(Error::InvalidParameter {
             what: "kernel_map.subm3.hash",
             ..
         })
     ));
     assert!(matches!(
-        build_subm3(&coords[..2], &h, &mut t[..54], &Sequential(1)),
+        build_subm3(&Sequential(1), &coords[..2], &h, &mut t[..54]),
         Err(Error::ShapeMismatch {
             what: "kernel_map.subm3.hash",
             ..
         })
     ));
-    let m = build_subm3(&coords, &h, &mut t, &Sequential(3)).unwrap();
+    let m = build_subm3(&Sequential(3), &coords, &h, &mut t).unwrap();
     // Pairs: centre for all 3, +x / -x between the first two.
     let mut want = [0usize; 27];
     want[13] = 3;
@@ -1085,7 +1085,7 @@ fn kernel_map_errors_and_empty_sets() {
     let mut oh = OwnedHash::new(0);
     let h0 = oh.table(0);
     let mut t0: [u32; 0] = [];
-    let m0 = build_subm3(&[], &h0, &mut t0, &Sequential(7)).unwrap();
+    let m0 = build_subm3(&Sequential(7), &[], &h0, &mut t0).unwrap();
     assert_eq!((m0.n_in(), m0.n_out(), m0.total_pairs()), (0, 0, 0));
     let d0 = down(&[]);
     assert!(d0.coarse.is_empty() && d0.per_offset.iter().all(|&c| c == 0));
@@ -1154,7 +1154,7 @@ fn conv_shape_and_parameter_errors() {
     let mut arena = Arena::new(&mut buf);
     let exec = Sequential(2);
     assert!(matches!(
-        sparse_conv_f32(&conv8, &map, &x, None, &mut out, &mut arena, &exec),
+        sparse_conv_f32(&exec, &conv8, &map, &x, None, &mut out, &mut arena),
         Err(Error::ShapeMismatch {
             what: "sparse_conv.kernel_volume",
             expected: 8,
@@ -1163,21 +1163,21 @@ fn conv_shape_and_parameter_errors() {
     ));
     let conv = SparseConvF32::new(27, c_in, c_out, &w, &b, Activation::Identity).unwrap();
     assert!(matches!(
-        sparse_conv_f32(&conv, &map, &x[1..], None, &mut out, &mut arena, &exec),
+        sparse_conv_f32(&exec, &conv, &map, &x[1..], None, &mut out, &mut arena),
         Err(Error::ShapeMismatch {
             what: "sparse_conv.input",
             ..
         })
     ));
     assert!(matches!(
-        sparse_conv_f32_ref(&conv, &map, &x, None, &mut out[1..], &exec),
+        sparse_conv_f32_ref(&exec, &conv, &map, &x, None, &mut out[1..]),
         Err(Error::ShapeMismatch {
             what: "sparse_conv.output",
             ..
         })
     ));
     assert!(matches!(
-        sparse_conv_f32(&conv, &map, &x, Some(&x[..3]), &mut out, &mut arena, &exec),
+        sparse_conv_f32(&exec, &conv, &map, &x, Some(&x[..3]), &mut out, &mut arena),
         Err(Error::ShapeMismatch {
             what: "sparse_conv.residual",
             ..
@@ -1189,11 +1189,11 @@ fn conv_shape_and_parameter_errors() {
     let skip = raw.as_ptr().align_offset(64);
     {
         let mut a = Arena::new(&mut raw[skip..skip + bytes]);
-        sparse_conv_f32(&conv, &map, &x, None, &mut out, &mut a, &exec).unwrap();
+        sparse_conv_f32(&exec, &conv, &map, &x, None, &mut out, &mut a).unwrap();
     }
     let mut a = Arena::new(&mut raw[skip..skip + bytes - 1]);
     assert!(matches!(
-        sparse_conv_f32(&conv, &map, &x, None, &mut out, &mut a, &exec),
+        sparse_conv_f32(&exec, &conv, &map, &x, None, &mut out, &mut a),
         Err(Error::ArenaTooSmall { .. })
     ));
 
@@ -1334,13 +1334,13 @@ fn conv_shape_and_parameter_errors() {
     let mut arena = Arena::new(&mut buf);
     assert!(matches!(
         sparse_conv_i8(
+            &exec,
             &conv,
             &map,
             &xi,
             Some(&oi.clone()),
             &mut oi,
-            &mut arena,
-            &exec
+            &mut arena
         ),
         Err(Error::InvalidParameter {
             what: "sparse_conv.residual",
@@ -1348,7 +1348,7 @@ fn conv_shape_and_parameter_errors() {
         })
     ));
     assert!(matches!(
-        sparse_conv_i8_ref(&conv, &map, &xi[..4], None, &mut oi, &exec),
+        sparse_conv_i8_ref(&exec, &conv, &map, &xi[..4], None, &mut oi),
         Err(Error::ShapeMismatch {
             what: "sparse_conv.input",
             ..
@@ -1357,7 +1357,7 @@ fn conv_shape_and_parameter_errors() {
     let mut tiny = arena_vec(0);
     let mut small = Arena::new(&mut tiny[..1]);
     assert!(matches!(
-        sparse_conv_i8(&conv, &map, &xi, None, &mut oi, &mut small, &exec),
+        sparse_conv_i8(&exec, &conv, &map, &xi, None, &mut oi, &mut small),
         Err(Error::ArenaTooSmall { .. })
     ));
 }
@@ -1397,14 +1397,14 @@ fn worst_case_accumulator_does_not_overflow() {
     let exec = Sequential(2);
     let mut buf = arena_vec(sparse_conv_i8_scratch_bytes(c_in, 1, 2));
     let mut arena = Arena::new(&mut buf);
-    sparse_conv_i8(&conv, &map, &x, None, &mut out, &mut arena, &exec).unwrap();
+    sparse_conv_i8(&exec, &conv, &map, &x, None, &mut out, &mut arena).unwrap();
     let centre = block.iter().position(|c| *c == [0, 0, 0]).unwrap();
-    let want = fourd_core::quant::requantize_i8(exact as i32, conv.requant()[0], 5);
+    let want = fourd_core::fixedpoint::requantize_i8(exact as i32, conv.requant()[0], 5);
     assert_eq!(out[centre], want);
     assert!((want as f64 - (exact as f64 * conv.requant()[0].to_real() + 5.0)).abs() <= 0.5 + 1e-9);
     assert!(want > -128, "the check should not be hidden by saturation");
     let mut out_ref = vec![0i8; 27];
-    sparse_conv_i8_ref(&conv, &map, &x, None, &mut out_ref, &exec).unwrap();
+    sparse_conv_i8_ref(&exec, &conv, &map, &x, None, &mut out_ref).unwrap();
     assert_eq!(out, out_ref);
 }
 
@@ -1561,7 +1561,7 @@ fn check_level(
 
     // Submanifold k3 map vs brute force, entry by entry.
     let mut table = vec![0u32; subm3_table_len(level.len())];
-    let m = build_subm3(level, hash, &mut table, &Sequential(3)).unwrap();
+    let m = build_subm3(&Sequential(3), level, hash, &mut table).unwrap();
     let mut brute = [0usize; 27];
     for (o, c) in want.iter().enumerate() {
         for (k, b) in brute.iter_mut().enumerate() {

@@ -30,6 +30,7 @@
 
 use fourd_core::arena::{Arena, ArenaPlan, ARENA_ALIGN};
 use fourd_core::config::Config;
+use fourd_core::fixedpoint::{QuantParams, Requant};
 use fourd_core::graph::backend::{F32Backend, I8Backend};
 use fourd_core::graph::load::Load;
 use fourd_core::graph::tam::{
@@ -37,7 +38,6 @@ use fourd_core::graph::tam::{
     TAM_LAYERS,
 };
 use fourd_core::model::{Model, Precision, TensorName, TensorProblem};
-use fourd_core::quant::{QuantParams, Requant};
 use fourd_core::track::{pair_feature_len, pair_features, TrackBank, TrackBankConfig, Tracklets};
 use fourd_core::Error;
 use fourd_quant::{quantise_per_tensor, seeded_float_model, MinMax, TensorMap};

@@ -9,7 +9,7 @@
 //! - [`arena`]: typed, aligned slices carved from one byte buffer, scoped
 //!   scratch frames and a const planner giving exact byte counts.
 //! - [`exec`]: the executor trait that splits a kernel's rows into parts.
-//! - [`quant`]: the int8 spec: quantisation parameters, requantisation
+//! - [`fixedpoint`]: the int8 number formats: quantisation parameters, requantisation
 //!   (Q0.31 multiplier + shift, single rounding), saturating casts, LUTs.
 //! - [`fmath`]: accurate f32 elementary functions for no_std (exp, sqrt,
 //!   tanh, erf, sin/cos, floor) used by the f32 reference and at load time.
@@ -33,11 +33,11 @@ pub mod dtype;
 pub mod engine;
 pub mod error;
 pub mod exec;
+pub mod fixedpoint;
 pub mod fmath;
 pub mod graph;
 pub mod kernels;
 pub mod model;
-pub mod quant;
 pub mod track;
 
 pub use error::{Error, Result};

@@ -59,7 +59,7 @@ pub fn calibrate_engine<E: Executor>(
 /// The per-tensor int8 model of `float` at `ranges`, and the tensors whose
 /// range was never observed (for example every image layer when the
 /// calibration clips have no RGB camera): they get the documented
-/// fallback of [`fourd_core::quant::QuantParams::from_range`] on an empty
+/// fallback of [`fourd_core::fixedpoint::QuantParams::from_range`] on an empty
 /// range (scale 1/128 around 0), and are listed so a report can warn.
 pub fn quantise_engine_model(
     cfg: &Config,

@@ -17,7 +17,7 @@
 //! - [`write_blob`] / [`read_blob`]: the model blob fourd-core loads
 //!   zero-copy (`docs/model-blob.md`).
 //!
-//! It re-exports the core's int8 spec ([`quant`]) so tools share one
+//! It re-exports the core's int8 spec ([`fixedpoint`]) so tools share one
 //! definition.
 
 #![forbid(unsafe_code)]
@@ -27,7 +27,7 @@
     deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
 )]
 
-pub use fourd_core::quant;
+pub use fourd_core::fixedpoint;
 
 pub mod blob;
 pub mod bn_fold;

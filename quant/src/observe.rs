@@ -5,8 +5,8 @@
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet};
 
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::graph::backend::{Observer, TensorView};
-use fourd_core::quant::QuantParams;
 
 /// The min / max of one tensor over everything observed.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -36,9 +36,9 @@ use std::collections::hash_map::Entry;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use fourd_core::config::Config;
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::graph::panoptic_decoder::{POSENC_DEPTH, POSENC_FOURIER};
 use fourd_core::model::{DType, Model, Precision};
-use fourd_core::quant::QuantParams;
 
 use crate::error::{Error, Result};
 use crate::observe::MinMax;

@@ -26,10 +26,10 @@ use std::collections::{BTreeMap, HashMap};
 use fourd_core::config::Config;
 use std::collections::BTreeSet;
 
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::model::{
     DType, Model, Precision, TensorData, TensorSource, TensorWant, FLOAT_MARKER,
 };
-use fourd_core::quant::QuantParams;
 
 use crate::error::{Error, Result};
 use crate::observe::MinMax;

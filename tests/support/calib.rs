@@ -10,8 +10,8 @@
 
 use std::collections::HashMap;
 
+use fourd_core::fixedpoint::QuantParams;
 use fourd_core::graph::backend::{Observer, TensorView};
-use fourd_core::quant::QuantParams;
 
 /// Records every observed layer output: execution order, shape, raw bits
 /// (f32 bit patterns or int8 values, for bit-exactness checks) and real

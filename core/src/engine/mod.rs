@@ -15,7 +15,7 @@
 //! LiDAR geometry, the camera maps ([`cameras`]: the image encoder on RGB,
 //! or precomputed I4 / I8), each point's projection, the LiDAR backbone
 //! (with point-level image fusion), the panoptic decoder, panoptic
-//! inference ([`panoptic`]) and tracking ([`tracking`]: TAM + memory bank).
+//! inference ([`crate::kernels::panoptic`]) and tracking ([`tracking`]: TAM + memory bank).
 //!
 //! # Memory
 //! Everything lives in the arena given to [`Engine::new`]:

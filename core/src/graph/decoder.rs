@@ -82,12 +82,12 @@ use core::fmt::Write;
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
+use crate::fixedpoint::Activation;
 use crate::graph::backend::{Numerics, Observer, OutParams};
 use crate::graph::ctx::Ctx;
 use crate::graph::load::{layer_norm_load_plan, linear_load_plan, Load};
 use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
 use crate::model::Model;
-use crate::quant::Activation;
 
 /// The prepared layers of one attention sub-layer.
 pub struct AttentionWeights<'m, B: Numerics> {
@@ -531,7 +531,7 @@ pub struct FusionBlockDims {
 }
 
 /// Output parameters of the tensors feeding a block (f32: `()`; int8:
-/// their producers' [`QuantParams`](crate::quant::QuantParams)).
+/// their producers' [`QuantParams`](crate::fixedpoint::QuantParams)).
 #[derive(Clone, Copy, Debug)]
 pub struct FusionBlockSources<P> {
     /// The queries entering the block.

@@ -54,7 +54,7 @@
 //! its output (the mask logits `{prefix}.mask_logits`, the pooled mask
 //! `{prefix}.mask_pool.s{stride}`) and takes the parameters of its inputs
 //! from their producers. Arena bytes: the int8 mask head carves `T`
-//! [`Requant`](crate::quant::Requant)s ([`mask_head_load_plan`]); the pooling and the f32 head
+//! [`Requant`](crate::fixedpoint::Requant)s ([`mask_head_load_plan`]); the pooling and the f32 head
 //! nothing. The class head is an ordinary linear layer.
 //!
 //! # Memory

@@ -55,13 +55,13 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::config::{Config, ImageBackbone};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
+use crate::fixedpoint::Activation;
 use crate::graph::backend::{Numerics, Observer, OutParams};
 use crate::graph::ctx::Ctx;
 use crate::graph::load::{conv2d_load_plan, Load};
 use crate::kernels::conv2d::Conv2dShape;
 use crate::kernels::pool::MaxPool2dShape;
 use crate::kernels::upsample::Upsample2xShape;
-use crate::quant::Activation;
 
 /// Most convolutions of any image encoder (ResNet-50 + FPN has 59).
 pub const MAX_IMAGE_CONVS: usize = 64;

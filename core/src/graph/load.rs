@@ -14,10 +14,10 @@
 //!
 //! # Arena bytes of the int8 loaders (exact; the `*_load_plan` functions
 //! of the graph modules replay them)
-//! - linear: [`linear_i8_prepare_plan`] (`c_out` [`Requant`](crate::quant::Requant) + `c_out` i32);
-//! - conv2d: [`conv2d_i8_prepare_plan`] (`c_out` [`Requant`](crate::quant::Requant));
+//! - linear: [`linear_i8_prepare_plan`] (`c_out` [`Requant`](crate::fixedpoint::Requant) + `c_out` i32);
+//! - conv2d: [`conv2d_i8_prepare_plan`] (`c_out` [`Requant`](crate::fixedpoint::Requant));
 //! - LayerNorm: `C` [`LayerNormChannelI8`];
-//! - mask head: `T` [`Requant`](crate::quant::Requant)s ([`mask_head_load_plan`]);
+//! - mask head: `T` [`Requant`](crate::fixedpoint::Requant)s ([`mask_head_load_plan`]);
 //! - sparse conv: the transposed weights, then for int8 the kernel's
 //!   requant ([`sparse_conv_load_plan`]);
 //! - add, upsample-add, attention, scatter-mean, v2p, sampling, concat:
@@ -27,6 +27,7 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{checked_mul, Error, Result};
+use crate::fixedpoint::{sat_i8, Activation, QuantParams};
 use crate::graph::backend::{
     mask_head_i8_prepare_plan, AddF32, AttentionI8Layer, Conv2dI8Layer, F32Backend, I8Backend,
     I8Kernel, I8Op, LinearI8Layer, MaskHeadF32, MaskHeadI8, MaskHeadI8Config, MaskPoolI8, NoParams,
@@ -53,7 +54,6 @@ use crate::kernels::sparse::conv_dq::SparseConvDq;
 use crate::kernels::trilinear::TrilinearI8;
 use crate::kernels::upsample::Upsample2xAddI8;
 use crate::model::{join, Model, Precision};
-use crate::quant::{sat_i8, Activation, QuantParams};
 
 /// LayerNorm epsilon of every LayerNorm of the network (PyTorch's default).
 pub const LAYER_NORM_EPS: f32 = 1e-5;
@@ -88,7 +88,7 @@ pub fn clamp_act(what: &'static str, act: Activation, out: QuantParams) -> Resul
 }
 
 /// Appends the arena bytes [`Load::mask_head`] takes to `plan`
-/// (`int8`: `t` [`Requant`](crate::quant::Requant)s; f32: nothing), exactly.
+/// (`int8`: `t` [`Requant`](crate::fixedpoint::Requant)s; f32: nothing), exactly.
 pub const fn mask_head_load_plan(plan: ArenaPlan, t: usize, int8: bool) -> ArenaPlan {
     if int8 {
         mask_head_i8_prepare_plan(plan, t)

@@ -23,10 +23,10 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_len, Result};
 use crate::exec::SingleThread;
+use crate::fixedpoint::Activation;
 use crate::graph::backend::{NoObserver, Numerics, Observer, OutParams, TensorView};
 use crate::graph::load::{linear_load_plan, Load};
 use crate::model::Model;
-use crate::quant::Activation;
 use crate::track::pair_feature_len;
 
 /// Longest pair row (and widest layer) the stack buffers hold: `D <= 128`

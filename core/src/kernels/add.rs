@@ -31,9 +31,9 @@
 
 use crate::error::{check_len, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{sat_i8, Activation, QuantParams};
 use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::{add2_i8, ActI8, AddTerm};
-use crate::quant::{sat_i8, Activation, QuantParams};
 
 /// Precomputed int8 add: both input rescalings into Q19.12 output LSBs and
 /// the activation clamp. Built once by [`AddI8::prepare`].

@@ -72,9 +72,9 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{requantize_i8, sat_i32, QuantParams, Requant};
 use crate::fmath;
 use crate::kernels::softmax::{self, SoftmaxParams};
-use crate::quant::{requantize_i8, sat_i32, QuantParams, Requant};
 
 /// Most keys of one int8 call: `Nk * 2^31 * 255 < 2^63` bounds the i64 P.V
 /// accumulator (and the u64 exponential sum).

@@ -6,7 +6,7 @@
 //! It is the attention skeleton over the f32 policy with dequantising
 //! inputs, so the order is [`attention_f32`](super::attention::attention_f32)'s: per
 //! query and head, `logit_j = (sum_c q_c ke_jc + alpha m_j) * (1/sqrt(d))`
-//! (dot in index order), [`softmax::softmax_row_f32`] in place (f64 exp
+//! (dot in index order), [`softmax_row_f32`](crate::kernels::softmax::softmax_row_f32) in place (f64 exp
 //! sum), then `out_c = sum_j p_j v_jc` in index order, blocks of 16
 //! columns, accumulated in f64 and rounded once to f32. So the
 //! output equals `quantize(attention_f32(dequantize(..)))` bit for bit.
@@ -18,13 +18,13 @@
 use crate::arena::Arena;
 use crate::error::Result;
 use crate::exec::Executor;
+use crate::fixedpoint::QuantParams;
 use crate::kernels::attention::{
     attention_f32_scratch_bytes, attention_scratch_bytes, run_attention, AttentionConfig,
     AttentionInputs, AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
 };
 use crate::kernels::dq::{dequant_table, lookup};
 use crate::kernels::epilogue::check_quant_params;
-use crate::quant::QuantParams;
 
 /// Exact scratch bytes of [`attention_dq`]: `parts * nk` f32 logits.
 pub const fn attention_dq_scratch_bytes(nk: usize, parts: usize) -> usize {

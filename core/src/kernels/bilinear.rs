@@ -34,8 +34,8 @@
 
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{requantize_i8, QuantParams, Requant, Rescale};
 use crate::fmath;
-use crate::quant::{requantize_i8, QuantParams, Requant, Rescale};
 
 /// Largest feature-map height / width: 2^20, which keeps sample coordinates
 /// and their fractional parts exact in f32.

@@ -5,7 +5,7 @@
 //! int8 needs one output scale, so [`ConcatI8`] requantises each input into
 //! the output parameters: `q_out = requantize_i8(q - zp_x, r_x, zp_out)`
 //! with `r_x = s_x / s_out` as a Q0.31 multiplier (one rounding, half
-//! towards +infinity, [`crate::quant::Requant`]). `q - zp_x` is in
+//! towards +infinity, [`crate::fixedpoint::Requant`]). `q - zp_x` is in
 //! [-255, 255] (Q8.0), the i64 product of the requantisation is below 2^40.
 //! An input whose parameters equal the output's is copied exactly
 //! (`r = 1` is represented exactly and `floor(x + 1/2) = x` for integers).
@@ -22,8 +22,8 @@
 
 use crate::error::{check_len, checked_mul, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{requantize_i8, QuantParams, Requant};
 use crate::kernels::epilogue::check_quant_params;
-use crate::quant::{requantize_i8, QuantParams, Requant};
 
 /// Checks `a` (`rows x ca`), `b` (`rows x cb`) and `out` (`rows x (ca +
 /// cb)`); returns the output row length.

@@ -54,7 +54,7 @@
 //! - Activation ([`ActI8`]): [`ActI8::relu`]`(zp_out)` clamps at `zp_out`
 //!   (exact: quantisation is monotone and maps real 0 to `zp_out`, so no
 //!   extra rounding); `Lut` maps the requantised value through a
-//!   [`Lut256`](crate::quant::Lut256)
+//!   [`Lut256`](crate::fixedpoint::Lut256)
 //!   whose input parameters must be the `output` parameters given to
 //!   prepare (adds the LUT's own rounding).
 //!
@@ -67,9 +67,9 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{Activation, QuantParams, Requant};
 use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
-use crate::quant::{Activation, QuantParams, Requant};
 
 /// Output size of a convolution or pooling window along one dimension:
 /// `(input + 2 * pad - k) / stride + 1` (floor), `Some(0)` for `input == 0`,

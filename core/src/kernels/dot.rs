@@ -23,9 +23,9 @@
 //! channels against one weight row; it is the micro-kernel an ISA layer
 //! replaces (keeping f32's sequential order, or any order for exact i32).
 
+use crate::fixedpoint::Activation;
 use crate::kernels::dq::{dequant_table, lookup, DqIo};
 use crate::kernels::epilogue::EpilogueI8;
-use crate::quant::Activation;
 
 /// What one precision does inside a dot-product op. See the module docs.
 /// `Sync` / `Send` because the skeletons run output parts on the

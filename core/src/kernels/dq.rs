@@ -28,9 +28,9 @@
 //! less, since float layers derive no multipliers).
 
 use crate::error::Result;
+use crate::fixedpoint::QuantParams;
 use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::check_residual_presence;
-use crate::quant::QuantParams;
 
 /// The int8 interface of a float layer: parameters of its input, of its
 /// optional fused residual, and of its output.

@@ -72,7 +72,7 @@
 //! The same argument covers two int8 terms (`|sum| <= 2^31 + 2`).
 
 use crate::error::{check_len, Error, Result};
-use crate::quant::{requantize_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
+use crate::fixedpoint::{requantize_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
 
 /// Fractional bits of the common add domain: pre-activation (output) LSBs in
 /// Q19.12 (see the module docs for the headroom / precision argument).
@@ -293,7 +293,7 @@ impl<'a> ActI8<'a> {
     ) -> Self {
         match act {
             Activation::Identity => Self::identity(),
-            Activation::Relu => Self::relu(crate::quant::sat_i8(out.zero_point)),
+            Activation::Relu => Self::relu(crate::fixedpoint::sat_i8(out.zero_point)),
             _ => {
                 *lut = Lut256::for_activation(act, pre, out);
                 ActI8::Lut(lut)
@@ -401,7 +401,7 @@ fn check_term_multiplier(r: f64) -> Result<()> {
 #[inline(always)]
 pub fn round_q12_i8(sum: i32, zero_point: i32) -> i8 {
     let q = ((sum >> (ADD_FRAC_BITS - 1)) + 1) >> 1; // |q| <= 2^19
-    crate::quant::sat_i8(q.saturating_add(zero_point))
+    crate::fixedpoint::sat_i8(q.saturating_add(zero_point))
 }
 
 /// `sat_i8(round((t1 + t2) / 2^12) + zp)`: the int8 add of two Q19.12

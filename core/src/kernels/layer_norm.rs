@@ -51,10 +51,10 @@
 
 use crate::error::{check_capacity, check_len, check_non_negative, Error, Result};
 use crate::exec::Executor;
+use crate::fixedpoint::{sat_i32, sat_i8, QuantParams, Requant};
 use crate::fmath;
 use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::softmax::{check_rows, map_rows};
-use crate::quant::{sat_i32, sat_i8, QuantParams, Requant};
 
 /// Most channels an int8 LayerNorm supports (keeps `V << 20` below 2^60 and
 /// `N` inside Q7.24).

@@ -36,7 +36,7 @@
 //!    ([`ActI8::identity`] `[-128, 127]`, [`ActI8::relu`]`(zp_out)`
 //!    `[zp_out, 127]`) works in the output domain (`s_pre = s_out`,
 //!    `zp_pre = zp_out`) - exact, no extra error, and identical to the ReLU
-//!    LUT. [`ActI8::Lut`] maps through a [`Lut256`](crate::quant::Lut256)
+//!    LUT. [`ActI8::Lut`] maps through a [`Lut256`](crate::fixedpoint::Lut256)
 //!    from the pre-activation to the output parameters (adds the LUT's own
 //!    1/2 LSB output rounding and the activation's Lipschitz constant times
 //!    the pre-activation error); [`LinearI8Config::output`] then holds the
@@ -59,10 +59,10 @@
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{Activation, QuantParams, Requant};
 use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
-use crate::quant::{Activation, QuantParams, Requant};
 
 /// Largest magnitude of an int8 activation (`-128`).
 const X_ABS_MAX: i64 = 128;

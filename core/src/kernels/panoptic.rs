@@ -66,10 +66,10 @@
 
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{split_range, Executor, MAX_PARTS};
+use crate::fixedpoint::QuantParams;
 use crate::fmath;
 use crate::kernels::argmax::{argmax_f32, argmax_i8};
 use crate::kernels::softmax::{exp_q31, reciprocal, SoftmaxParams};
-use crate::quant::QuantParams;
 use core::ops::Range;
 
 /// Class of a dropped query and of a void point.

@@ -52,8 +52,8 @@
 
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::QuantParams;
 use crate::fmath;
-use crate::quant::QuantParams;
 
 /// Shortest default wavelength (m): two 0.1 m voxels, the finest period a
 /// 0.1 m grid can represent (Nyquist).

@@ -28,7 +28,7 @@
 use crate::arena::Arena;
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::quant::{sat_i32, sat_i8, QuantParams, Requant, Rescale};
+use crate::fixedpoint::{sat_i32, sat_i8, QuantParams, Requant, Rescale};
 
 /// Marks a point that belongs to no voxel (skipped by the scatter).
 pub const NOT_VOXELISED: u32 = u32::MAX;
@@ -315,7 +315,7 @@ pub fn scatter_mean_f32(
 ///   one rounding: with `r' = M x 2^(shift - 31)` the Q0.31 requantisation
 ///   multiplier of `r` (from [`Requant::from_real`]; `M` in [2^30, 2^31)),
 ///   `y = floor(sum x r' / count + 1/2)` (round half towards +infinity, the
-///   rule of [`crate::quant::Requant`]), then `q_out = sat_i8(y + zp_out)`.
+///   rule of [`crate::fixedpoint::Requant`]), then `q_out = sat_i8(y + zp_out)`.
 /// - Evaluation in i64 only, exactly: `a = sum x M` (`|a| < 2^31 x 2^31 =
 ///   2^62`), `n = 31 - shift` in [1, 62],
 ///   `y = floor((floor(a / 2^(n-1)) + count) / (2 count))`. This equals

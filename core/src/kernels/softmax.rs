@@ -37,8 +37,8 @@
 
 use crate::error::{check_len, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{sat_i32, QuantParams, Requant};
 use crate::fmath;
-use crate::quant::{sat_i32, QuantParams, Requant};
 
 /// Output parameters of every int8 softmax: scale 1/256, zero point -128,
 /// so int8 `q` means probability `(q + 128) / 256`.

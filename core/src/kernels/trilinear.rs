@@ -40,8 +40,8 @@
 
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor, MAX_PARTS};
+use crate::fixedpoint::{requantize_i8, QuantParams, Requant, Rescale};
 use crate::fmath;
-use crate::quant::{requantize_i8, QuantParams, Requant, Rescale};
 
 /// Corner index of a missing corner.
 pub const NO_VOXEL: u32 = u32::MAX;

@@ -35,9 +35,9 @@
 
 use crate::error::{check_len, Result};
 use crate::exec::{for_each_row_part, Executor, RowPart};
+use crate::fixedpoint::QuantParams;
 use crate::kernels::conv2d::len3;
 use crate::kernels::epilogue::{add2_i8, AddTerm};
-use crate::quant::QuantParams;
 
 /// The fine map's size (`h x w x c`); the coarse map is
 /// `ceil(h/2) x ceil(w/2) x c`.

@@ -57,7 +57,7 @@ pub use crate::error::{TensorName, TensorProblem, TENSOR_NAME_MAX};
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::quant::QuantParams;
+use crate::fixedpoint::QuantParams;
 
 /// The arithmetic a model runs in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

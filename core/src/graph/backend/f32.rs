@@ -5,6 +5,7 @@ use super::{F32Backend, Numerics, OutParams, SparseConvDims, TensorView};
 use crate::arena::Arena;
 use crate::error::Result;
 use crate::exec::Executor;
+use crate::fixedpoint::Activation;
 use crate::kernels::add::add_f32;
 use crate::kernels::attention::{
     attention_f32, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
@@ -22,7 +23,6 @@ use crate::kernels::sparse::conv::{sparse_conv_f32, sparse_conv_f32_scratch_byte
 use crate::kernels::sparse::kernel_map::KernelMap;
 use crate::kernels::trilinear::{trilinear_f32, TrilinearCorners, TrilinearCornersQ15};
 use crate::kernels::upsample::{upsample2x_add_f32, Upsample2xShape};
-use crate::quant::Activation;
 
 /// The f32 upsample-add has no parameters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -235,7 +235,7 @@ impl Numerics for F32Backend {
         out: &mut [f32],
         arena: &mut Arena<'_>,
     ) -> Result<()> {
-        sparse_conv_f32(l, map, input, residual, out, arena, exec)
+        sparse_conv_f32(exec, l, map, input, residual, out, arena)
     }
     fn v2p<E: Executor>(
         exec: &E,

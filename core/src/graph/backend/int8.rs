@@ -6,6 +6,7 @@ use super::{I8Backend, Numerics, OutParams, SparseConvDims, TensorView};
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
+use crate::fixedpoint::{requantize_i8, QuantParams, Requant};
 use crate::kernels::add::{add_i8, AddI8};
 use crate::kernels::attention::{
     attention_i8, attention_scratch_bytes, AttentionConfig, AttentionI8, AttentionInputs,
@@ -31,7 +32,6 @@ use crate::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
 use crate::kernels::sparse::kernel_map::KernelMap;
 use crate::kernels::trilinear::{trilinear_i8, TrilinearCorners, TrilinearCornersQ15, TrilinearI8};
 use crate::kernels::upsample::{Upsample2xAddI8, Upsample2xShape};
-use crate::quant::{requantize_i8, QuantParams, Requant};
 
 /// How a layer of an int8 model computes: the int8 kernel, or the float
 /// layer kept in f32 by mixed precision ([`crate::kernels::dq`]: int8 in
@@ -509,8 +509,8 @@ impl Numerics for I8Backend {
         arena: &mut Arena<'_>,
     ) -> Result<()> {
         match &l.kernel {
-            I8Kernel::Int8(k) => sparse_conv_i8(k, map, input, residual, out, arena, exec),
-            I8Kernel::Float(f) => sparse_conv_dq(f, map, input, residual, out, exec),
+            I8Kernel::Int8(k) => sparse_conv_i8(exec, k, map, input, residual, out, arena),
+            I8Kernel::Float(f) => sparse_conv_dq(exec, f, map, input, residual, out),
         }
     }
     fn v2p<E: Executor>(

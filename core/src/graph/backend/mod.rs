@@ -52,6 +52,7 @@ pub use self::int8::{
 use crate::arena::Arena;
 use crate::error::Result;
 use crate::exec::Executor;
+use crate::fixedpoint::QuantParams;
 use crate::kernels::attention::{AttentionConfig, AttentionInputs};
 use crate::kernels::bilinear::MapGeometry;
 use crate::kernels::conv2d::Conv2dDims;
@@ -62,7 +63,6 @@ use crate::kernels::scatter_mean::VoxelPoints;
 use crate::kernels::sparse::kernel_map::KernelMap;
 use crate::kernels::trilinear::{TrilinearCorners, TrilinearCornersQ15};
 use crate::kernels::upsample::Upsample2xShape;
-use crate::quant::QuantParams;
 
 /// A borrowed view of one named layer output, as the observer sees it.
 /// `shape` is the logical shape, row-major (images: `[h, w, c]`).

@@ -383,7 +383,7 @@ impl<'a> LidarGeometry<'a> {
             let nv = coords[i].len();
             let sb = per_iter.next().ok_or(missing)?;
             let table = prefix(sb.subm3, nv * SUBM3_VOLUME)?;
-            let subm3 = build_subm3(coords[i], h, table, exec)?;
+            let subm3 = build_subm3(exec, coords[i], h, table)?;
             let vs = cfg.voxel_size * (1u32 << i) as f32;
             let centres = prefix(sb.centres, nv)?;
             for (m, c) in centres.iter_mut().zip(coords[i]) {

@@ -7,11 +7,11 @@ use core::fmt::Write;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{Error, Result};
+use crate::fixedpoint::Activation;
 use crate::graph::backend::{Numerics, OutParams, SparseConvDims};
 use crate::graph::load::{linear_load_plan, sparse_conv_load_plan, Load};
 use crate::kernels::sparse::kernel_map::{K2_VOLUME, SUBM3_VOLUME};
 use crate::model::Model;
-use crate::quant::Activation;
 
 /// The graph input holding the quantised point features (`N x 8`).
 pub const POINTS_INPUT: &str = "input.points";

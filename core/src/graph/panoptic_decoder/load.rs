@@ -4,6 +4,7 @@ use super::{IMAGE_NAMES, POS_NAMES};
 use crate::arena::{Arena, ArenaPlan};
 use crate::config::Config;
 use crate::error::Result;
+use crate::fixedpoint::Activation;
 use crate::graph::backend::{mask_logits_i8_scratch_bytes, Numerics, OutParams};
 use crate::graph::decoder::{
     fusion_block_load_plan, fusion_block_plan, load_fusion_block, FusionBlockDims,
@@ -13,7 +14,6 @@ use crate::graph::heads::mask_pool_plan;
 use crate::graph::load::{linear_load_plan, mask_head_load_plan, Load};
 use crate::kernels::posenc::{PosEnc, POSENC_MAX_ABS_FREQ};
 use crate::model::{Model, TensorName, TensorProblem};
-use crate::quant::Activation;
 
 /// The Fourier matrix `B` of the positional encoding: f32 `[D/4, 3]`,
 /// row-major, cycles per metre (both precisions).

@@ -43,16 +43,16 @@
 //! (error `<= 1/2 + 2^-12` LSB plus the multipliers' `2^-31` relative, see
 //! `kernels/epilogue.rs`), then the [`ActI8`]: ReLU clamps at the output
 //! zero point ([`ActI8::relu`], exact), a
-//! [`Lut256`](crate::quant::Lut256) maps `q` to its table entry (whose
+//! [`Lut256`](crate::fixedpoint::Lut256) maps `q` to its table entry (whose
 //! output parameters are the LUT's). The block accumulates in i32 scratch.
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
+use crate::fixedpoint::{Activation, QuantParams, Requant};
 use crate::kernels::dot::{DotPolicy, F32Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
 use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::quant::{Activation, QuantParams, Requant};
 
 /// Output rows per gather block (the tile height).
 pub const TILE_ROWS: usize = 64;
@@ -479,13 +479,13 @@ impl<'a> SparseConvF32<'a> {
 /// Scratch: [`sparse_conv_f32_scratch_bytes`]`(c_in, exec.part_count(n_out))`
 /// bytes in a frame of `arena`.
 pub fn sparse_conv_f32(
+    exec: &impl Executor,
     conv: &SparseConvF32<'_>,
     map: &KernelMap<'_>,
     input: &[f32],
     residual: Option<&[f32]>,
     out: &mut [f32],
     arena: &mut Arena<'_>,
-    exec: &impl Executor,
 ) -> Result<()> {
     run_gathered(conv.call(map, input, residual), out, arena, exec)
 }
@@ -494,12 +494,12 @@ pub fn sparse_conv_f32(
 /// product. Same arguments as [`sparse_conv_f32`] minus the scratch;
 /// bit-exact with it.
 pub fn sparse_conv_f32_ref(
+    exec: &impl Executor,
     conv: &SparseConvF32<'_>,
     map: &KernelMap<'_>,
     input: &[f32],
     residual: Option<&[f32]>,
     out: &mut [f32],
-    exec: &impl Executor,
 ) -> Result<()> {
     run_direct(conv.call(map, input, residual), out, exec)
 }
@@ -692,13 +692,13 @@ impl GatherPolicy for SparseConvI8<'_> {
 /// c_out`. Scratch: [`sparse_conv_i8_scratch_bytes`]`(c_in, c_out,
 /// exec.part_count(n_out))` bytes in a frame of `arena`.
 pub fn sparse_conv_i8(
+    exec: &impl Executor,
     conv: &SparseConvI8<'_>,
     map: &KernelMap<'_>,
     input: &[i8],
     residual: Option<&[i8]>,
     out: &mut [i8],
     arena: &mut Arena<'_>,
-    exec: &impl Executor,
 ) -> Result<()> {
     run_gathered(conv.call(map, input, residual), out, arena, exec)
 }
@@ -707,12 +707,12 @@ pub fn sparse_conv_i8(
 /// product of `W_k[co]` with `x - zp_in`. Same arguments as
 /// [`sparse_conv_i8`] minus the scratch; bit-exact with it.
 pub fn sparse_conv_i8_ref(
+    exec: &impl Executor,
     conv: &SparseConvI8<'_>,
     map: &KernelMap<'_>,
     input: &[i8],
     residual: Option<&[i8]>,
     out: &mut [i8],
-    exec: &impl Executor,
 ) -> Result<()> {
     run_direct(conv.call(map, input, residual), out, exec)
 }

@@ -15,11 +15,11 @@
 
 use crate::error::Result;
 use crate::exec::Executor;
+use crate::fixedpoint::Activation;
 use crate::kernels::dot::DqDot;
 use crate::kernels::dq::DqIo;
 use crate::kernels::sparse::conv::{run_direct, Call, SparseConvF32, WeightLayout};
 use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::quant::Activation;
 
 /// A prepared float sparse convolution of an int8 model: the float layer
 /// (its weights in the float model's `[c_out][volume][c_in]` layout) and
@@ -71,12 +71,12 @@ impl<'a> SparseConvDq<'a> {
 /// Errors: `ShapeMismatch` for any length, `InvalidParameter` when the
 /// residual's presence differs from the prepared parameters.
 pub fn sparse_conv_dq(
+    exec: &impl Executor,
     conv: &SparseConvDq<'_>,
     map: &KernelMap<'_>,
     input: &[i8],
     residual: Option<&[i8]>,
     out: &mut [i8],
-    exec: &impl Executor,
 ) -> Result<()> {
     let (f32, weights) = conv.conv.parts(WeightLayout::ChannelMajor);
     let call = Call {

@@ -240,10 +240,10 @@ pub const fn down2_map_bytes(n_fine: usize, max_coarse: usize) -> usize {
 /// Errors: wrong table length; `hash.len() != coords.len()`; a hash that
 /// does not map `coords[i]` to `i` (InvalidParameter "kernel_map.subm3.hash").
 pub fn build_subm3<'t>(
+    exec: &impl Executor,
     coords: &[[i32; 3]],
     hash: &CoordHash<'_>,
     table: &'t mut [u32],
-    exec: &impl Executor,
 ) -> Result<KernelMap<'t>> {
     let n = coords.len();
     check_counts(n)?;

@@ -16,7 +16,7 @@
 //! the hot path never touches floats.
 
 use crate::error::{Error, Result};
-use crate::quant::saturate::{sat_i32, sat_i8};
+use crate::fixedpoint::saturate::{sat_i32, sat_i8};
 use fixed::types::I1F31;
 
 /// Smallest supported shift: `n = 31 - shift <= 62` keeps the rounding

@@ -2,8 +2,8 @@
 //! model load (TFLite Micro's approach for GELU/sigmoid/tanh/exp on int8).
 //! Entry `q + 128` holds `quantize_out(f(dequantize_in(q)))`.
 
+use crate::fixedpoint::params::QuantParams;
 use crate::fmath;
-use crate::quant::params::QuantParams;
 
 /// Element-wise activations used by the network (f32 reference and LUTs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,8 +1,8 @@
 //! Quantisation parameters: per tensor (activations) and per channel (weights).
 
 use crate::error::{Error, Result};
+use crate::fixedpoint::requant::Requant;
 use crate::fmath;
-use crate::quant::requant::Requant;
 
 /// Per-tensor affine int8 parameters: `real = scale * (q - zero_point)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
