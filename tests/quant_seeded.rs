@@ -17,7 +17,7 @@ use fourd_core::config::Config;
 use fourd_core::exec::Sequential;
 use fourd_core::fixedpoint::{Activation, QuantParams};
 use fourd_core::graph::backend::{
-    F32Backend, I8Backend, NoObserver, Numerics, Observer, OutParams, TensorView,
+    F32Backend, I8Backend, LinearIn, NoObserver, Numerics, Observer, OutParams, RowsIn, TensorView,
 };
 use fourd_core::graph::load::Load;
 use fourd_core::model::{DType, Model, Precision, TensorProblem};
@@ -119,16 +119,26 @@ fn forward<B: Numerics>(
     obs: &mut impl Observer,
 ) -> Vec<B::Elem> {
     let mut h = vec![B::Elem::default(); ROWS * HIDDEN];
-    <B as Numerics>::linear(exec, &net.fc1, ROWS, x, None, &mut h).unwrap();
+    let fc1_in = LinearIn {
+        rows: ROWS,
+        x,
+        residual: None,
+    };
+    B::linear(exec, &net.fc1, fc1_in, &mut h).unwrap();
     obs.observe(
         "net.fc1",
         B::view(net.fc1.out_params(), &h, &[ROWS, HIDDEN]),
     );
     let mut y = vec![B::Elem::default(); ROWS * D];
-    <B as Numerics>::linear(exec, &net.fc2, ROWS, &h, Some(net.queries), &mut y).unwrap();
+    let fc2_in = LinearIn {
+        rows: ROWS,
+        x: &h,
+        residual: Some(net.queries),
+    };
+    B::linear(exec, &net.fc2, fc2_in, &mut y).unwrap();
     obs.observe("net.fc2", B::view(net.fc2.out_params(), &y, &[ROWS, D]));
     let mut z = vec![B::Elem::default(); ROWS * D];
-    <B as Numerics>::layer_norm(exec, &net.norm, ROWS, &y, &mut z).unwrap();
+    B::layer_norm(exec, &net.norm, RowsIn { rows: ROWS, x: &y }, &mut z).unwrap();
     obs.observe("net.norm", B::view(net.norm.out_params(), &z, &[ROWS, D]));
     z
 }

@@ -42,7 +42,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{NoObserver, Observer, OutParams};
+use crate::graph::backend::{ClassLogitsIn, NoObserver, Observer, OutParams, PanopticPointsIn};
 use crate::graph::ctx::Ctx;
 use crate::graph::image::{image_load_plan, load_image_encoder, ImageWeights};
 use crate::graph::lidar::{
@@ -587,7 +587,11 @@ impl<'m, B: Load> Engine<'m, B> {
         // Panoptic inference (track ids filled in after TAM).
         let qc = ctx.arena.alloc::<u16>(t)?;
         let qs = ctx.arena.alloc::<B::Score>(t)?;
-        B::panoptic_queries(&self.net.panoptic, cls, classes, qc, qs)?;
+        let logits = ClassLogitsIn {
+            logits: cls,
+            classes,
+        };
+        B::panoptic_queries(&self.net.panoptic, logits, (qc, qs))?;
         let pc = ctx.arena.alloc::<u16>(n)?;
         let pi = ctx.arena.alloc::<u32>(n)?;
         let pconf = ctx.arena.alloc::<B::Score>(n)?;
@@ -596,12 +600,14 @@ impl<'m, B: Load> Engine<'m, B> {
         B::panoptic_points(
             exec,
             &self.net.panoptic,
-            mp,
-            n,
-            qc,
-            qs,
-            is_thing,
-            no_ids,
+            PanopticPointsIn {
+                mask_logits: mp,
+                points: n,
+                query_class: qc,
+                query_score: qs,
+                is_thing,
+                track_ids: no_ids,
+            },
             PanopticPoints {
                 class: pc,
                 instance: pi,

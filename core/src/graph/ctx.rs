@@ -22,7 +22,7 @@
 use crate::arena::Arena;
 use crate::error::{check_len, checked_mul, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::backend::{LinearIn, Numerics, Observer, OutParams};
 
 /// The executor, arena and observer of one graph run (see the module docs).
 pub struct Ctx<'r, 'a, E, O> {
@@ -63,7 +63,7 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
         name: &str,
     ) -> Result<()> {
         if rows > 0 {
-            B::linear(self.exec, l, rows, x, residual, out)?;
+            B::linear(self.exec, l, LinearIn { rows, x, residual }, out)?;
         }
         let shape = [rows, B::linear_dims(l).1];
         self.observe::<B>(name, l.out_params(), out, &shape);
@@ -80,7 +80,7 @@ impl<'r, 'a, E: Executor, O: Observer> Ctx<'r, 'a, E, O> {
         name: &str,
         shape: &[usize],
     ) -> Result<()> {
-        B::add(self.exec, l, a, b, out)?;
+        B::add(self.exec, l, (a, b), out)?;
         self.observe::<B>(name, l.out_params(), out, shape);
         Ok(())
     }

@@ -83,7 +83,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::fixedpoint::Activation;
-use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::backend::{Numerics, Observer, OutParams, RowsIn};
 use crate::graph::ctx::Ctx;
 use crate::graph::load::{layer_norm_load_plan, linear_load_plan, Load};
 use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
@@ -438,7 +438,8 @@ fn norm_sub<B: Numerics, E: Executor, O: Observer>(
     res: &[B::Elem],
     out: &mut [B::Elem],
 ) -> Result<()> {
-    B::layer_norm(ctx.exec, ln, t, res.get(..t * d).unwrap_or(&[]), out)?;
+    let x = res.get(..t * d).unwrap_or(&[]);
+    B::layer_norm(ctx.exec, ln, RowsIn { rows: t, x }, out)?;
     ctx.observe::<B>(&name(b, norm, ""), ln.out_params(), out, &[t, d]);
     Ok(())
 }

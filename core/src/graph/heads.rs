@@ -79,7 +79,7 @@ use core::fmt::Write;
 use crate::arena::ArenaPlan;
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::backend::{MaskLogitsIn, Numerics, Observer, OutParams, ScatterMeanIn};
 use crate::graph::ctx::{check_shape, Ctx};
 use crate::kernels::scatter_mean::VoxelPoints;
 
@@ -145,7 +145,7 @@ pub fn mask_logits<B: Numerics, E: Executor, O: Observer>(
     let nt = checked_mul("decoder.mask_logits.out", n, t)?;
     check_len("decoder.mask_logits.out", nt, out.len())?;
     if nt > 0 {
-        B::mask_logits(ctx.exec, layer, n, z, q, out, ctx.arena)?;
+        B::mask_logits(ctx.exec, layer, MaskLogitsIn { n, z, q }, out, ctx.arena)?;
     }
     let name = head_name(prefix, "mask_logits", None);
     ctx.observe::<B>(&name, layer.out_params(), out, &[n, t]);
@@ -219,7 +219,12 @@ pub fn mask_pool<B: Numerics, E: Executor, O: Observer>(
     if vt > 0 {
         let mut frame = ctx.arena.frame();
         let pooled = frame.alloc::<B::Elem>(vt)?;
-        B::scatter_mean(ctx.exec, layer, map, mp, t, pooled)?;
+        let x = ScatterMeanIn {
+            map,
+            x: mp,
+            channels: t,
+        };
+        B::scatter_mean(ctx.exec, layer, x, pooled)?;
         // Transpose N_v x T -> T x N_v (exact copies, sequential).
         for (v, row) in pooled.chunks_exact(t).enumerate() {
             for (q, &x) in row.iter().enumerate() {

@@ -56,7 +56,7 @@ use crate::config::{Config, ImageBackbone};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::fixedpoint::Activation;
-use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::backend::{Conv2dIn, Numerics, Observer, OutParams, UpsampleIn};
 use crate::graph::ctx::Ctx;
 use crate::graph::load::{conv2d_load_plan, Load};
 use crate::kernels::conv2d::Conv2dShape;
@@ -625,7 +625,7 @@ fn conv<B: Numerics, E: Executor, O: Observer>(
     let layer = convs.take(name, shape)?;
     let d = B::conv2d_dims(layer);
     let out = head_mut(out, d.output_len)?;
-    B::conv2d(ctx.exec, layer, input, residual, out)?;
+    B::conv2d(ctx.exec, layer, Conv2dIn { input, residual }, out)?;
     let shape = [d.out_h, d.out_w, shape.c_out];
     ctx.observe::<B>(name, layer.out_params(), out, &shape);
     Ok(d.output_len)
@@ -686,7 +686,12 @@ fn fpn_up<B: Numerics, E: Executor, O: Observer>(
     let d = dims.i4.2;
     let shape = Upsample2xShape { h: sh, w: sw, c: d };
     let o = head_mut(out, sh * sw * d)?;
-    B::upsample2x_add(ctx.exec, layer, &shape, coarse, lateral, o)?;
+    let x = UpsampleIn {
+        shape: &shape,
+        coarse,
+        lateral,
+    };
+    B::upsample2x_add(ctx.exec, layer, x, o)?;
     ctx.observe::<B>(P_NAMES[lvl], layer.out_params(), o, &[sh, sw, d]);
     Ok(())
 }

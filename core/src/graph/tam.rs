@@ -24,7 +24,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_len, Result};
 use crate::exec::SingleThread;
 use crate::fixedpoint::Activation;
-use crate::graph::backend::{NoObserver, Numerics, Observer, OutParams, TensorView};
+use crate::graph::backend::{LinearIn, NoObserver, Numerics, Observer, OutParams, TensorView};
 use crate::graph::load::{linear_load_plan, Load};
 use crate::model::Model;
 use crate::track::pair_feature_len;
@@ -126,7 +126,12 @@ fn run<B: Numerics, O: Observer>(
             (&b[..ci], &mut a[..co])
         };
         // One row: a single part, whatever the engine's executor.
-        B::linear(&SingleThread, l, 1, x, None, y)?;
+        let x = LinearIn {
+            rows: 1,
+            x,
+            residual: None,
+        };
+        B::linear(&SingleThread, l, x, y)?;
         if let Some(o) = obs.as_deref_mut() {
             o.observe(TAM_LAYERS[i], B::view(l.out_params(), y, &[1, co]));
         }

@@ -1,7 +1,11 @@
 //! [`Numerics`] for [`F32Backend`]: the f32 reference kernels, and the f32
 //! layer types that need no kernel of their own.
 
-use super::{F32Backend, Numerics, OutParams, SparseConvDims, TensorView};
+use super::{
+    ClassLogitsIn, ConcatIn, Conv2dIn, F32Backend, LinearIn, MaskLogitsIn, Numerics, OutParams,
+    PanopticPointsIn, PosEncIn, RowsIn, SampleIn, ScatterMeanIn, SparseConvDims, SparseConvIn,
+    TensorView, UpsampleIn, VoxelToPointIn,
+};
 use crate::arena::Arena;
 use crate::error::Result;
 use crate::exec::Executor;
@@ -10,7 +14,7 @@ use crate::kernels::add::add_f32;
 use crate::kernels::attention::{
     attention_f32, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
 };
-use crate::kernels::bilinear::{bilinear_sample_f32, MapGeometry};
+use crate::kernels::bilinear::bilinear_sample_f32;
 use crate::kernels::concat::concat_f32;
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32};
 use crate::kernels::layer_norm::{layer_norm_f32, LayerNormF32};
@@ -18,11 +22,10 @@ use crate::kernels::linear::{linear_f32, LinearF32};
 use crate::kernels::panoptic::{panoptic_points_f32, panoptic_queries_f32, PanopticPoints};
 use crate::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_f32, PosEnc};
-use crate::kernels::scatter_mean::{scatter_mean_f32, VoxelPoints};
+use crate::kernels::scatter_mean::scatter_mean_f32;
 use crate::kernels::sparse::conv::{sparse_conv_f32, sparse_conv_f32_scratch_bytes, SparseConvF32};
-use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::kernels::trilinear::{trilinear_f32, TrilinearCorners, TrilinearCornersQ15};
-use crate::kernels::upsample::{upsample2x_add_f32, Upsample2xShape};
+use crate::kernels::trilinear::trilinear_f32;
+use crate::kernels::upsample::upsample2x_add_f32;
 
 /// The f32 upsample-add has no parameters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -141,11 +144,10 @@ impl Numerics for F32Backend {
     fn conv2d<E: Executor>(
         exec: &E,
         layer: &Conv2dF32<'_>,
-        input: &[f32],
-        residual: Option<&[f32]>,
+        x: Conv2dIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        layer.run(exec, input, residual, out)
+        layer.run(exec, x.input, x.residual, out)
     }
     fn max_pool<E: Executor>(
         exec: &E,
@@ -158,28 +160,23 @@ impl Numerics for F32Backend {
     fn upsample2x_add<E: Executor>(
         exec: &E,
         _layer: &UpsampleAddF32,
-        shape: &Upsample2xShape,
-        coarse: &[f32],
-        lateral: &[f32],
+        x: UpsampleIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        upsample2x_add_f32(exec, shape, coarse, lateral, out)
+        upsample2x_add_f32(exec, x.shape, x.coarse, x.lateral, out)
     }
     fn linear<E: Executor>(
         exec: &E,
         layer: &LinearF32<'_>,
-        rows: usize,
-        x: &[f32],
-        residual: Option<&[f32]>,
+        x: LinearIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        linear_f32(exec, layer, rows, x, residual, out)
+        linear_f32(exec, layer, x.rows, x.x, x.residual, out)
     }
     fn add<E: Executor>(
         exec: &E,
         layer: &AddF32,
-        a: &[f32],
-        b: &[f32],
+        (a, b): (&[f32], &[f32]),
         out: &mut [f32],
     ) -> Result<()> {
         add_f32(exec, a, b, out, layer.act)
@@ -187,11 +184,10 @@ impl Numerics for F32Backend {
     fn layer_norm<E: Executor>(
         exec: &E,
         layer: &LayerNormF32<'_>,
-        rows: usize,
-        x: &[f32],
+        x: RowsIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        layer_norm_f32(exec, layer, rows, x, out)
+        layer_norm_f32(exec, layer, x.rows, x.x, out)
     }
     fn attention<E: Executor>(
         exec: &E,
@@ -207,107 +203,89 @@ impl Numerics for F32Backend {
     fn mask_logits<E: Executor>(
         exec: &E,
         layer: &MaskHeadF32,
-        n: usize,
-        z: &[f32],
-        q: &[f32],
+        x: MaskLogitsIn<'_, f32>,
         out: &mut [f32],
         _arena: &mut Arena<'_>,
     ) -> Result<()> {
-        let lin = LinearF32::new(layer.d, layer.t, q, None, Activation::Identity)?;
-        linear_f32(exec, &lin, n, z, None, out)
+        let lin = LinearF32::new(layer.d, layer.t, x.q, None, Activation::Identity)?;
+        linear_f32(exec, &lin, x.n, x.z, None, out)
     }
     fn scatter_mean<E: Executor>(
         exec: &E,
         _layer: &NoParams,
-        map: &VoxelPoints<'_>,
-        x: &[f32],
-        channels: usize,
+        x: ScatterMeanIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        scatter_mean_f32(exec, map, x, channels, out)
+        scatter_mean_f32(exec, x.map, x.x, x.channels, out)
     }
     fn sparse_conv<E: Executor>(
         exec: &E,
-        l: &SparseConvF32<'_>,
-        map: &KernelMap<'_>,
-        input: &[f32],
-        residual: Option<&[f32]>,
+        layer: &SparseConvF32<'_>,
+        x: SparseConvIn<'_, f32>,
         out: &mut [f32],
         arena: &mut Arena<'_>,
     ) -> Result<()> {
-        sparse_conv_f32(exec, l, map, input, residual, out, arena)
+        sparse_conv_f32(exec, layer, x.map, x.input, x.residual, out, arena)
     }
     fn v2p<E: Executor>(
         exec: &E,
-        _l: &NoParams,
-        f32_corners: &[TrilinearCorners],
-        _q15_corners: &[TrilinearCornersQ15],
-        voxels: &[f32],
-        n_voxels: usize,
-        channels: usize,
+        _layer: &NoParams,
+        x: VoxelToPointIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        trilinear_f32(exec, f32_corners, voxels, n_voxels, channels, out)
+        trilinear_f32(exec, x.f32_corners, x.voxels, x.n_voxels, x.channels, out)
     }
     fn sample<E: Executor>(
         exec: &E,
-        _l: &NoParams,
-        map: &[f32],
-        geom: &MapGeometry,
-        positions: &[[f32; 2]],
+        _layer: &NoParams,
+        x: SampleIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        bilinear_sample_f32(exec, map, geom, positions, out)
+        bilinear_sample_f32(exec, x.map, x.geom, x.positions, out)
     }
     fn concat<E: Executor>(
         exec: &E,
-        _l: &NoParams,
-        rows: usize,
-        a: &[f32],
-        ca: usize,
-        b: &[f32],
-        cb: usize,
+        _layer: &NoParams,
+        x: ConcatIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        concat_f32(exec, rows, a, ca, b, cb, out)
+        concat_f32(exec, x.rows, x.a, x.ca, x.b, x.cb, out)
     }
     fn posenc<E: Executor>(
         exec: &E,
         pe: &PosEnc<'_>,
-        _params: (),
-        centres: &[f32],
-        n: usize,
+        x: PosEncIn<'_, ()>,
         out: &mut [f32],
     ) -> Result<()> {
-        posenc_f32(exec, pe, centres, n, out)
+        posenc_f32(exec, pe, x.centres, x.n, out)
     }
     fn panoptic_queries(
         p: &f32,
-        class_logits: &[f32],
-        classes: usize,
-        query_class: &mut [u16],
-        query_score: &mut [f32],
+        x: ClassLogitsIn<'_, f32>,
+        (class, score): (&mut [u16], &mut [f32]),
     ) -> Result<usize> {
-        panoptic_queries_f32(class_logits, classes, *p, query_class, query_score)
+        panoptic_queries_f32(x.logits, x.classes, *p, class, score)
     }
     fn panoptic_points<E: Executor>(
         exec: &E,
         _p: &f32,
-        mask_logits: &[f32],
-        points: usize,
-        query_class: &[u16],
-        query_score: &[f32],
-        is_thing: &[bool],
-        track_ids: &[u32],
+        x: PanopticPointsIn<'_, f32, f32>,
         out: PanopticPoints<'_, f32>,
     ) -> Result<()> {
-        let q = (query_class, query_score);
+        let PanopticPointsIn {
+            mask_logits,
+            points,
+            query_class,
+            query_score,
+            is_thing,
+            track_ids,
+        } = x;
         panoptic_points_f32(
             exec,
             mask_logits,
             points,
-            q.0,
-            q.1,
+            query_class,
+            query_score,
             is_thing,
             track_ids,
             out,

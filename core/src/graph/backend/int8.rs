@@ -2,7 +2,11 @@
 //! dequantised inputs for the layers a mixed-precision model keeps in f32),
 //! and the int8 layer types: a prepared kernel with its output parameters.
 
-use super::{I8Backend, Numerics, OutParams, SparseConvDims, TensorView};
+use super::{
+    ClassLogitsIn, ConcatIn, Conv2dIn, I8Backend, LinearIn, MaskLogitsIn, Numerics, OutParams,
+    PanopticPointsIn, PosEncIn, RowsIn, SampleIn, ScatterMeanIn, SparseConvDims, SparseConvIn,
+    TensorView, UpsampleIn, VoxelToPointIn,
+};
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
@@ -13,7 +17,7 @@ use crate::kernels::attention::{
     AttentionQuant,
 };
 use crate::kernels::attention_dq::{attention_dq, AttentionDq};
-use crate::kernels::bilinear::{bilinear_sample_i8, BilinearQ8, MapGeometry};
+use crate::kernels::bilinear::{bilinear_sample_i8, BilinearQ8};
 use crate::kernels::concat::{concat_i8, ConcatI8};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dI8};
 use crate::kernels::conv2d_dq::Conv2dDq;
@@ -26,12 +30,11 @@ use crate::kernels::panoptic::{
 };
 use crate::kernels::pool::{max_pool2d_i8, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_i8, PosEnc};
-use crate::kernels::scatter_mean::{scatter_mean_i8, ScatterMeanI8, VoxelPoints};
+use crate::kernels::scatter_mean::{scatter_mean_i8, ScatterMeanI8};
 use crate::kernels::sparse::conv::{sparse_conv_i8, sparse_conv_i8_scratch_bytes, SparseConvI8};
 use crate::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
-use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::kernels::trilinear::{trilinear_i8, TrilinearCorners, TrilinearCornersQ15, TrilinearI8};
-use crate::kernels::upsample::{Upsample2xAddI8, Upsample2xShape};
+use crate::kernels::trilinear::{trilinear_i8, TrilinearI8};
+use crate::kernels::upsample::Upsample2xAddI8;
 
 /// How a layer of an int8 model computes: the int8 kernel, or the float
 /// layer kept in f32 by mixed precision ([`crate::kernels::dq`]: int8 in
@@ -382,13 +385,12 @@ impl Numerics for I8Backend {
     fn conv2d<E: Executor>(
         exec: &E,
         layer: &Conv2dI8Layer<'_>,
-        input: &[i8],
-        residual: Option<&[i8]>,
+        x: Conv2dIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
         match &layer.kernel {
-            I8Kernel::Int8(k) => k.run(exec, input, residual, out),
-            I8Kernel::Float(f) => f.run(exec, input, residual, out),
+            I8Kernel::Int8(k) => k.run(exec, x.input, x.residual, out),
+            I8Kernel::Float(f) => f.run(exec, x.input, x.residual, out),
         }
     }
     fn max_pool<E: Executor>(
@@ -402,31 +404,26 @@ impl Numerics for I8Backend {
     fn upsample2x_add<E: Executor>(
         exec: &E,
         layer: &UpsampleAddI8Layer,
-        shape: &Upsample2xShape,
-        coarse: &[i8],
-        lateral: &[i8],
+        x: UpsampleIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        layer.kernel.run(exec, shape, coarse, lateral, out)
+        layer.kernel.run(exec, x.shape, x.coarse, x.lateral, out)
     }
     fn linear<E: Executor>(
         exec: &E,
         layer: &LinearI8Layer<'_>,
-        rows: usize,
-        x: &[i8],
-        residual: Option<&[i8]>,
+        x: LinearIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
         match &layer.kernel {
-            I8Kernel::Int8(k) => linear_i8(exec, k, rows, x, residual, out),
-            I8Kernel::Float(f) => linear_dq(exec, f, rows, x, residual, out),
+            I8Kernel::Int8(k) => linear_i8(exec, k, x.rows, x.x, x.residual, out),
+            I8Kernel::Float(f) => linear_dq(exec, f, x.rows, x.x, x.residual, out),
         }
     }
     fn add<E: Executor>(
         exec: &E,
         layer: &AddI8Layer,
-        a: &[i8],
-        b: &[i8],
+        (a, b): (&[i8], &[i8]),
         out: &mut [i8],
     ) -> Result<()> {
         add_i8(exec, &layer.kernel, a, b, out)
@@ -434,11 +431,10 @@ impl Numerics for I8Backend {
     fn layer_norm<E: Executor>(
         exec: &E,
         layer: &LayerNormI8Layer<'_>,
-        rows: usize,
-        x: &[i8],
+        x: RowsIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        layer_norm_i8(exec, &layer.kernel, rows, x, out)
+        layer_norm_i8(exec, &layer.kernel, x.rows, x.x, out)
     }
     fn attention<E: Executor>(
         exec: &E,
@@ -455,13 +451,12 @@ impl Numerics for I8Backend {
     fn mask_logits<E: Executor>(
         exec: &E,
         layer: &MaskHeadI8<'_>,
-        n: usize,
-        z: &[i8],
-        q: &[i8],
+        x: MaskLogitsIn<'_, i8>,
         out: &mut [i8],
         arena: &mut Arena<'_>,
     ) -> Result<()> {
-        let (d, t) = (layer.d, layer.t);
+        let (d, t, n) = (layer.d, layer.t, x.n);
+        let (z, q) = (x.z, x.q);
         let td = checked_mul("mask_head.queries", t, d)?;
         check_len("mask_head.queries", td, q.len())?;
         check_len("linear.x", checked_mul("linear.x", n, d)?, z.len())?;
@@ -492,100 +487,85 @@ impl Numerics for I8Backend {
     fn scatter_mean<E: Executor>(
         exec: &E,
         layer: &MaskPoolI8,
-        map: &VoxelPoints<'_>,
-        x: &[i8],
-        channels: usize,
+        x: ScatterMeanIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        scatter_mean_i8(exec, &layer.kernel, map, x, channels, out)
+        scatter_mean_i8(exec, &layer.kernel, x.map, x.x, x.channels, out)
     }
     fn sparse_conv<E: Executor>(
         exec: &E,
-        l: &SparseConvI8Layer<'_>,
-        map: &KernelMap<'_>,
-        input: &[i8],
-        residual: Option<&[i8]>,
+        layer: &SparseConvI8Layer<'_>,
+        x: SparseConvIn<'_, i8>,
         out: &mut [i8],
         arena: &mut Arena<'_>,
     ) -> Result<()> {
-        match &l.kernel {
+        let (map, input, residual) = (x.map, x.input, x.residual);
+        match &layer.kernel {
             I8Kernel::Int8(k) => sparse_conv_i8(exec, k, map, input, residual, out, arena),
             I8Kernel::Float(f) => sparse_conv_dq(exec, f, map, input, residual, out),
         }
     }
     fn v2p<E: Executor>(
         exec: &E,
-        l: &I8Op<TrilinearI8>,
-        _f32_corners: &[TrilinearCorners],
-        q15_corners: &[TrilinearCornersQ15],
-        voxels: &[i8],
-        n_voxels: usize,
-        channels: usize,
+        layer: &I8Op<TrilinearI8>,
+        x: VoxelToPointIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        let k = &l.kernel;
-        trilinear_i8(exec, k, q15_corners, voxels, n_voxels, channels, out)
+        let (k, corners) = (&layer.kernel, x.q15_corners);
+        trilinear_i8(exec, k, corners, x.voxels, x.n_voxels, x.channels, out)
     }
     fn sample<E: Executor>(
         exec: &E,
-        l: &I8Op<BilinearQ8>,
-        map: &[i8],
-        geom: &MapGeometry,
-        positions: &[[f32; 2]],
+        layer: &I8Op<BilinearQ8>,
+        x: SampleIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        bilinear_sample_i8(exec, &l.kernel, map, geom, positions, out)
+        bilinear_sample_i8(exec, &layer.kernel, x.map, x.geom, x.positions, out)
     }
     fn concat<E: Executor>(
         exec: &E,
-        l: &I8Op<ConcatI8>,
-        rows: usize,
-        a: &[i8],
-        ca: usize,
-        b: &[i8],
-        cb: usize,
+        layer: &I8Op<ConcatI8>,
+        x: ConcatIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        concat_i8(exec, &l.kernel, rows, a, ca, b, cb, out)
+        concat_i8(exec, &layer.kernel, x.rows, x.a, x.ca, x.b, x.cb, out)
     }
     fn posenc<E: Executor>(
         exec: &E,
         pe: &PosEnc<'_>,
-        params: QuantParams,
-        centres: &[f32],
-        n: usize,
+        x: PosEncIn<'_, QuantParams>,
         out: &mut [i8],
     ) -> Result<()> {
-        posenc_i8(exec, pe, centres, n, params, out)
+        posenc_i8(exec, pe, x.centres, x.n, x.params, out)
     }
     fn panoptic_queries(
         p: &PanopticI8,
-        class_logits: &[i8],
-        classes: usize,
-        query_class: &mut [u16],
-        query_score: &mut [u16],
+        x: ClassLogitsIn<'_, i8>,
+        (class, score): (&mut [u16], &mut [u16]),
     ) -> Result<usize> {
-        panoptic_queries_i8(p, class_logits, classes, query_class, query_score)
+        panoptic_queries_i8(p, x.logits, x.classes, class, score)
     }
     fn panoptic_points<E: Executor>(
         exec: &E,
         p: &PanopticI8,
-        mask_logits: &[i8],
-        points: usize,
-        query_class: &[u16],
-        query_score: &[u16],
-        is_thing: &[bool],
-        track_ids: &[u32],
+        x: PanopticPointsIn<'_, i8, u16>,
         out: PanopticPoints<'_, u16>,
     ) -> Result<()> {
-        let q = (query_class, query_score);
+        let PanopticPointsIn {
+            mask_logits,
+            points,
+            query_class,
+            query_score,
+            is_thing,
+            track_ids,
+        } = x;
         panoptic_points_i8(
             exec,
             p,
             mask_logits,
             points,
-            q.0,
-            q.1,
+            query_class,
+            query_score,
             is_thing,
             track_ids,
             out,

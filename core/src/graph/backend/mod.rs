@@ -40,9 +40,14 @@
 //! feeds a layer's output parameters to its consumers.
 
 mod f32;
+mod inputs;
 mod int8;
 
 pub use self::f32::{AddF32, MaskHeadF32, NoParams, UpsampleAddF32};
+pub use self::inputs::{
+    ClassLogitsIn, ConcatIn, Conv2dIn, LinearIn, MaskLogitsIn, PanopticPointsIn, PosEncIn, RowsIn,
+    SampleIn, ScatterMeanIn, SparseConvIn, UpsampleIn, VoxelToPointIn,
+};
 pub use self::int8::{
     mask_head_i8_prepare_plan, mask_logits_i8_scratch_bytes, AddI8Layer, AttentionI8Layer,
     Conv2dI8Layer, I8Kernel, I8Op, LayerNormI8Layer, LinearI8Layer, MaskHeadI8, MaskHeadI8Config,
@@ -54,15 +59,10 @@ use crate::error::Result;
 use crate::exec::Executor;
 use crate::fixedpoint::QuantParams;
 use crate::kernels::attention::{AttentionConfig, AttentionInputs};
-use crate::kernels::bilinear::MapGeometry;
 use crate::kernels::conv2d::Conv2dDims;
 use crate::kernels::panoptic::PanopticPoints;
 use crate::kernels::pool::MaxPool2dShape;
 use crate::kernels::posenc::PosEnc;
-use crate::kernels::scatter_mean::VoxelPoints;
-use crate::kernels::sparse::kernel_map::KernelMap;
-use crate::kernels::trilinear::{TrilinearCorners, TrilinearCornersQ15};
-use crate::kernels::upsample::Upsample2xShape;
 
 /// A borrowed view of one named layer output, as the observer sees it.
 /// `shape` is the logical shape, row-major (images: `[h, w, c]`).
@@ -261,8 +261,7 @@ pub trait Numerics {
     fn conv2d<E: Executor>(
         exec: &E,
         layer: &Self::Conv2d<'_>,
-        input: &[Self::Elem],
-        residual: Option<&[Self::Elem]>,
+        x: Conv2dIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
     /// Max-pool (int8: output parameters = input parameters).
@@ -276,34 +275,28 @@ pub trait Numerics {
     fn upsample2x_add<E: Executor>(
         exec: &E,
         layer: &Self::UpsampleAdd<'_>,
-        shape: &Upsample2xShape,
-        coarse: &[Self::Elem],
-        lateral: &[Self::Elem],
+        x: UpsampleIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
-    /// `out = act(x W^T + b [+ residual])` for `rows` rows.
+    /// `out = act(x W^T + b [+ residual])` for `x.rows` rows.
     fn linear<E: Executor>(
         exec: &E,
         layer: &Self::Linear<'_>,
-        rows: usize,
-        x: &[Self::Elem],
-        residual: Option<&[Self::Elem]>,
+        x: LinearIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
     /// `out = act(a + b)` element-wise (equal lengths).
     fn add<E: Executor>(
         exec: &E,
         layer: &Self::Add<'_>,
-        a: &[Self::Elem],
-        b: &[Self::Elem],
+        ab: (&[Self::Elem], &[Self::Elem]),
         out: &mut [Self::Elem],
     ) -> Result<()>;
-    /// LayerNorm of `rows` rows.
+    /// LayerNorm of `x.rows` rows.
     fn layer_norm<E: Executor>(
         exec: &E,
         layer: &Self::LayerNorm<'_>,
-        rows: usize,
-        x: &[Self::Elem],
+        x: RowsIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
     /// Multi-head attention `softmax((Q (K+E)^T + alpha M) / sqrt(d)) V`
@@ -321,98 +314,67 @@ pub trait Numerics {
     fn mask_logits<E: Executor>(
         exec: &E,
         layer: &Self::MaskHead<'_>,
-        n: usize,
-        z: &[Self::Elem],
-        q: &[Self::Elem],
+        x: MaskLogitsIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
         arena: &mut Arena<'_>,
     ) -> Result<()>;
-    /// Scatter-mean of `x` (`map.n_points() x channels`) into `out`
+    /// Scatter-mean of `x.x` (`map.n_points() x channels`) into `out`
     /// (`map.n_voxels() x channels`).
     fn scatter_mean<E: Executor>(
         exec: &E,
         layer: &Self::ScatterMean<'_>,
-        map: &VoxelPoints<'_>,
-        x: &[Self::Elem],
-        channels: usize,
+        x: ScatterMeanIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
-    /// `out = act(conv(input) + bias [+ residual])` over `map`; scratch from
-    /// a frame of `arena`.
-    #[allow(clippy::too_many_arguments)]
+    /// `out = act(conv(input) + bias [+ residual])` over the kernel map;
+    /// scratch from a frame of `arena`.
     fn sparse_conv<E: Executor>(
         exec: &E,
         layer: &Self::SparseConv<'_>,
-        map: &KernelMap<'_>,
-        input: &[Self::Elem],
-        residual: Option<&[Self::Elem]>,
+        x: SparseConvIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
         arena: &mut Arena<'_>,
     ) -> Result<()>;
-    /// Trilinear gather of voxel rows into points (f32 uses `f32_corners`,
-    /// int8 `q15_corners`; both tables describe the same corners).
-    #[allow(clippy::too_many_arguments)]
+    /// Trilinear gather of voxel rows into points.
     fn v2p<E: Executor>(
         exec: &E,
         layer: &Self::VoxelToPoint<'_>,
-        f32_corners: &[TrilinearCorners],
-        q15_corners: &[TrilinearCornersQ15],
-        voxels: &[Self::Elem],
-        n_voxels: usize,
-        channels: usize,
+        x: VoxelToPointIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
-    /// Bilinear samples of `map` at `positions` (image pixels).
+    /// Bilinear samples of a camera map at pixel positions.
     fn sample<E: Executor>(
         exec: &E,
         layer: &Self::Sample<'_>,
-        map: &[Self::Elem],
-        geom: &MapGeometry,
-        positions: &[[f32; 2]],
+        x: SampleIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
     /// `out[r] = [a[r], b[r]]`.
-    #[allow(clippy::too_many_arguments)]
     fn concat<E: Executor>(
         exec: &E,
         layer: &Self::Concat<'_>,
-        rows: usize,
-        a: &[Self::Elem],
-        ca: usize,
-        b: &[Self::Elem],
-        cb: usize,
+        x: ConcatIn<'_, Self::Elem>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
-    /// Positional encodings of `n` centres (`3 n` floats) into `out`
-    /// (`n x D`) at `params`.
+    /// Positional encodings of `x.n` centres into `out` (`n x D`).
     fn posenc<E: Executor>(
         exec: &E,
         pe: &PosEnc<'_>,
-        params: Self::Params,
-        centres: &[f32],
-        n: usize,
+        x: PosEncIn<'_, Self::Params>,
         out: &mut [Self::Elem],
     ) -> Result<()>;
     /// Panoptic inference, per query: class and score from the class
-    /// logits; returns the kept count.
+    /// logits into `(query_class, query_score)`; returns the kept count.
     fn panoptic_queries(
         p: &Self::Panoptic,
-        class_logits: &[Self::Elem],
-        classes: usize,
-        query_class: &mut [u16],
-        query_score: &mut [Self::Score],
+        x: ClassLogitsIn<'_, Self::Elem>,
+        out: (&mut [u16], &mut [Self::Score]),
     ) -> Result<usize>;
     /// Panoptic inference, per point: the winning query of the mask logits.
-    #[allow(clippy::too_many_arguments)]
     fn panoptic_points<E: Executor>(
         exec: &E,
         p: &Self::Panoptic,
-        mask_logits: &[Self::Elem],
-        points: usize,
-        query_class: &[u16],
-        query_score: &[Self::Score],
-        is_thing: &[bool],
-        track_ids: &[u32],
+        x: PanopticPointsIn<'_, Self::Elem, Self::Score>,
         out: PanopticPoints<'_, Self::Score>,
     ) -> Result<()>;
 }

@@ -5,7 +5,9 @@ use crate::arena::ArenaPlan;
 use crate::config::{Config, MAX_CAMERAS};
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::{Executor, MAX_PARTS};
-use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::backend::{
+    ConcatIn, Numerics, Observer, OutParams, SampleIn, ScatterMeanIn, SparseConvIn, VoxelToPointIn,
+};
 use crate::graph::ctx::{check_shape, Ctx};
 use crate::graph::lidar::geometry::{LidarGeometry, StrideGeometry, N_STRIDES};
 use crate::graph::lidar::weights::{
@@ -298,7 +300,12 @@ fn conv_obs<B: Numerics, E: Executor, O: Observer>(
         Some(r) => Some(pre_ref(r, rows * dims.c_out)?),
         None => None,
     };
-    B::sparse_conv(ctx.exec, l, map, x, r, o, ctx.arena)?;
+    let x = SparseConvIn {
+        map,
+        input: x,
+        residual: r,
+    };
+    B::sparse_conv(ctx.exec, l, x, o, ctx.arena)?;
     let shape = [rows, dims.c_out];
     ctx.observe::<B>(nm, l.out_params(), o, &shape);
     Ok(())
@@ -416,7 +423,12 @@ fn fusion<B: Numerics, E: Executor, O: Observer>(
         if cnt > 0 {
             let p = fx.pos.get(off..off + cnt).ok_or_else(short)?;
             let o = im.get_mut(off * d..(off + cnt) * d).ok_or_else(short)?;
-            B::sample(ctx.exec, &fw.image, cam.map, &cam.geom, p, o)?;
+            let x = SampleIn {
+                map: cam.map,
+                geom: &cam.geom,
+                positions: p,
+            };
+            B::sample(ctx.exec, &fw.image, x, o)?;
         }
         off += cnt;
     }
@@ -474,7 +486,14 @@ fn point_stage<B: Numerics, E: Executor, O: Observer>(
     let cq = geom.corners_q15(si).unwrap_or(&[]);
     let nc = checked_mul("lidar.points", n, c)?;
     let v = pre(bufs.b1, nc)?;
-    B::v2p(ctx.exec, &ps.v2p, cf, cq, pre_ref(vox, nv * c)?, nv, c, v)?;
+    let x = VoxelToPointIn {
+        f32_corners: cf,
+        q15_corners: cq,
+        voxels: pre_ref(vox, nv * c)?,
+        n_voxels: nv,
+        channels: c,
+    };
+    B::v2p(ctx.exec, &ps.v2p, x, v)?;
     let v2p = name(format_args!("lidar.point{k}.v2p"));
     ctx.observe::<B>(&v2p, ps.v2p.out_params(), v, &[n, c]);
     let mo = pre(bufs.b2, nc)?;
@@ -492,7 +511,12 @@ fn point_stage<B: Numerics, E: Executor, O: Observer>(
         reason: "point stage without p2v",
     })?;
     let o = pre(out, nv * c)?;
-    B::scatter_mean(ctx.exec, l, sg.voxel_points(), pre_ref(z, nc)?, c, o)?;
+    let x = ScatterMeanIn {
+        map: sg.voxel_points(),
+        x: pre_ref(z, nc)?,
+        channels: c,
+    };
+    B::scatter_mean(ctx.exec, l, x, o)?;
     let p2v = name(format_args!("lidar.point{k}.p2v"));
     ctx.observe::<B>(&p2v, l.out_params(), o, &[nv, c]);
     Ok(())
@@ -582,7 +606,14 @@ fn up_stage<B: Numerics, E: Executor, O: Observer>(
     let dv = pre_ref(t1, nf * c)?;
     let ct = pre(cat, nf * cc)?;
     let sk = pre_ref(skip, nf * cs)?;
-    B::concat(ctx.exec, &uw.concat, nf, dv, c, sk, cs, ct)?;
+    let x = ConcatIn {
+        rows: nf,
+        a: dv,
+        ca: c,
+        b: sk,
+        cb: cs,
+    };
+    B::concat(ctx.exec, &uw.concat, x, ct)?;
     let concat = name(format_args!("{prefix}.concat"));
     ctx.observe::<B>(&concat, uw.concat.out_params(), ct, &[nf, cc]);
     res_block(ctx, (&prefix, 1, &uw.res[0]), sub, ct, (t2, t1), a)?;
@@ -707,7 +738,12 @@ pub fn lidar_backbone<B: Numerics, E: Executor, O: Observer>(
     let z0 = pre(za, n * wd[0])?;
     ctx.linear::<B>(&stem[1], n, (h, None), z0, "lidar.point_stem.fc2")?;
     let xv = pre(xa, nv[0] * wd[0])?;
-    B::scatter_mean(ctx.exec, &w.p2v, g0.voxel_points(), z0, wd[0], xv)?;
+    let x = ScatterMeanIn {
+        map: g0.voxel_points(),
+        x: z0,
+        channels: wd[0],
+    };
+    B::scatter_mean(ctx.exec, &w.p2v, x, xv)?;
     let p2v = w.p2v.out_params();
     ctx.observe::<B>("lidar.p2v.s1", p2v, xv, &[nv[0], wd[0]]);
     // Voxel stem.

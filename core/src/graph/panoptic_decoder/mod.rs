@@ -134,7 +134,7 @@ pub use load::{
 use crate::arena::Arena;
 use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
-use crate::graph::backend::{Numerics, Observer, OutParams};
+use crate::graph::backend::{Numerics, Observer, OutParams, PosEncIn, SampleIn};
 use crate::graph::ctx::{check_shape, Ctx};
 use crate::graph::decoder::{fusion_block, FusionBlockInputs};
 use crate::graph::heads::{class_logits, mask_logits, mask_pool};
@@ -364,9 +364,14 @@ fn image_features<B: Numerics, E: Executor>(
         let pos_k = uv.get(..k).ok_or_else(short)?;
         let (a, b, c) = (row * d, (row + k) * d, (row + 2 * k) * d);
         let out4 = image.get_mut(a..b).ok_or_else(short)?;
-        B::sample(exec, &samplers[0], cam.i4, &cam.i4_geom, pos_k, out4)?;
+        let at = |map, geom| SampleIn {
+            map,
+            geom,
+            positions: pos_k,
+        };
+        B::sample(exec, &samplers[0], at(cam.i4, &cam.i4_geom), out4)?;
         let out8 = image.get_mut(b..c).ok_or_else(short)?;
-        B::sample(exec, &samplers[1], cam.i8, &cam.i8_geom, pos_k, out8)?;
+        B::sample(exec, &samplers[1], at(cam.i8, &cam.i8_geom), out8)?;
         let (p4, p8) = image_pos
             .get_mut(a..c)
             .ok_or_else(short)?
@@ -475,7 +480,12 @@ pub fn panoptic_decoder<B: Numerics, E: Executor, O: Observer>(
         mask_pool::<B, _, _>(ctx, pool, map, t, out.mask_logits, mask)?;
         let pos = ctx.arena.alloc::<B::Elem>(nv * d)?;
         let centres: &[f32] = bytemuck::cast_slice(st.centres);
-        B::posenc(ctx.exec, &w.posenc, w.pos_params[b], centres, nv, pos)?;
+        let at = PosEncIn {
+            params: w.pos_params[b],
+            centres,
+            n: nv,
+        };
+        B::posenc(ctx.exec, &w.posenc, at, pos)?;
         ctx.observe::<B>(POS_NAMES[b], w.pos_params[b], pos, &[nv, d]);
         let image = ctx.arena.alloc::<B::Elem>(mr * d)?;
         let image_pos = ctx.arena.alloc::<B::Elem>(mr * d)?;
