@@ -23,7 +23,7 @@ use fourd_core::graph::backend::{
 };
 use fourd_core::graph::decoder::{
     fusion_block, fusion_block_scratch_bytes, AttentionWeights, FfnWeights, FusionBlockInputs,
-    FusionBlockWeights,
+    FusionBlockWeights, HalfBlockWeights,
 };
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::add::AddI8;
@@ -216,18 +216,22 @@ fn f32_weights(p: &F32Params) -> FusionBlockWeights<'_, Fb> {
         fc2: lin(n(f, "fc2"), Activation::Identity),
     };
     FusionBlockWeights {
-        xattn_voxel: att("xattn_voxel", true, 1.0),
-        norm1: ln(1),
-        sattn1: att("sattn1", false, 0.0),
-        norm2: ln(2),
-        ffn1: ffn("ffn1"),
-        norm3: ln(3),
-        xattn_image: att("xattn_image", true, 1.0),
-        norm4: ln(4),
-        sattn2: att("sattn2", false, 0.0),
-        norm5: ln(5),
-        ffn2: ffn("ffn2"),
-        norm6: ln(6),
+        voxel: HalfBlockWeights {
+            xattn: att("xattn_voxel", true, 1.0),
+            norm_xattn: ln(1),
+            sattn: att("sattn1", false, 0.0),
+            norm_sattn: ln(2),
+            ffn: ffn("ffn1"),
+            norm_ffn: ln(3),
+        },
+        image: HalfBlockWeights {
+            xattn: att("xattn_image", true, 1.0),
+            norm_xattn: ln(4),
+            sattn: att("sattn2", false, 0.0),
+            norm_sattn: ln(5),
+            ffn: ffn("ffn2"),
+            norm_ffn: ln(6),
+        },
     }
 }
 
@@ -339,18 +343,22 @@ fn i8_weights(p: &'static F32Params, r: &Ranges, mask: bool) -> FusionBlockWeigh
     let f1 = ffn("ffn1");
     let f2 = ffn("ffn2");
     FusionBlockWeights {
-        xattn_voxel: xv,
-        norm1: ln(1),
-        sattn1: s1,
-        norm2: ln(2),
-        ffn1: f1,
-        norm3: ln(3),
-        xattn_image: xi,
-        norm4: ln(4),
-        sattn2: s2,
-        norm5: ln(5),
-        ffn2: f2,
-        norm6: ln(6),
+        voxel: HalfBlockWeights {
+            xattn: xv,
+            norm_xattn: ln(1),
+            sattn: s1,
+            norm_sattn: ln(2),
+            ffn: f1,
+            norm_ffn: ln(3),
+        },
+        image: HalfBlockWeights {
+            xattn: xi,
+            norm_xattn: ln(4),
+            sattn: s2,
+            norm_sattn: ln(5),
+            ffn: f2,
+            norm_ffn: ln(6),
+        },
     }
 }
 
@@ -554,7 +562,7 @@ fn arena_and_bad_shapes() {
     // A linear of the wrong width.
     let (_, _, w, b) = &p.lin[&n("ffn1", "fc1")];
     let mut bad_w = f32_weights(p);
-    bad_w.sattn1.q = LinearF32::new(FFN, D, w, Some(&b[..D]), Activation::Identity).unwrap();
+    bad_w.voxel.sattn.q = LinearF32::new(FFN, D, w, Some(&b[..D]), Activation::Identity).unwrap();
     let mut buf2 = vec![0u8; bytes + ARENA_ALIGN];
     let e = fusion_block(
         &mut Ctx::new(&be, &mut Arena::new(&mut buf2), obs),
@@ -566,7 +574,7 @@ fn arena_and_bad_shapes() {
     assert!(matches!(e, Err(Error::ShapeMismatch { .. })), "{e:?}");
     // A self-attention without its qpos add while query_pos is given.
     let mut no_qpos = f32_weights(p);
-    no_qpos.sattn2.qpos = None;
+    no_qpos.image.sattn.qpos = None;
     let e = fusion_block(
         &mut Ctx::new(&be, &mut Arena::new(&mut buf2), obs),
         B,

@@ -116,32 +116,54 @@ pub struct FfnWeights<'m, B: Numerics> {
     pub fc2: B::Linear<'m>,
 }
 
-/// A view of one fusion block's weights.
+/// One half of a fusion block: cross-attention to one memory (the voxels,
+/// then the image features), self-attention and an FFN, each followed by
+/// its LayerNorm. The two halves have the same layers; only the memory and
+/// the tensor names ([`HALF_NAMES`]) differ.
+pub struct HalfBlockWeights<'m, B: Numerics> {
+    /// Soft-masked cross-attention to the half's memory.
+    pub xattn: AttentionWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm_xattn: B::LayerNorm<'m>,
+    /// Self-attention.
+    pub sattn: AttentionWeights<'m, B>,
+    /// LayerNorm after it.
+    pub norm_sattn: B::LayerNorm<'m>,
+    /// FFN.
+    pub ffn: FfnWeights<'m, B>,
+    /// LayerNorm after it (the half's output).
+    pub norm_ffn: B::LayerNorm<'m>,
+}
+
+/// The model's names of each half's six sub-layers, in order (cross-attention,
+/// its norm, self-attention, its norm, FFN, its norm): the voxel half, then
+/// the image half.
+pub const HALF_NAMES: [[&str; 6]; 2] = [
+    ["xattn_voxel", "norm1", "sattn1", "norm2", "ffn1", "norm3"],
+    ["xattn_image", "norm4", "sattn2", "norm5", "ffn2", "norm6"],
+];
+
+/// A view of one fusion block's weights: the voxel half, then the image
+/// half.
 pub struct FusionBlockWeights<'m, B: Numerics> {
-    /// Soft-masked cross-attention to the voxel features.
-    pub xattn_voxel: AttentionWeights<'m, B>,
-    /// LayerNorm after it.
-    pub norm1: B::LayerNorm<'m>,
-    /// First self-attention.
-    pub sattn1: AttentionWeights<'m, B>,
-    /// LayerNorm after it.
-    pub norm2: B::LayerNorm<'m>,
-    /// First FFN.
-    pub ffn1: FfnWeights<'m, B>,
-    /// LayerNorm after it.
-    pub norm3: B::LayerNorm<'m>,
-    /// Cross-attention to the image features.
-    pub xattn_image: AttentionWeights<'m, B>,
-    /// LayerNorm after it.
-    pub norm4: B::LayerNorm<'m>,
-    /// Second self-attention.
-    pub sattn2: AttentionWeights<'m, B>,
-    /// LayerNorm after it.
-    pub norm5: B::LayerNorm<'m>,
-    /// Second FFN.
-    pub ffn2: FfnWeights<'m, B>,
-    /// LayerNorm after it (the block output).
-    pub norm6: B::LayerNorm<'m>,
+    /// Cross-attention to the voxel features, then self-attention and FFN.
+    pub voxel: HalfBlockWeights<'m, B>,
+    /// Cross-attention to the image features, then self-attention and FFN.
+    pub image: HalfBlockWeights<'m, B>,
+}
+
+impl<'m, B: Numerics> FusionBlockWeights<'m, B> {
+    /// The block's halves in run order.
+    fn halves(&self) -> [&HalfBlockWeights<'m, B>; 2] {
+        [&self.voxel, &self.image]
+    }
+}
+
+impl<B: Numerics> OutParams<B::Params> for FusionBlockWeights<'_, B> {
+    /// The block output's parameters (the image half's last LayerNorm).
+    fn out_params(&self) -> B::Params {
+        self.image.norm_ffn.out_params()
+    }
 }
 
 /// The inputs of one fusion block (element type of the backend).
@@ -289,33 +311,24 @@ fn check_block<B: Numerics>(
     w: &FusionBlockWeights<'_, B>,
     x: &FusionBlockInputs<'_, B::Elem>,
 ) -> Result<usize> {
-    let d = B::layer_norm_channels(&w.norm1);
-    let ffn = B::linear_dims(&w.ffn1.fc1).1;
-    for ln in [&w.norm2, &w.norm3, &w.norm4, &w.norm5, &w.norm6] {
-        check_len("decoder.norm", d, B::layer_norm_channels(ln))?;
-    }
+    let d = B::layer_norm_channels(&w.voxel.norm_xattn);
+    let ffn = B::linear_dims(&w.voxel.ffn.fc1).1;
     let qp = x.query_pos.is_some();
-    check_attention::<B>(
-        "decoder.xattn_voxel",
-        &w.xattn_voxel,
-        d,
-        qp,
-        true,
-        x.mask.is_some(),
-    )?;
-    check_attention::<B>("decoder.sattn1", &w.sattn1, d, qp, false, false)?;
-    check_attention::<B>(
-        "decoder.xattn_image",
-        &w.xattn_image,
-        d,
-        qp,
-        true,
-        x.image_mask.is_some(),
-    )?;
-    check_attention::<B>("decoder.sattn2", &w.sattn2, d, qp, false, false)?;
-    for f in [&w.ffn1, &w.ffn2] {
-        check_linear::<B>("decoder.ffn.fc1", &f.fc1, d, ffn)?;
-        check_linear::<B>("decoder.ffn.fc2", &f.fc2, ffn, d)?;
+    let masks = [x.mask.is_some(), x.image_mask.is_some()];
+    // The attentions' names in errors, per half.
+    let whats = [
+        ["decoder.xattn_voxel", "decoder.sattn1"],
+        ["decoder.xattn_image", "decoder.sattn2"],
+    ];
+    for ((h, what), mask) in w.halves().into_iter().zip(whats).zip(masks) {
+        for ln in [&h.norm_xattn, &h.norm_sattn, &h.norm_ffn] {
+            check_len("decoder.norm", d, B::layer_norm_channels(ln))?;
+        }
+        let [xattn, sattn] = what;
+        check_attention::<B>(xattn, &h.xattn, d, qp, true, mask)?;
+        check_attention::<B>(sattn, &h.sattn, d, qp, false, false)?;
+        check_linear::<B>("decoder.ffn.fc1", &h.ffn.fc1, d, ffn)?;
+        check_linear::<B>("decoder.ffn.fc2", &h.ffn.fc2, ffn, d)?;
     }
     let td = checked_mul("decoder.queries", x.t, d)?;
     check_len("decoder.queries", td, x.queries.len())?;
@@ -462,7 +475,7 @@ pub fn fusion_block<B: Numerics, E: Executor, O: Observer>(
     out: &mut [B::Elem],
 ) -> Result<()> {
     let d = check_block::<B>(w, x)?;
-    let ffn = B::linear_dims(&w.ffn1.fc1).1;
+    let ffn = B::linear_dims(&w.voxel.ffn.fc1).1;
     let t = x.t;
     check_len("decoder.out", t * d, out.len())?;
     if t == 0 || d == 0 {
@@ -500,20 +513,16 @@ pub fn fusion_block<B: Numerics, E: Executor, O: Observer>(
         pos: x.image_pos,
         mask: x.image_mask,
     };
-    let xv = (b, "xattn_voxel", &w.xattn_voxel);
-    attention_sub(ctx, xv, td, (out, qp), Some(voxel), bufs)?;
-    norm_sub::<B, _, _>(ctx, (b, "norm1", &w.norm1), td, bufs.res, out)?;
-    attention_sub(ctx, (b, "sattn1", &w.sattn1), td, (out, qp), None, bufs)?;
-    norm_sub::<B, _, _>(ctx, (b, "norm2", &w.norm2), td, bufs.res, out)?;
-    ffn_sub(ctx, (b, "ffn1", &w.ffn1), (t, d, ffn), out, bufs)?;
-    norm_sub::<B, _, _>(ctx, (b, "norm3", &w.norm3), td, bufs.res, out)?;
-    let xi = (b, "xattn_image", &w.xattn_image);
-    attention_sub(ctx, xi, td, (out, qp), Some(image), bufs)?;
-    norm_sub::<B, _, _>(ctx, (b, "norm4", &w.norm4), td, bufs.res, out)?;
-    attention_sub(ctx, (b, "sattn2", &w.sattn2), td, (out, qp), None, bufs)?;
-    norm_sub::<B, _, _>(ctx, (b, "norm5", &w.norm5), td, bufs.res, out)?;
-    ffn_sub(ctx, (b, "ffn2", &w.ffn2), (t, d, ffn), out, bufs)?;
-    norm_sub::<B, _, _>(ctx, (b, "norm6", &w.norm6), td, bufs.res, out)
+    for ((h, names), memory) in w.halves().into_iter().zip(&HALF_NAMES).zip([voxel, image]) {
+        let [xattn, norm_x, sattn, norm_s, ffn_name, norm_f] = *names;
+        attention_sub(ctx, (b, xattn, &h.xattn), td, (out, qp), Some(memory), bufs)?;
+        norm_sub::<B, _, _>(ctx, (b, norm_x, &h.norm_xattn), td, bufs.res, out)?;
+        attention_sub(ctx, (b, sattn, &h.sattn), td, (out, qp), None, bufs)?;
+        norm_sub::<B, _, _>(ctx, (b, norm_s, &h.norm_sattn), td, bufs.res, out)?;
+        ffn_sub(ctx, (b, ffn_name, &h.ffn), (t, d, ffn), out, bufs)?;
+        norm_sub::<B, _, _>(ctx, (b, norm_f, &h.norm_ffn), td, bufs.res, out)?;
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------
@@ -588,6 +597,38 @@ pub const fn fusion_block_load_plan(
         sub += 1;
     }
     p
+}
+
+/// Loads one half of block `b` (its six sub-layer `names`) fed by `x`,
+/// attending to `memory` (features, positional encodings, mask parameters).
+fn load_half<'m, B: Load>(
+    m: &Model<'m>,
+    arena: &mut Arena<'m>,
+    (b, names): (usize, &[&str; 6]),
+    dims: FusionBlockDims,
+    x: B::Params,
+    qp: Option<B::Params>,
+    (feats, pos, mask): (B::Params, B::Params, Option<B::Params>),
+) -> Result<HalfBlockWeights<'m, B>> {
+    let [xattn, norm_x, sattn, norm_s, ffn, norm_f] = *names;
+    let d = dims.d;
+    let memory = Some((feats, pos));
+    let xattn = load_attention::<B>(m, arena, b, xattn, dims, x, qp, memory, mask)?;
+    let norm_xattn = load_norm::<B>(m, arena, b, norm_x, d, &xattn.out)?;
+    let x1 = norm_xattn.out_params();
+    let sattn = load_attention::<B>(m, arena, b, sattn, dims, x1, qp, None, None)?;
+    let norm_sattn = load_norm::<B>(m, arena, b, norm_s, d, &sattn.out)?;
+    let x2 = norm_sattn.out_params();
+    let ffn = load_ffn::<B>(m, arena, b, ffn, dims, x2)?;
+    let norm_ffn = load_norm::<B>(m, arena, b, norm_f, d, &ffn.fc2)?;
+    Ok(HalfBlockWeights {
+        xattn,
+        norm_xattn,
+        sattn,
+        norm_sattn,
+        ffn,
+        norm_ffn,
+    })
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -718,42 +759,11 @@ pub fn load_fusion_block<'m, B: Load>(
     dims: FusionBlockDims,
     src: &FusionBlockSources<B::Params>,
 ) -> Result<FusionBlockWeights<'m, B>> {
-    let d = dims.d;
     let qp = src.query_pos;
-    let x0 = src.queries;
-    let voxel = Some((src.voxels, src.voxel_pos));
-    let xattn_voxel =
-        load_attention::<B>(m, arena, b, "xattn_voxel", dims, x0, qp, voxel, src.mask)?;
-    let norm1 = load_norm::<B>(m, arena, b, "norm1", d, &xattn_voxel.out)?;
-    let x1 = norm1.out_params();
-    let sattn1 = load_attention::<B>(m, arena, b, "sattn1", dims, x1, qp, None, None)?;
-    let norm2 = load_norm::<B>(m, arena, b, "norm2", d, &sattn1.out)?;
-    let x2 = norm2.out_params();
-    let ffn1 = load_ffn::<B>(m, arena, b, "ffn1", dims, x2)?;
-    let norm3 = load_norm::<B>(m, arena, b, "norm3", d, &ffn1.fc2)?;
-    let x3 = norm3.out_params();
-    let image = Some((src.image, src.image_pos));
-    let xi = "xattn_image";
-    let xattn_image = load_attention::<B>(m, arena, b, xi, dims, x3, qp, image, src.image_mask)?;
-    let norm4 = load_norm::<B>(m, arena, b, "norm4", d, &xattn_image.out)?;
-    let x4 = norm4.out_params();
-    let sattn2 = load_attention::<B>(m, arena, b, "sattn2", dims, x4, qp, None, None)?;
-    let norm5 = load_norm::<B>(m, arena, b, "norm5", d, &sattn2.out)?;
-    let x5 = norm5.out_params();
-    let ffn2 = load_ffn::<B>(m, arena, b, "ffn2", dims, x5)?;
-    let norm6 = load_norm::<B>(m, arena, b, "norm6", d, &ffn2.fc2)?;
-    Ok(FusionBlockWeights {
-        xattn_voxel,
-        norm1,
-        sattn1,
-        norm2,
-        ffn1,
-        norm3,
-        xattn_image,
-        norm4,
-        sattn2,
-        norm5,
-        ffn2,
-        norm6,
-    })
+    let voxel = (src.voxels, src.voxel_pos, src.mask);
+    let voxel = load_half::<B>(m, arena, (b, &HALF_NAMES[0]), dims, src.queries, qp, voxel)?;
+    let x = voxel.norm_ffn.out_params();
+    let image = (src.image, src.image_pos, src.image_mask);
+    let image = load_half::<B>(m, arena, (b, &HALF_NAMES[1]), dims, x, qp, image)?;
+    Ok(FusionBlockWeights { voxel, image })
 }

@@ -163,7 +163,7 @@ impl<B: Numerics> PanopticDecoderWeights<'_, B> {
     /// Parameters of the three outputs.
     pub fn output_params(&self) -> PanopticDecoderParams<B::Params> {
         PanopticDecoderParams {
-            queries: self.blocks[3].norm6.out_params(),
+            queries: self.blocks[3].out_params(),
             mask_logits: self.mask_heads[4].out_params(),
             class_logits: self.class_head.out_params(),
         }
@@ -251,13 +251,13 @@ pub fn load_panoptic_decoder<'m, B: Load>(
     };
     let qp = query_pos_params;
     let s0 = load_stage::<B>(m, arena, 0, dims, t, queries_params, qp, input)?;
-    let q1 = s0.block.norm6.out_params();
+    let q1 = s0.block.out_params();
     let s1 = load_stage::<B>(m, arena, 1, dims, t, q1, qp, input)?;
-    let q2 = s1.block.norm6.out_params();
+    let q2 = s1.block.out_params();
     let s2 = load_stage::<B>(m, arena, 2, dims, t, q2, qp, input)?;
-    let q3 = s2.block.norm6.out_params();
+    let q3 = s2.block.out_params();
     let s3 = load_stage::<B>(m, arena, 3, dims, t, q3, qp, input)?;
-    let q4 = s3.block.norm6.out_params();
+    let q4 = s3.block.out_params();
     let head4 = <B as Load>::mask_head(m, arena, MASK_NAMES[4], (d, t), input.points, q4)?;
     let class_head = <B as Load>::linear(
         m,
