@@ -84,7 +84,7 @@ use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::Executor;
 use crate::fixedpoint::Activation;
 use crate::graph::backend::{Numerics, Observer, OutParams, RowsIn};
-use crate::graph::ctx::Ctx;
+use crate::graph::ctx::{check_shape, Ctx};
 use crate::graph::load::{layer_norm_load_plan, linear_load_plan, Load};
 use crate::kernels::attention::{attention_scratch_bytes, AttentionInputs};
 use crate::model::Model;
@@ -314,42 +314,57 @@ fn check_block<B: Numerics>(
     let d = B::layer_norm_channels(&w.voxel.norm_xattn);
     let ffn = B::linear_dims(&w.voxel.ffn.fc1).1;
     let qp = x.query_pos.is_some();
-    let masks = [x.mask.is_some(), x.image_mask.is_some()];
-    // The attentions' names in errors, per half.
+    let td = check_shape("decoder.queries", x.t, d, x.queries.len())?;
+    if let Some(p) = x.query_pos {
+        check_len("decoder.query_pos", td, p.len())?;
+    }
+    // The names in errors, per half: its attentions, then its memory's
+    // features, positional encodings and mask.
     let whats = [
         ["decoder.xattn_voxel", "decoder.sattn1"],
         ["decoder.xattn_image", "decoder.sattn2"],
     ];
-    for ((h, what), mask) in w.halves().into_iter().zip(whats).zip(masks) {
+    let mem_whats = [
+        ["decoder.voxels", "decoder.voxel_pos", "decoder.mask"],
+        ["decoder.image", "decoder.image_pos", "decoder.image_mask"],
+    ];
+    let halves = w.halves().into_iter().zip(memories(x));
+    for ((h, mem), (what, mem_what)) in halves.zip(whats.into_iter().zip(mem_whats)) {
         for ln in [&h.norm_xattn, &h.norm_sattn, &h.norm_ffn] {
             check_len("decoder.norm", d, B::layer_norm_channels(ln))?;
         }
         let [xattn, sattn] = what;
-        check_attention::<B>(xattn, &h.xattn, d, qp, true, mask)?;
+        check_attention::<B>(xattn, &h.xattn, d, qp, true, mem.mask.is_some())?;
         check_attention::<B>(sattn, &h.sattn, d, qp, false, false)?;
         check_linear::<B>("decoder.ffn.fc1", &h.ffn.fc1, d, ffn)?;
         check_linear::<B>("decoder.ffn.fc2", &h.ffn.fc2, ffn, d)?;
-    }
-    let td = checked_mul("decoder.queries", x.t, d)?;
-    check_len("decoder.queries", td, x.queries.len())?;
-    if let Some(p) = x.query_pos {
-        check_len("decoder.query_pos", td, p.len())?;
-    }
-    let nd = checked_mul("decoder.voxels", x.n, d)?;
-    check_len("decoder.voxels", nd, x.voxels.len())?;
-    check_len("decoder.voxel_pos", nd, x.voxel_pos.len())?;
-    if let Some(m) = x.mask {
-        let tn = checked_mul("decoder.mask", x.t, x.n)?;
-        check_len("decoder.mask", tn, m.len())?;
-    }
-    let md = checked_mul("decoder.image", x.m, d)?;
-    check_len("decoder.image", md, x.image.len())?;
-    check_len("decoder.image_pos", md, x.image_pos.len())?;
-    if let Some(m) = x.image_mask {
-        let tm = checked_mul("decoder.image_mask", x.t, x.m)?;
-        check_len("decoder.image_mask", tm, m.len())?;
+        let [feats, pos, mask] = mem_what;
+        let nd = check_shape(feats, mem.rows, d, mem.feats.len())?;
+        check_len(pos, nd, mem.pos.len())?;
+        if let Some(m) = mem.mask {
+            check_shape(mask, x.t, mem.rows, m.len())?;
+        }
     }
     Ok(d)
+}
+
+/// The key sides of a block's two halves: the voxels, then the image
+/// features.
+fn memories<'a, T>(x: &FusionBlockInputs<'a, T>) -> [Memory<'a, T>; 2] {
+    [
+        Memory {
+            rows: x.n,
+            feats: x.voxels,
+            pos: x.voxel_pos,
+            mask: x.mask,
+        },
+        Memory {
+            rows: x.m,
+            feats: x.image,
+            pos: x.image_pos,
+            mask: x.image_mask,
+        },
+    ]
 }
 
 /// Scratch buffers of one block run.
@@ -501,19 +516,8 @@ pub fn fusion_block<B: Numerics, E: Executor, O: Observer>(
     let bufs = &mut bufs;
     // The residual stream lives in `out`.
     out.copy_from_slice(x.queries);
-    let voxel = Memory {
-        rows: x.n,
-        feats: x.voxels,
-        pos: x.voxel_pos,
-        mask: x.mask,
-    };
-    let image = Memory {
-        rows: x.m,
-        feats: x.image,
-        pos: x.image_pos,
-        mask: x.image_mask,
-    };
-    for ((h, names), memory) in w.halves().into_iter().zip(&HALF_NAMES).zip([voxel, image]) {
+    let halves = w.halves().into_iter().zip(&HALF_NAMES);
+    for ((h, names), memory) in halves.zip(memories(x)) {
         let [xattn, norm_x, sattn, norm_s, ffn_name, norm_f] = *names;
         attention_sub(ctx, (b, xattn, &h.xattn), td, (out, qp), Some(memory), bufs)?;
         norm_sub::<B, _, _>(ctx, (b, norm_x, &h.norm_xattn), td, bufs.res, out)?;
@@ -599,6 +603,10 @@ pub const fn fusion_block_load_plan(
     p
 }
 
+/// The parameters of an attention's memory: features, positional
+/// encodings, mask (if the attention is soft-masked).
+type MemoryParams<P> = (P, P, Option<P>);
+
 /// Loads one half of block `b` (its six sub-layer `names`) fed by `x`,
 /// attending to `memory` (features, positional encodings, mask parameters).
 fn load_half<'m, B: Load>(
@@ -608,18 +616,18 @@ fn load_half<'m, B: Load>(
     dims: FusionBlockDims,
     x: B::Params,
     qp: Option<B::Params>,
-    (feats, pos, mask): (B::Params, B::Params, Option<B::Params>),
+    (feats, pos, mask): MemoryParams<B::Params>,
 ) -> Result<HalfBlockWeights<'m, B>> {
     let [xattn, norm_x, sattn, norm_s, ffn, norm_f] = *names;
     let d = dims.d;
-    let memory = Some((feats, pos));
-    let xattn = load_attention::<B>(m, arena, b, xattn, dims, x, qp, memory, mask)?;
+    let memory = Some((feats, pos, mask));
+    let xattn = load_attention::<B>(m, arena, (b, xattn), dims, (x, qp), memory)?;
     let norm_xattn = load_norm::<B>(m, arena, b, norm_x, d, &xattn.out)?;
     let x1 = norm_xattn.out_params();
-    let sattn = load_attention::<B>(m, arena, b, sattn, dims, x1, qp, None, None)?;
+    let sattn = load_attention::<B>(m, arena, (b, sattn), dims, (x1, qp), None)?;
     let norm_sattn = load_norm::<B>(m, arena, b, norm_s, d, &sattn.out)?;
     let x2 = norm_sattn.out_params();
-    let ffn = load_ffn::<B>(m, arena, b, ffn, dims, x2)?;
+    let ffn = load_ffn::<B>(m, arena, (b, ffn), dims, x2)?;
     let norm_ffn = load_norm::<B>(m, arena, b, norm_f, d, &ffn.fc2)?;
     Ok(HalfBlockWeights {
         xattn,
@@ -631,17 +639,16 @@ fn load_half<'m, B: Load>(
     })
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Attention sub-layer `sub` of block `b` on an input with parameters `x`
+/// (and the query positional embedding's), attending to `memory`
+/// (features, positional encodings, mask) or, without one, to itself.
 fn load_attention<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
-    b: usize,
-    sub: &str,
+    (b, sub): (usize, &str),
     dims: FusionBlockDims,
-    x: B::Params,
-    query_pos: Option<B::Params>,
-    memory: Option<(B::Params, B::Params)>,
-    mask: Option<B::Params>,
+    (x, query_pos): (B::Params, Option<B::Params>),
+    memory: Option<MemoryParams<B::Params>>,
 ) -> Result<AttentionWeights<'m, B>> {
     let (d, id) = (dims.d, Activation::Identity);
     let qpos = match query_pos {
@@ -652,14 +659,14 @@ fn load_attention<'m, B: Load>(
         Some(a) => a.out_params(),
         None => x,
     };
-    let q = <B as Load>::linear(m, arena, &name(b, sub, "q"), (d, d), true, qin, None, id)?;
-    let (kin, vin) = match memory {
-        Some((f, _)) => (f, f),
-        None => (qin, x),
+    let q = load_linear::<B>(m, arena, (b, sub, "q"), (d, d), (qin, None), id)?;
+    let (kin, vin, mask) = match memory {
+        Some((f, _, mask)) => (f, f, mask),
+        None => (qin, x, None),
     };
-    let k = <B as Load>::linear(m, arena, &name(b, sub, "k"), (d, d), true, kin, None, id)?;
+    let k = load_linear::<B>(m, arena, (b, sub, "k"), (d, d), (kin, None), id)?;
     let ke = match memory {
-        Some((_, e)) => Some(<B as Load>::add(
+        Some((_, e, _)) => Some(<B as Load>::add(
             m,
             &name(b, sub, "ke"),
             k.out_params(),
@@ -668,7 +675,7 @@ fn load_attention<'m, B: Load>(
         )?),
         None => None,
     };
-    let v = <B as Load>::linear(m, arena, &name(b, sub, "v"), (d, d), true, vin, None, id)?;
+    let v = load_linear::<B>(m, arena, (b, sub, "v"), (d, d), (vin, None), id)?;
     let ke_params = match &ke {
         Some(a) => a.out_params(),
         None => k.out_params(),
@@ -682,16 +689,8 @@ fn load_attention<'m, B: Load>(
         v.out_params(),
         mask,
     )?;
-    let out = <B as Load>::linear(
-        m,
-        arena,
-        &name(b, sub, "out"),
-        (d, d),
-        true,
-        attn.out_params(),
-        Some(x),
-        id,
-    )?;
+    let out_in = (attn.out_params(), Some(x));
+    let out = load_linear::<B>(m, arena, (b, sub, "out"), (d, d), out_in, id)?;
     Ok(AttentionWeights {
         qpos,
         q,
@@ -703,35 +702,39 @@ fn load_attention<'m, B: Load>(
     })
 }
 
+/// Linear `decoder.block{b}.{sub}.{leaf}` (`c_in -> c_out`, with bias) on
+/// an input with parameters `x`, the residual's `residual` fused.
+fn load_linear<'m, B: Load>(
+    m: &Model<'m>,
+    arena: &mut Arena<'m>,
+    (b, sub, leaf): (usize, &str, &str),
+    c_in_out: (usize, usize),
+    (x, residual): (B::Params, Option<B::Params>),
+    act: Activation,
+) -> Result<B::Linear<'m>> {
+    let name = name(b, sub, leaf);
+    <B as Load>::linear(m, arena, &name, c_in_out, true, x, residual, act)
+}
+
 fn load_ffn<'m, B: Load>(
     m: &Model<'m>,
     arena: &mut Arena<'m>,
-    b: usize,
-    sub: &str,
+    (b, sub): (usize, &str),
     dims: FusionBlockDims,
     x: B::Params,
 ) -> Result<FfnWeights<'m, B>> {
     let (d, f) = (dims.d, dims.ffn);
-    let fc1 = <B as Load>::linear(
+    let fc1 = load_linear::<B>(
         m,
         arena,
-        &name(b, sub, "fc1"),
+        (b, sub, "fc1"),
         (d, f),
-        true,
-        x,
-        None,
+        (x, None),
         Activation::Relu,
     )?;
-    let fc2 = <B as Load>::linear(
-        m,
-        arena,
-        &name(b, sub, "fc2"),
-        (f, d),
-        true,
-        fc1.out_params(),
-        Some(x),
-        Activation::Identity,
-    )?;
+    let fc2_in = (fc1.out_params(), Some(x));
+    let id = Activation::Identity;
+    let fc2 = load_linear::<B>(m, arena, (b, sub, "fc2"), (f, d), fc2_in, id)?;
     Ok(FfnWeights { fc1, fc2 })
 }
 
