@@ -147,18 +147,21 @@ use crate::kernels::scatter_mean::{VoxelPoints, MAX_POINTS_PER_VOXEL_I8};
 /// Voxel stride of each fusion block, coarse to fine.
 pub const BLOCK_STRIDES: [u32; 4] = [8, 4, 2, 1];
 
-const POS_NAMES: [&str; 4] = [
-    "decoder.pos.s8",
-    "decoder.pos.s4",
-    "decoder.pos.s2",
-    "decoder.pos.s1",
-];
-const IMAGE_NAMES: [&str; 4] = [
-    "decoder.image.s8",
-    "decoder.image.s4",
-    "decoder.image.s2",
-    "decoder.image.s1",
-];
+/// `{prefix}.s8`, `.s4`, `.s2`, `.s1`: one name per block, in
+/// [`BLOCK_STRIDES`] order.
+macro_rules! per_stride {
+    ($prefix:literal) => {
+        [
+            concat!($prefix, ".s8"),
+            concat!($prefix, ".s4"),
+            concat!($prefix, ".s2"),
+            concat!($prefix, ".s1"),
+        ]
+    };
+}
+
+const POS_NAMES: [&str; 4] = per_stride!("decoder.pos");
+const IMAGE_NAMES: [&str; 4] = per_stride!("decoder.image");
 const HEAD_PREFIXES: [&str; 5] = [
     "decoder.head0",
     "decoder.head1",
@@ -166,24 +169,9 @@ const HEAD_PREFIXES: [&str; 5] = [
     "decoder.head3",
     "decoder.head4",
 ];
-const VOXELS_WHAT: [&str; 4] = [
-    "decoder.voxels.s8",
-    "decoder.voxels.s4",
-    "decoder.voxels.s2",
-    "decoder.voxels.s1",
-];
-const CENTRES_WHAT: [&str; 4] = [
-    "decoder.centres.s8",
-    "decoder.centres.s4",
-    "decoder.centres.s2",
-    "decoder.centres.s1",
-];
-const MAP_WHAT: [&str; 4] = [
-    "decoder.voxel_points.s8",
-    "decoder.voxel_points.s4",
-    "decoder.voxel_points.s2",
-    "decoder.voxel_points.s1",
-];
+const VOXELS_WHAT: [&str; 4] = per_stride!("decoder.voxels");
+const CENTRES_WHAT: [&str; 4] = per_stride!("decoder.centres");
+const MAP_WHAT: [&str; 4] = per_stride!("decoder.voxel_points");
 
 /// One fusion stride's inputs.
 #[derive(Clone, Copy, Debug)]
