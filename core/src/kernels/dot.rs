@@ -7,11 +7,12 @@
 //! is and how an output channel's accumulator starts, grows and finishes:
 //! - [`F32Dot`]: the f32 reference. `f32` inputs, weights and accumulator,
 //!   the bias, residual and activation in f32.
-//! - [`I8Dot`]: int8. `i8 x i8 -> i32` products, the bias (with the input
-//!   zero point folded in at load, or the zero point subtracted per element
-//!   where padding forbids the fold) and the [`EpilogueI8`] output stage.
-//!   Integer addition is exact within the bounds each op checks at load, so
-//!   the skeleton's order does not change an int8 result.
+//! - [`I8Dot`]: int8. `i8 x i8 -> i32` products (with the input zero point
+//!   folded into the bias at load, or subtracted per element where padding
+//!   or missing neighbours forbid the fold), the bias added (saturating) in
+//!   the [`EpilogueI8`] output stage. Integer addition is exact within the
+//!   bounds each op checks at load, so the skeleton's order does not change
+//!   an int8 result.
 //! - [`DqDot`]: a layer kept in f32 inside an int8 model (`--keep-float`):
 //!   int8 inputs dequantised through a 256-entry table as they are read,
 //!   f32 weights, the f32 policy's math, one quantisation of the output
@@ -23,6 +24,7 @@
 //! channels against one weight row; it is the micro-kernel an ISA layer
 //! replaces (keeping f32's sequential order, or any order for exact i32).
 
+use crate::error::Result;
 use crate::fixedpoint::Activation;
 use crate::kernels::dq::{dequant_table, lookup, DqIo};
 use crate::kernels::epilogue::EpilogueI8;
@@ -34,7 +36,7 @@ pub trait DotPolicy: Sync {
     /// An input (and residual) element.
     type In: Copy + Sync;
     /// A weight element.
-    type Weight: Copy + Sync;
+    type Weight: Copy + Sync + core::fmt::Debug;
     /// The accumulator (`Default` is the empty sum: `+0.0`, `0`).
     type Acc: Copy + Default + core::ops::Add<Output = Self::Acc>;
     /// An output element.
@@ -95,12 +97,15 @@ impl DotPolicy for F32Dot<'_> {
     }
 }
 
-/// int8: i32 accumulators at `s_in * s_w[o]`, the bias, the
-/// [`EpilogueI8`] output stage. Each product is `w * (x - zp_in)`: with
-/// [`I8Dot::folded`] (linear) `zp_in` is 0 because the bias already holds
-/// `-zp_in * sum w`; with [`I8Dot::with_zero_point`] (conv2d, whose skipped
-/// padding taps make that fold wrong at the borders) it is subtracted per
-/// element.
+/// int8: i32 accumulators at `s_in * s_w[o]` from 0, then `acc +sat
+/// bias[o]` into the [`EpilogueI8`] output stage. Each product is
+/// `w * (x - zp_in)`: with [`I8Dot::folded`] (linear) `zp_in` is 0 because
+/// the bias already holds `-zp_in * sum w`; with [`I8Dot::with_zero_point`]
+/// (conv2d and sparse conv, whose skipped padding taps or missing
+/// neighbours make that fold wrong) it is subtracted per element. The bias
+/// enters last and saturating because sparse conv bounds only the sum of
+/// products (linear and conv2d bound the sum with the bias, so for them
+/// the saturation never acts and the order is exact).
 #[derive(Clone, Copy, Debug)]
 pub struct I8Dot<'a> {
     /// Bias per output channel (`c_out` entries; empty means none).
@@ -150,13 +155,15 @@ impl DotPolicy for I8Dot<'_> {
             x.iter().zip(w).fold(acc, |a, (&x, &w)| self.mac(a, x, w))
         }
     }
+    /// None: [`DotPolicy::finish`] adds the bias, saturating.
     #[inline(always)]
-    fn bias(&self, o: usize) -> Option<i32> {
-        Some(self.bias.get(o).copied().unwrap_or(0))
+    fn bias(&self, _o: usize) -> Option<i32> {
+        None
     }
     #[inline(always)]
     fn finish(&self, o: usize, acc: i32, residual: Option<i8>) -> i8 {
-        self.epilogue.apply(o, acc, residual)
+        let bias = self.bias.get(o).copied().unwrap_or(0);
+        self.epilogue.apply(o, acc.saturating_add(bias), residual)
     }
 }
 
@@ -203,5 +210,59 @@ impl DotPolicy for DqDot<'_> {
             _ => None,
         };
         self.io.output.quantize(self.f32.finish(o, acc, r))
+    }
+}
+
+/// What a prepared layer keeps of its precision, from which each call
+/// builds its [`DotPolicy`]: [`F32Dot`] and [`I8Dot`] are their own; a float
+/// layer of an int8 model keeps a [`DqLayer`] and builds the dequantisation
+/// table per call (so the layer stays small).
+pub trait DotLayer: Copy + Sync {
+    /// The policy of one call.
+    type Dot: DotPolicy;
+    /// The policy of one call.
+    fn policy(&self) -> Self::Dot;
+    /// `InvalidParameter` naming `what` unless a residual is `given` exactly
+    /// when the layer adds one (an f32 layer takes either).
+    fn check_residual(&self, what: &'static str, given: bool) -> Result<()>;
+}
+
+impl<'a> DotLayer for F32Dot<'a> {
+    type Dot = F32Dot<'a>;
+    fn policy(&self) -> F32Dot<'a> {
+        *self
+    }
+    fn check_residual(&self, _what: &'static str, _given: bool) -> Result<()> {
+        Ok(())
+    }
+}
+
+impl<'a> DotLayer for I8Dot<'a> {
+    type Dot = I8Dot<'a>;
+    fn policy(&self) -> I8Dot<'a> {
+        *self
+    }
+    fn check_residual(&self, what: &'static str, given: bool) -> Result<()> {
+        self.epilogue.check_residual(what, given)
+    }
+}
+
+/// A float layer of an int8 model: the f32 layer's bias and activation and
+/// its int8 interface; each call's policy is a [`DqDot`].
+#[derive(Clone, Copy, Debug)]
+pub struct DqLayer<'a> {
+    /// The float layer's bias and activation.
+    pub f32: F32Dot<'a>,
+    /// Input / residual / output parameters.
+    pub io: DqIo,
+}
+
+impl<'a> DotLayer for DqLayer<'a> {
+    type Dot = DqDot<'a>;
+    fn policy(&self) -> DqDot<'a> {
+        DqDot::new(self.f32, self.io)
+    }
+    fn check_residual(&self, what: &'static str, given: bool) -> Result<()> {
+        crate::kernels::epilogue::check_residual_presence(what, self.io.residual.is_some(), given)
     }
 }

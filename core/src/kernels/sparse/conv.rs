@@ -10,15 +10,18 @@
 //! `[c_out][K][c_in]` in place), offsets in kernel-map
 //! order; activations row-major `voxels x channels`.
 //!
-//! Skeletons: the kernel ([`sparse_conv_f32`], [`sparse_conv_i8`]) splits
+//! One layer type [`SparseConv`] over what a layer keeps of its precision
+//! ([`DotLayer`]: [`SparseConvF32`], [`SparseConvI8`],
+//! [`SparseConvDq`](super::conv_dq::SparseConvDq)) and two entries, each
+//! running every precision. Skeletons: the kernel ([`sparse_conv`]) splits
 //! output rows into parts through the executor; each part walks its rows in
 //! blocks of [`TILE_ROWS`] and, for each offset `k` in ascending order,
 //! gathers the input rows of the block's outputs that have a neighbour at
 //! `k` into a tile (per-part scratch), multiplies the tile by `W_k` and
 //! scatter-adds into the block's accumulators. The direct skeleton
-//! ([`sparse_conv_f32_ref`], [`sparse_conv_i8_ref`], and
-//! [`sparse_conv_dq`](super::conv_dq::sparse_conv_dq), which needs no
-//! scratch): per output row, per offset (ascending), a dot product. Both
+//! ([`sparse_conv_ref`], which needs no scratch, and so the float-in-int8
+//! layer's [`sparse_conv_dq`](super::conv_dq::sparse_conv_dq)): per output
+//! row, per offset (ascending), a dot product. Both
 //! compute, for every `(o, co)`, the same operations in the same order:
 //! `acc = init; for k ascending with an input: d = 0; for ci ascending:
 //! d += w * x; acc += d`, then the policy's finish, so they agree
@@ -30,14 +33,14 @@
 //! neighbour never touches the accumulator, so it cannot turn 0 * NaN into
 //! NaN. ReLU of NaN is NaN. The block accumulates in the output rows.
 //!
-//! int8 ([`SparseConvI8`] is its own policy): `acc` (int32, scale
+//! int8 ([`I8Dot`] with the zero point subtracted per element): `acc` (int32, scale
 //! `s_in * s_w[co]`) `= sum W * (x - zp_in)`, from 0:
 //! the input zero point is subtracted during the gather, because a missing
 //! neighbour is real 0, not `zp_in`, so the usual folding of `zp_in * sum W`
 //! into the bias does not apply. Bound: `|W| <= 127`, `|x - zp_in| <= 255`,
 //! at most `K * c_in` terms, and `K * c_in * 255 * 127 <= i32::MAX` is
 //! checked at prepare time, so no partial sum overflows. Then the shared
-//! output stage [`EpilogueI8`] on `acc +sat bias[co]`: without a residual
+//! output stage [`EpilogueI8`](crate::kernels::epilogue::EpilogueI8) on `acc +sat bias[co]`: without a residual
 //! `q = requantize_i8(acc, requant[co], zp_out)` (single rounding half up),
 //! with one both terms in Q19.12 output LSBs and their sum rounded once
 //! (error `<= 1/2 + 2^-12` LSB plus the multipliers' `2^-31` relative, see
@@ -50,8 +53,8 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, QuantParams, Requant};
-use crate::kernels::dot::{DotPolicy, F32Dot};
-use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
+use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
+use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
 use crate::kernels::sparse::kernel_map::KernelMap;
 
 /// Output rows per gather block (the tile height).
@@ -98,7 +101,7 @@ fn weights_len(volume: usize, c_in: usize, c_out: usize) -> Result<usize> {
     checked_mul("sparse_conv.weights", n, c_in)
 }
 
-pub(crate) fn check_io(
+fn check_io(
     map: &KernelMap<'_>,
     volume: usize,
     c_in: usize,
@@ -134,12 +137,12 @@ pub(crate) enum WeightLayout {
 /// The weights of one layer with their shape (checked by the layer's
 /// constructor: `data.len() == volume * c_out * c_in`).
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Weights<'a, W> {
-    pub(crate) data: &'a [W],
-    pub(crate) layout: WeightLayout,
-    pub(crate) volume: usize,
-    pub(crate) c_in: usize,
-    pub(crate) c_out: usize,
+struct Weights<'a, W> {
+    data: &'a [W],
+    layout: WeightLayout,
+    volume: usize,
+    c_in: usize,
+    c_out: usize,
 }
 
 impl<'a, W> Weights<'a, W> {
@@ -158,17 +161,17 @@ impl<'a, W> Weights<'a, W> {
 
 /// One call of a sparse convolution in precision `P`: the policy, the
 /// weights and the tensors it reads.
-pub(crate) struct Call<'a, P: DotPolicy> {
-    pub(crate) policy: P,
-    pub(crate) weights: Weights<'a, P::Weight>,
-    pub(crate) map: &'a KernelMap<'a>,
+struct Call<'a, P: DotPolicy> {
+    policy: P,
+    weights: Weights<'a, P::Weight>,
+    map: &'a KernelMap<'a>,
     /// `map.n_in() x c_in`.
-    pub(crate) input: &'a [P::In],
+    input: &'a [P::In],
     /// `map.n_out() x c_out`, added before the activation.
-    pub(crate) residual: Option<&'a [P::In]>,
+    residual: Option<&'a [P::In]>,
     /// Whether the layer accepts the residual's presence (checked after
     /// the lengths, so a wrong length is reported first).
-    pub(crate) residual_ok: Result<()>,
+    residual_ok: Result<()>,
 }
 
 impl<P: DotPolicy> Call<'_, P> {
@@ -209,25 +212,13 @@ impl<P: DotPolicy> Call<'_, P> {
     }
 }
 
-/// A policy whose calls can be split across executor parts (shared
-/// policy and inputs, outputs sent to the parts).
-pub(crate) trait PartPolicy: DotPolicy<In: Sync, Weight: Sync, Out: Send> + Sync {}
-
-impl<P: DotPolicy<In: Sync, Weight: Sync, Out: Send> + Sync> PartPolicy for P {}
-
 /// The direct skeleton: per output row, per offset ascending, a dot
 /// product. No scratch.
-pub(crate) fn run_direct<P>(
+fn run_direct<P: DotPolicy>(
     call: Call<'_, P>,
     out: &mut [P::Out],
     exec: &impl Executor,
-) -> Result<()>
-where
-    P: DotPolicy + Sync,
-    P::In: Sync,
-    P::Weight: Sync,
-    P::Out: Send,
-{
+) -> Result<()> {
     if !call.check(out.len())? {
         return Ok(());
     }
@@ -254,7 +245,7 @@ where
 /// What the gather-GEMM-scatter skeleton needs of a precision beyond
 /// [`DotPolicy`]: what the gather writes into the tile and where a block's
 /// accumulators live.
-pub(crate) trait GatherPolicy: DotPolicy {
+pub trait GatherPolicy: DotPolicy {
     /// A tile element: an input after the conversion the gather applies
     /// once per element (not once per product). Also the scratch element.
     type Tile: bytemuck::Pod + Send;
@@ -285,7 +276,7 @@ pub(crate) trait GatherPolicy: DotPolicy {
 
 /// The gather-GEMM-scatter skeleton (see the module docs). Scratch:
 /// `(TILE_ROWS x c_in [+ TILE_ROWS x c_out]) x parts` tile elements.
-pub(crate) fn run_gathered<P: GatherPolicy + PartPolicy>(
+fn run_gathered<P: GatherPolicy>(
     call: Call<'_, P>,
     out: &mut [P::Out],
     arena: &mut Arena<'_>,
@@ -363,41 +354,86 @@ pub(crate) fn run_gathered<P: GatherPolicy + PartPolicy>(
     Ok(())
 }
 
-// ---------------------------------------------------------------- f32 ----
+// -------------------------------------------------------------- layers ----
 
-impl GatherPolicy for F32Dot<'_> {
-    type Tile = f32;
-    const ACC_IN_OUT: bool = true;
-    #[inline(always)]
-    fn gather(&self, x: f32) -> f32 {
-        x
-    }
-    #[inline(always)]
-    fn tile_dot(&self, x: &[f32], w: &[f32]) -> f32 {
-        self.dot(0.0, x, w)
-    }
-    fn split<'s>(
-        out: &'s mut [f32],
-        scratch: &'s mut [f32],
-        _acc_len: usize,
-    ) -> (&'s mut [f32], &'s mut [f32], &'s mut [f32]) {
-        (out, scratch, &mut [])
-    }
-    #[inline(always)]
-    fn store(acc: &mut [f32], _out: &mut [f32], b: usize, _at: usize, y: f32) {
-        acc[b] = y;
-    }
+/// A prepared sparse convolution: the weights with their shape and what the
+/// layer keeps of its precision ([`DotLayer`]). [`SparseConvF32`],
+/// [`SparseConvI8`] and [`SparseConvDq`](super::conv_dq::SparseConvDq) are
+/// its precisions; [`sparse_conv`] and [`sparse_conv_ref`] run any of them.
+#[derive(Clone, Copy, Debug)]
+pub struct SparseConv<'a, L: DotLayer> {
+    weights: Weights<'a, <L::Dot as DotPolicy>::Weight>,
+    layer: L,
 }
 
-/// A prepared f32 sparse convolution (borrowed weights).
-#[derive(Clone, Copy, Debug)]
-pub struct SparseConvF32<'a> {
-    volume: usize,
-    c_in: usize,
-    c_out: usize,
-    weights: &'a [f32],
-    bias: &'a [f32],
-    act: Activation,
+/// A prepared f32 sparse convolution (borrowed weights `[K][c_out][c_in]`).
+pub type SparseConvF32<'a> = SparseConv<'a, F32Dot<'a>>;
+
+/// A prepared int8 sparse convolution: integer-only parameters. Its policy
+/// is [`I8Dot`] with the input zero point subtracted per element (products
+/// `w * (x - zp_in)`, the accumulator from 0, the bias added saturating in
+/// the output stage).
+pub type SparseConvI8<'a> = SparseConv<'a, I8Dot<'a>>;
+
+impl<'a, L: DotLayer> SparseConv<'a, L> {
+    /// Checks `data.len() == volume * c_out * c_in`.
+    pub(crate) fn with_weights(
+        volume: usize,
+        c_in: usize,
+        c_out: usize,
+        data: &'a [<L::Dot as DotPolicy>::Weight],
+        layout: WeightLayout,
+        layer: L,
+    ) -> Result<Self> {
+        check_len(
+            "sparse_conv.weights",
+            weights_len(volume, c_in, c_out)?,
+            data.len(),
+        )?;
+        let weights = Weights {
+            data,
+            layout,
+            volume,
+            c_in,
+            c_out,
+        };
+        Ok(SparseConv { weights, layer })
+    }
+
+    /// Kernel volume K.
+    pub fn volume(&self) -> usize {
+        self.weights.volume
+    }
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.weights.c_in
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.weights.c_out
+    }
+    /// What the layer keeps of its precision.
+    pub(crate) fn layer(&self) -> &L {
+        &self.layer
+    }
+
+    fn call<'c>(
+        &'c self,
+        map: &'c KernelMap<'c>,
+        input: &'c [<L::Dot as DotPolicy>::In],
+        residual: Option<&'c [<L::Dot as DotPolicy>::In]>,
+    ) -> Call<'c, L::Dot> {
+        Call {
+            policy: self.layer.policy(),
+            weights: self.weights,
+            map,
+            input,
+            residual,
+            residual_ok: self
+                .layer
+                .check_residual("sparse_conv.residual", residual.is_some()),
+        }
+    }
 }
 
 impl<'a> SparseConvF32<'a> {
@@ -411,100 +447,19 @@ impl<'a> SparseConvF32<'a> {
         bias: &'a [f32],
         act: Activation,
     ) -> Result<Self> {
-        check_len(
-            "sparse_conv.weights",
-            weights_len(volume, c_in, c_out)?,
-            weights.len(),
-        )?;
-        check_len("sparse_conv.bias", c_out, bias.len())?;
-        Ok(SparseConvF32 {
-            volume,
-            c_in,
-            c_out,
-            weights,
-            bias,
-            act,
-        })
-    }
-    /// Kernel volume K.
-    pub fn volume(&self) -> usize {
-        self.volume
-    }
-    /// Input channels.
-    pub fn c_in(&self) -> usize {
-        self.c_in
-    }
-    /// Output channels.
-    pub fn c_out(&self) -> usize {
-        self.c_out
-    }
-
-    /// The f32 policy and the weights, read in `layout`.
-    pub(crate) fn parts(&self, layout: WeightLayout) -> (F32Dot<'a>, Weights<'a, f32>) {
-        let policy = F32Dot {
-            bias: Some(self.bias),
-            act: self.act,
-        };
-        let weights = Weights {
-            data: self.weights,
-            layout,
-            volume: self.volume,
-            c_in: self.c_in,
-            c_out: self.c_out,
-        };
-        (policy, weights)
-    }
-
-    fn call<'c>(
-        &'c self,
-        map: &'c KernelMap<'c>,
-        input: &'c [f32],
-        residual: Option<&'c [f32]>,
-    ) -> Call<'c, F32Dot<'c>> {
-        let (policy, weights) = self.parts(WeightLayout::OffsetMajor);
-        Call {
-            policy,
-            weights,
-            map,
-            input,
-            residual,
-            residual_ok: Ok(()),
-        }
+        let f32 = f32_layer(c_out, bias, act)?;
+        Self::with_weights(volume, c_in, c_out, weights, WeightLayout::OffsetMajor, f32)
     }
 }
 
-/// f32 sparse convolution, gather-GEMM-scatter (see the module doc).
-/// `input`: `map.n_in() x c_in`; `residual` (optional): `map.n_out() x
-/// c_out`, added before the activation; `out`: `map.n_out() x c_out`.
-/// Scratch: [`sparse_conv_f32_scratch_bytes`]`(c_in, exec.part_count(n_out))`
-/// bytes in a frame of `arena`.
-pub fn sparse_conv_f32(
-    exec: &impl Executor,
-    conv: &SparseConvF32<'_>,
-    map: &KernelMap<'_>,
-    input: &[f32],
-    residual: Option<&[f32]>,
-    out: &mut [f32],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    run_gathered(conv.call(map, input, residual), out, arena, exec)
+/// The f32 policy of a layer with `c_out` outputs (checks the bias length).
+pub(crate) fn f32_layer(c_out: usize, bias: &[f32], act: Activation) -> Result<F32Dot<'_>> {
+    check_len("sparse_conv.bias", c_out, bias.len())?;
+    Ok(F32Dot {
+        bias: Some(bias),
+        act,
+    })
 }
-
-/// f32 direct reference: per output row, per offset (ascending), a dot
-/// product. Same arguments as [`sparse_conv_f32`] minus the scratch;
-/// bit-exact with it.
-pub fn sparse_conv_f32_ref(
-    exec: &impl Executor,
-    conv: &SparseConvF32<'_>,
-    map: &KernelMap<'_>,
-    input: &[f32],
-    residual: Option<&[f32]>,
-    out: &mut [f32],
-) -> Result<()> {
-    run_direct(conv.call(map, input, residual), out, exec)
-}
-
-// --------------------------------------------------------------- int8 ----
 
 /// Float-side description of an int8 sparse convolution, turned into a
 /// [`SparseConvI8`] by [`SparseConvI8::prepare`]. The fields mean what the
@@ -535,27 +490,11 @@ pub struct SparseConvI8Config<'a> {
     pub act: ActI8<'a>,
 }
 
-/// A prepared int8 sparse convolution: integer-only parameters. It is its
-/// own [`DotPolicy`]: products `w * (x - zp_in)`, the accumulator from 0,
-/// the bias added (saturating) in the output stage.
-#[derive(Clone, Copy, Debug)]
-pub struct SparseConvI8<'a> {
-    volume: usize,
-    c_in: usize,
-    c_out: usize,
-    weights: &'a [i8],
-    bias: Option<&'a [i32]>,
-    in_zp: i32,
-    /// `s_in * s_w[co] / s_out` per channel (times 2^12 with a residual),
-    /// residual, activation.
-    epi: EpilogueI8<'a>,
-}
-
 impl<'a> SparseConvI8<'a> {
     /// One-time parameter math: checks shapes, weight range ([-127, 127]),
     /// zero points, the accumulator bound `K * c_in * 255 * 127 <= i32::MAX`
     /// (`CapacityExceeded` "sparse_conv.accumulator_terms" otherwise), and
-    /// derives the output stage ([`EpilogueI8::prepare`]: per-channel
+    /// derives the output stage ([`EpilogueI8::prepare`](crate::kernels::epilogue::EpilogueI8::prepare): per-channel
     /// `s_in * s_w[co] / s_out` into `requant`, `c_out` entries, and the
     /// residual's Q19.12 rescaling).
     pub fn prepare(cfg: &SparseConvI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
@@ -564,15 +503,16 @@ impl<'a> SparseConvI8<'a> {
         let epi = prepare_i8_layer!("sparse_conv", cfg, n_w, c_out, requant)?;
         let terms = checked_mul("sparse_conv.accumulator_terms", vol, c_in)?;
         crate::error::check_capacity("sparse_conv.accumulator_terms", MAX_I8_TERMS, terms)?;
-        Ok(SparseConvI8 {
-            volume: vol,
+        // zp_in subtracted per element: a missing neighbour is real 0.
+        let pol = I8Dot::with_zero_point(cfg.bias.unwrap_or(&[]), epi, cfg.input.zero_point);
+        Self::with_weights(
+            vol,
             c_in,
             c_out,
-            weights: cfg.weights,
-            bias: cfg.bias,
-            in_zp: cfg.input.zero_point,
-            epi,
-        })
+            cfg.weights,
+            WeightLayout::OffsetMajor,
+            pol,
+        )
     }
 
     /// [`SparseConvI8::prepare`] with the storage carved from `arena`
@@ -582,87 +522,47 @@ impl<'a> SparseConvI8<'a> {
         Self::prepare(cfg, requant)
     }
 
-    /// Kernel volume K.
-    pub fn volume(&self) -> usize {
-        self.volume
-    }
-    /// Input channels.
-    pub fn c_in(&self) -> usize {
-        self.c_in
-    }
-    /// Output channels.
-    pub fn c_out(&self) -> usize {
-        self.c_out
-    }
     /// The per-channel requantisation multipliers.
     pub fn requant(&self) -> &[Requant] {
-        self.epi.requant()
+        self.layer.epilogue.requant()
     }
+}
 
-    fn call<'c>(
-        &'c self,
-        map: &'c KernelMap<'c>,
-        input: &'c [i8],
-        residual: Option<&'c [i8]>,
-    ) -> Call<'c, SparseConvI8<'c>> {
-        Call {
-            policy: *self,
-            weights: Weights {
-                data: self.weights,
-                layout: WeightLayout::OffsetMajor,
-                volume: self.volume,
-                c_in: self.c_in,
-                c_out: self.c_out,
-            },
-            map,
-            input,
-            residual,
-            residual_ok: self
-                .epi
-                .check_residual("sparse_conv.residual", residual.is_some()),
-        }
+// ------------------------------------------------------------ policies ----
+
+impl GatherPolicy for F32Dot<'_> {
+    type Tile = f32;
+    const ACC_IN_OUT: bool = true;
+    #[inline(always)]
+    fn gather(&self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    fn tile_dot(&self, x: &[f32], w: &[f32]) -> f32 {
+        self.dot(0.0, x, w)
+    }
+    fn split<'s>(
+        out: &'s mut [f32],
+        scratch: &'s mut [f32],
+        _acc_len: usize,
+    ) -> (&'s mut [f32], &'s mut [f32], &'s mut [f32]) {
+        (out, scratch, &mut [])
+    }
+    #[inline(always)]
+    fn store(acc: &mut [f32], _out: &mut [f32], b: usize, _at: usize, y: f32) {
+        acc[b] = y;
     }
 }
 
 // Every partial sum is a sum of at most K * c_in terms of magnitude
 // <= 255 * 127: <= i32::MAX (prepare checks the bound).
-impl DotPolicy for SparseConvI8<'_> {
-    type In = i8;
-    type Weight = i8;
-    type Acc = i32;
-    type Out = i8;
-    #[inline(always)]
-    fn zero(&self) -> i32 {
-        0
-    }
-    #[inline(always)]
-    fn mac(&self, acc: i32, x: i8, w: i8) -> i32 {
-        acc + w as i32 * (x as i32 - self.in_zp)
-    }
-    #[inline(always)]
-    fn add(&self, a: i32, b: i32) -> i32 {
-        a + b
-    }
-    /// None: a missing neighbour is real 0, so the bias cannot start the
-    /// sum folded with `zp_in`; [`DotPolicy::finish`] adds it, saturating.
-    #[inline(always)]
-    fn bias(&self, _o: usize) -> Option<i32> {
-        None
-    }
-    #[inline(always)]
-    fn finish(&self, o: usize, acc: i32, residual: Option<i8>) -> i8 {
-        let bias = self.bias.and_then(|b| b.get(o)).copied().unwrap_or(0);
-        self.epi.apply(o, acc.saturating_add(bias), residual)
-    }
-}
-
-impl GatherPolicy for SparseConvI8<'_> {
+impl GatherPolicy for I8Dot<'_> {
     /// `x - zp_in`, in [-255, 255].
     type Tile = i32;
     const ACC_IN_OUT: bool = false;
     #[inline(always)]
     fn gather(&self, x: i8) -> i32 {
-        x as i32 - self.in_zp
+        x as i32 - self.zp_in
     }
     #[inline(always)]
     fn tile_dot(&self, x: &[i32], w: &[i8]) -> i32 {
@@ -686,33 +586,56 @@ impl GatherPolicy for SparseConvI8<'_> {
     }
 }
 
-/// int8 sparse convolution, gather-GEMM-scatter (see the module doc).
-/// `input`: `map.n_in() x c_in` at the config's input parameters; `residual`
-/// (iff prepared with one): `map.n_out() x c_out`; `out`: `map.n_out() x
-/// c_out`. Scratch: [`sparse_conv_i8_scratch_bytes`]`(c_in, c_out,
-/// exec.part_count(n_out))` bytes in a frame of `arena`.
-pub fn sparse_conv_i8(
+// ------------------------------------------------------------- entries ----
+
+/// Sparse convolution, gather-GEMM-scatter (see the module doc), f32 or
+/// int8. `input`: `map.n_in() x c_in` (int8: at the config's input
+/// parameters); `residual` (optional in f32, int8 iff prepared with one):
+/// `map.n_out() x c_out`, added before the activation; `out`: `map.n_out()
+/// x c_out`. Scratch in a frame of `arena`:
+/// [`sparse_conv_f32_scratch_bytes`]`(c_in, parts)` resp.
+/// [`sparse_conv_i8_scratch_bytes`]`(c_in, c_out, parts)` bytes with
+/// `parts = exec.part_count(n_out)`.
+///
+/// Errors: `ShapeMismatch` for any length, then `InvalidParameter`
+/// (`"sparse_conv.residual"`) when the residual's presence differs from the
+/// prepared parameters; the arena's when the scratch does not fit.
+pub fn sparse_conv<L>(
     exec: &impl Executor,
-    conv: &SparseConvI8<'_>,
+    conv: &SparseConv<'_, L>,
     map: &KernelMap<'_>,
-    input: &[i8],
-    residual: Option<&[i8]>,
-    out: &mut [i8],
+    input: &[<L::Dot as DotPolicy>::In],
+    residual: Option<&[<L::Dot as DotPolicy>::In]>,
+    out: &mut [<L::Dot as DotPolicy>::Out],
     arena: &mut Arena<'_>,
-) -> Result<()> {
+) -> Result<()>
+where
+    L: DotLayer<Dot: GatherPolicy>,
+{
     run_gathered(conv.call(map, input, residual), out, arena, exec)
 }
 
-/// int8 direct reference: per output row, per offset (ascending), a dot
-/// product of `W_k[co]` with `x - zp_in`. Same arguments as
-/// [`sparse_conv_i8`] minus the scratch; bit-exact with it.
-pub fn sparse_conv_i8_ref(
+/// Direct reference of every precision: per output row, per offset
+/// (ascending), a dot product (int8: of `W_k[co]` with `x - zp_in`). Same
+/// arguments and errors as [`sparse_conv`] minus the scratch; bit-exact
+/// with it. The float layer of an int8 model
+/// ([`SparseConvDq`](super::conv_dq::SparseConvDq)) runs only this one.
+pub fn sparse_conv_ref<L: DotLayer>(
     exec: &impl Executor,
-    conv: &SparseConvI8<'_>,
+    conv: &SparseConv<'_, L>,
     map: &KernelMap<'_>,
-    input: &[i8],
-    residual: Option<&[i8]>,
-    out: &mut [i8],
+    input: &[<L::Dot as DotPolicy>::In],
+    residual: Option<&[<L::Dot as DotPolicy>::In]>,
+    out: &mut [<L::Dot as DotPolicy>::Out],
 ) -> Result<()> {
     run_direct(conv.call(map, input, residual), out, exec)
 }
+
+/// [`sparse_conv`] under the name the f32 backend calls.
+pub use self::sparse_conv as sparse_conv_f32;
+/// [`sparse_conv`] under the name the int8 backend calls.
+pub use self::sparse_conv as sparse_conv_i8;
+/// [`sparse_conv_ref`] of an f32 layer.
+pub use self::sparse_conv_ref as sparse_conv_f32_ref;
+/// [`sparse_conv_ref`] of an int8 layer.
+pub use self::sparse_conv_ref as sparse_conv_i8_ref;
