@@ -231,62 +231,84 @@ fn check_finite(what: &'static str, v: &[f32]) -> Result<()> {
     }
 }
 
-/// int8 LayerNorm of `rows` rows of `channels()` values: `x` and `out` are
-/// `rows x C`.
-pub fn layer_norm_i8<E: Executor>(
+/// A prepared LayerNorm of some precision ([`LayerNormF32`],
+/// [`LayerNormI8`]): what [`layer_norm`] runs.
+pub trait LayerNormLayer: Sync {
+    /// Input and output element.
+    type T: Sync + Send;
+    /// Channels per row.
+    fn channels(&self) -> usize;
+    /// One row `x` into `y` (both `channels()` long).
+    fn row(&self, x: &[Self::T], y: &mut [Self::T]);
+}
+
+/// LayerNorm of `rows` rows of `ln.channels()` values, int8 or f32: `x`
+/// and `out` are `rows x C`, output rows split through `exec`.
+pub fn layer_norm<E: Executor, L: LayerNormLayer>(
     exec: &E,
-    ln: &LayerNormI8<'_>,
+    ln: &L,
     rows: usize,
-    x: &[i8],
-    out: &mut [i8],
+    x: &[L::T],
+    out: &mut [L::T],
 ) -> Result<()> {
     let c = ln.channels();
     check_rows(NAMES, rows, c, x.len(), out.len())?;
-    map_rows(exec, rows, c, x, out, |x, y| layer_norm_i8_row(ln, x, y));
+    map_rows(exec, rows, c, x, out, |x, y| ln.row(x, y));
     Ok(())
 }
+
+/// [`layer_norm`] of an int8 layer.
+pub use self::layer_norm as layer_norm_i8;
+/// [`layer_norm`] of an f32 layer.
+pub use self::layer_norm as layer_norm_f32;
 
 /// The names of the shape errors.
 const NAMES: [&str; 2] = ["layer_norm.x", "layer_norm.out"];
 
-/// One row, the int8 scalar reference (formats in the module docs).
-fn layer_norm_i8_row(ln: &LayerNormI8<'_>, x: &[i8], y: &mut [i8]) {
-    let c = ln.ch.len() as i64;
-    // S1: i32, |S1| <= 128 * 8192 = 2^20. S2: i64.
-    let s1: i32 = x.iter().map(|&q| q as i32).sum();
-    let s2: i64 = x.iter().map(|&q| q as i64 * q as i64).sum();
-    let s1 = s1 as i64;
-    // V = C^2 var_q, exact, in [0, 2^40).
-    let v = c * s2 - s1 * s1;
-    // (INV, shift) with N = round(d * INV / 2^shift); V == 0 -> N = 0.
-    let (inv, shift) = if v > 0 {
-        // VT: Q.20, < 2^60 + 2^62.
-        let vt = ((v as u64) << VAR_FRAC) + ln.eps_fx;
-        let k = vt.leading_zeros() / 2;
-        // R in [2^31, 2^32).
-        let r = isqrt_u64(vt << (2 * k));
-        // INV = round(2^63 / R) in [2^31, 2^32].
-        let inv = ((1u64 << 63) + (r >> 1)) / r.max(1);
-        // VT >= 2^20 -> k <= 21 -> shift >= 8; k >= 0 -> shift <= 29.
-        (inv as i64, (29 - k as i32).clamp(1, 62) as u32)
-    } else {
-        (0, 1)
-    };
-    let half = 1i64 << (shift - 1);
-    let out_half = 1i64 << (OUT_FRAC - 1);
-    for ((yo, &q), ch) in y.iter_mut().zip(x).zip(ln.ch) {
-        // d: C (q - mean_q), |d| < 2^21; d * INV < 2^53.
-        let d = c * q as i64 - s1;
-        // N: Q7.24 of the normalised value.
-        let n = sat_i32((d * inv + half) >> shift);
-        let n = if ch.negate != 0 {
-            n.saturating_neg()
+impl LayerNormLayer for LayerNormI8<'_> {
+    type T = i8;
+    fn channels(&self) -> usize {
+        LayerNormI8::channels(self)
+    }
+    /// One row, the int8 scalar reference (formats in the module docs).
+    fn row(&self, x: &[i8], y: &mut [i8]) {
+        let c = self.ch.len() as i64;
+        // S1: i32, |S1| <= 128 * 8192 = 2^20. S2: i64.
+        let s1: i32 = x.iter().map(|&q| q as i32).sum();
+        let s2: i64 = x.iter().map(|&q| q as i64 * q as i64).sum();
+        let s1 = s1 as i64;
+        // V = C^2 var_q, exact, in [0, 2^40).
+        let v = c * s2 - s1 * s1;
+        // (INV, shift) with N = round(d * INV / 2^shift); V == 0 -> N = 0.
+        let (inv, shift) = if v > 0 {
+            // VT: Q.20, < 2^60 + 2^62.
+            let vt = ((v as u64) << VAR_FRAC) + self.eps_fx;
+            let k = vt.leading_zeros() / 2;
+            // R in [2^31, 2^32).
+            let r = isqrt_u64(vt << (2 * k));
+            // INV = round(2^63 / R) in [2^31, 2^32].
+            let inv = ((1u64 << 63) + (r >> 1)) / r.max(1);
+            // VT >= 2^20 -> k <= 21 -> shift >= 8; k >= 0 -> shift <= 29.
+            (inv as i64, (29 - k as i32).clamp(1, 62) as u32)
         } else {
-            n
+            (0, 1)
         };
-        // F + B: output LSB in Q.12 (i64, exact).
-        let t = ch.gamma.apply(n) as i64 + ch.beta as i64;
-        *yo = sat_i8(sat_i32((t + out_half) >> OUT_FRAC));
+        let half = 1i64 << (shift - 1);
+        let out_half = 1i64 << (OUT_FRAC - 1);
+        for ((yo, &q), ch) in y.iter_mut().zip(x).zip(self.ch) {
+            // d: C (q - mean_q), |d| < 2^21; d * INV < 2^53.
+            let d = c * q as i64 - s1;
+            // N: Q7.24 of the normalised value.
+            let n = sat_i32((d * inv + half) >> shift);
+            let n = if ch.negate != 0 {
+                n.saturating_neg()
+            } else {
+                n
+            };
+            // F + B: output LSB in Q.12 (i64, exact).
+            let t = ch.gamma.apply(n) as i64 + ch.beta as i64;
+            *yo = sat_i8(sat_i32((t + out_half) >> OUT_FRAC));
+        }
     }
 }
 
@@ -312,44 +334,36 @@ impl<'a> LayerNormF32<'a> {
     }
 }
 
-/// f32 LayerNorm of `rows` rows: `x` and `out` are `rows x C`.
-pub fn layer_norm_f32<E: Executor>(
-    exec: &E,
-    ln: &LayerNormF32<'_>,
-    rows: usize,
-    x: &[f32],
-    out: &mut [f32],
-) -> Result<()> {
-    let c = ln.channels();
-    check_rows(NAMES, rows, c, x.len(), out.len())?;
-    map_rows(exec, rows, c, x, out, |x, y| layer_norm_f32_row(ln, x, y));
-    Ok(())
-}
-
-/// One row, the f32 reference (f64 statistics, see module docs).
-fn layer_norm_f32_row(ln: &LayerNormF32<'_>, x: &[f32], y: &mut [f32]) {
-    if x.is_empty() {
-        return;
+impl LayerNormLayer for LayerNormF32<'_> {
+    type T = f32;
+    fn channels(&self) -> usize {
+        LayerNormF32::channels(self)
     }
-    let c = x.len() as f64;
-    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / c;
-    let var = x
-        .iter()
-        .map(|&v| {
-            let d = v as f64 - mean;
-            d * d
-        })
-        .sum::<f64>()
-        / c;
-    let denom = var + ln.eps as f64;
-    // NaN denom (non-finite input) fails `> 0`: inv = 0, and (x - mean) is
-    // NaN, so the row is NaN; a zero denom (constant row, eps 0) gives beta.
-    let inv = if denom > 0.0 {
-        1.0 / fmath::sqrt64(denom)
-    } else {
-        0.0
-    };
-    for (((yo, &v), &g), &b) in y.iter_mut().zip(x).zip(ln.gamma).zip(ln.beta) {
-        *yo = ((v as f64 - mean) * inv * g as f64 + b as f64) as f32;
+    /// One row, the f32 reference (f64 statistics, see module docs).
+    fn row(&self, x: &[f32], y: &mut [f32]) {
+        if x.is_empty() {
+            return;
+        }
+        let c = x.len() as f64;
+        let mean = x.iter().map(|&v| v as f64).sum::<f64>() / c;
+        let var = x
+            .iter()
+            .map(|&v| {
+                let d = v as f64 - mean;
+                d * d
+            })
+            .sum::<f64>()
+            / c;
+        let denom = var + self.eps as f64;
+        // NaN denom (non-finite input) fails `> 0`: inv = 0, and (x - mean) is
+        // NaN, so the row is NaN; a zero denom (constant row, eps 0) gives beta.
+        let inv = if denom > 0.0 {
+            1.0 / fmath::sqrt64(denom)
+        } else {
+            0.0
+        };
+        for (((yo, &v), &g), &b) in y.iter_mut().zip(x).zip(self.gamma).zip(self.beta) {
+            *yo = ((v as f64 - mean) * inv * g as f64 + b as f64) as f32;
+        }
     }
 }

@@ -100,13 +100,43 @@ impl MaxPool2dShape {
     }
 }
 
-/// Shared scan: `out[c] = fold(take, first value, ...)` over the window.
-fn pool<E, T, F>(exec: &E, s: &MaxPool2dShape, input: &[T], out: &mut [T], take: F) -> Result<()>
-where
-    E: Executor,
-    T: Copy + Send + Sync,
-    F: Fn(T, T) -> T + Sync,
-{
+/// An element [`max_pool2d`] takes maxima of.
+pub trait PoolElement: Copy + Send + Sync {
+    /// The running maximum `m` after the value `v`.
+    fn max_step(m: Self, v: Self) -> Self;
+}
+
+/// int8: exact (the output parameters are the input's).
+impl PoolElement for i8 {
+    #[inline(always)]
+    fn max_step(m: i8, v: i8) -> i8 {
+        m.max(v)
+    }
+}
+
+/// f32: NaN propagates (see the module docs).
+impl PoolElement for f32 {
+    #[inline(always)]
+    fn max_step(m: f32, v: f32) -> f32 {
+        if v > m || v.is_nan() {
+            v
+        } else {
+            m
+        }
+    }
+}
+
+/// Max-pool, int8 (output params = input params; exact) or f32 (NaN
+/// propagates; see module docs): `out[c]` is the maximum of the window's
+/// valid taps, padding never wins. Errors: those of
+/// [`MaxPool2dShape::validate`], `ShapeMismatch` for `"max_pool2d.input"`
+/// and `"max_pool2d.output"`.
+pub fn max_pool2d<E: Executor, T: PoolElement>(
+    exec: &E,
+    s: &MaxPool2dShape,
+    input: &[T],
+    out: &mut [T],
+) -> Result<()> {
     let (out_h, out_w, input_len, output_len) = s.validate()?;
     check_len("max_pool2d.input", input_len, input.len())?;
     check_len("max_pool2d.output", output_len, out.len())?;
@@ -136,7 +166,7 @@ where
                                 first = false;
                             } else {
                                 for (m, &v) in o.iter_mut().zip(px) {
-                                    *m = take(*m, v);
+                                    *m = T::max_step(*m, v);
                                 }
                             }
                         }
@@ -148,34 +178,10 @@ where
     Ok(())
 }
 
-/// int8 max-pool (output params = input params; exact). Errors: those of
-/// [`MaxPool2dShape::validate`], `ShapeMismatch` for `"max_pool2d.input"`
-/// and `"max_pool2d.output"`.
-pub fn max_pool2d_i8<E: Executor>(
-    exec: &E,
-    shape: &MaxPool2dShape,
-    input: &[i8],
-    out: &mut [i8],
-) -> Result<()> {
-    pool(exec, shape, input, out, |m: i8, v: i8| m.max(v))
-}
-
-/// f32 max-pool (NaN propagates; see module docs). Errors as
-/// [`max_pool2d_i8`].
-pub fn max_pool2d_f32<E: Executor>(
-    exec: &E,
-    shape: &MaxPool2dShape,
-    input: &[f32],
-    out: &mut [f32],
-) -> Result<()> {
-    pool(exec, shape, input, out, |m: f32, v: f32| {
-        if v > m || v.is_nan() {
-            v
-        } else {
-            m
-        }
-    })
-}
+/// [`max_pool2d`] of int8 values.
+pub use self::max_pool2d as max_pool2d_i8;
+/// [`max_pool2d`] of f32 values.
+pub use self::max_pool2d as max_pool2d_f32;
 
 #[cfg(test)]
 mod tests {

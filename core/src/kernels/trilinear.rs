@@ -21,7 +21,7 @@
 //!
 //! Two steps, so that one geometry serves several feature tensors at the
 //! same stride (the network does v2p at several stages):
-//! 1. [`trilinear_weights_f32`] / [`trilinear_weights_q15`] fill a per-point
+//! 1. [`trilinear_weights`] (f32 or Q0.15 rows) fills a per-point
 //!    table of corner indices and weights (f32, or Q0.15 integers summing to
 //!    exactly 2^15) into caller storage of [`trilinear_weights_f32_bytes`] /
 //!    [`trilinear_weights_q15_bytes`] (`Pod` rows, so an
@@ -96,6 +96,12 @@ impl TrilinearCorners {
         index: [NO_VOXEL; 8],
         weight: [0.0; 8],
     };
+}
+
+impl From<TrilinearCorners> for TrilinearCornersQ15 {
+    fn from(c: TrilinearCorners) -> Self {
+        Self::from_f32(&c)
+    }
 }
 
 impl TrilinearCornersQ15 {
@@ -234,12 +240,21 @@ fn check_geometry(
     )
 }
 
-/// Fills `table` (one row per point) from the points and a lookup, writing
-/// each row with `write(point, corners)`. Lookup results `>= n_voxels` give
-/// `OutOfRange` naming the first such point (part-invariant: parts are
-/// contiguous and each records its first bad point).
-#[allow(clippy::too_many_arguments)]
-fn fill_table<T: Send>(
+/// Builds the corner table of `table.len()` points, f32
+/// ([`TrilinearCorners`]) or Q0.15 for the int8 gather
+/// ([`TrilinearCornersQ15`]: the f32 weights, bit-identical, quantised by
+/// [`TrilinearCornersQ15::from_f32`]). `points` holds `table.len()` rows of
+/// `point_stride >= 3` floats with x, y, z first (so a `[x, y, z,
+/// remission]` scan is used as is). `voxel_size` is `s` in metres; `lookup`
+/// maps voxel coordinates at this stride to rows `< n_voxels`.
+///
+/// Errors: `InvalidParameter` (stride < 3, voxel size not finite and > 0),
+/// `ShapeMismatch` (`"trilinear.points"`), `CapacityExceeded` (`n_voxels >
+/// u32::MAX`), `OutOfRange` (`"trilinear.lookup"`, naming the point) when
+/// the lookup returns a row `>= n_voxels` (part-invariant: parts are
+/// contiguous and each records its first bad point); on that error the
+/// table content is unspecified.
+pub fn trilinear_weights<T: From<TrilinearCorners> + Send>(
     exec: &impl Executor,
     points: &[f32],
     point_stride: usize,
@@ -247,7 +262,6 @@ fn fill_table<T: Send>(
     n_voxels: usize,
     lookup: &(impl VoxelLookup + Sync),
     table: &mut [T],
-    write: impl Fn(&TrilinearCorners) -> T + Sync,
 ) -> Result<()> {
     let n = table.len();
     check_geometry(n, points.len(), point_stride, voxel_size, n_voxels)?;
@@ -258,7 +272,7 @@ fn fill_table<T: Send>(
             let at = i * point_stride;
             let p = [points[at], points[at + 1], points[at + 2]];
             match point_corners(p, voxel_size, n_voxels, lookup) {
-                Ok(c) => part.out[j] = write(&c),
+                Ok(c) => part.out[j] = T::from(c),
                 Err(v) => {
                     if let Some(slot) = part.scratch.first_mut() {
                         *slot = Some((i, v));
@@ -280,61 +294,10 @@ fn fill_table<T: Send>(
     }
 }
 
-/// Builds the f32 corner table of `table.len()` points. `points` holds
-/// `table.len()` rows of `point_stride >= 3` floats with x, y, z first (so
-/// a `[x, y, z, remission]` scan is used as is). `voxel_size` is `s` in
-/// metres; `lookup` maps voxel coordinates at this stride to rows `<
-/// n_voxels`.
-///
-/// Errors: `InvalidParameter` (stride < 3, voxel size not finite and > 0),
-/// `ShapeMismatch` (`"trilinear.points"`), `CapacityExceeded` (`n_voxels >
-/// u32::MAX`), `OutOfRange` (`"trilinear.lookup"`, naming the point) when
-/// the lookup returns a row `>= n_voxels`; on that error the table content
-/// is unspecified.
-pub fn trilinear_weights_f32(
-    exec: &impl Executor,
-    points: &[f32],
-    point_stride: usize,
-    voxel_size: f32,
-    n_voxels: usize,
-    lookup: &(impl VoxelLookup + Sync),
-    table: &mut [TrilinearCorners],
-) -> Result<()> {
-    fill_table(
-        exec,
-        points,
-        point_stride,
-        voxel_size,
-        n_voxels,
-        lookup,
-        table,
-        |c| *c,
-    )
-}
-
-/// Builds the Q0.15 corner table for the int8 gather: the f32 weights of
-/// [`trilinear_weights_f32`] (bit-identical) quantised by
-/// [`TrilinearCornersQ15::from_f32`]. Arguments and errors as there.
-pub fn trilinear_weights_q15(
-    exec: &impl Executor,
-    points: &[f32],
-    point_stride: usize,
-    voxel_size: f32,
-    n_voxels: usize,
-    lookup: &(impl VoxelLookup + Sync),
-    table: &mut [TrilinearCornersQ15],
-) -> Result<()> {
-    fill_table(
-        exec,
-        points,
-        point_stride,
-        voxel_size,
-        n_voxels,
-        lookup,
-        table,
-        TrilinearCornersQ15::from_f32,
-    )
-}
+/// [`trilinear_weights`] of an f32 table.
+pub use self::trilinear_weights as trilinear_weights_f32;
+/// [`trilinear_weights`] of a Q0.15 table.
+pub use self::trilinear_weights as trilinear_weights_q15;
 
 /// Checks the gather's shapes and that every present corner index is `<
 /// n_voxels` (before any feature is read).
