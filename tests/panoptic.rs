@@ -7,7 +7,8 @@ use fourd_core::exec::Sequential;
 use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::panoptic::{
     panoptic_instances, panoptic_points_f32, panoptic_points_i8, panoptic_queries_f32,
-    panoptic_queries_i8, PanopticI8, PanopticPoints, PANOPTIC_NO_QUERY, PANOPTIC_VOID,
+    panoptic_queries_i8, PanopticI8, PanopticPoints, PanopticPointsIn, PANOPTIC_NO_QUERY,
+    PANOPTIC_VOID,
 };
 use fourd_core::kernels::softmax::softmax_row_f32;
 use fourd_core::Error;
@@ -214,6 +215,24 @@ impl<C: Clone + Default> OutBufs<C> {
 #[derive(Debug, PartialEq)]
 struct Snapshot<C>(Vec<u16>, Vec<u32>, Vec<C>, Vec<u16>);
 
+/// The point step's inputs from the per-query step's `(class, score)`.
+fn inputs<'a, T, S>(
+    mask_logits: &'a [T],
+    points: usize,
+    (query_class, query_score): (&'a [u16], &'a [S]),
+    is_thing: &'a [bool],
+    track_ids: &'a [u32],
+) -> PanopticPointsIn<'a, T, S> {
+    PanopticPointsIn {
+        mask_logits,
+        points,
+        query_class,
+        query_score,
+        is_thing,
+        track_ids,
+    }
+}
+
 fn run_f32(
     ex: usize,
     case: &Case,
@@ -225,17 +244,8 @@ fn run_f32(
     let mut qs = vec![0f32; case.t];
     panoptic_queries_f32(logits, case.c, thr, &mut qc, &mut qs).unwrap();
     let mut out = OutBufs::<f32>::new(case.n);
-    panoptic_points_f32(
-        &Sequential(ex),
-        masks,
-        case.n,
-        &qc,
-        &qs,
-        &case.is_thing,
-        &case.track,
-        out.view(),
-    )
-    .unwrap();
+    let x = inputs(masks, case.n, (&qc, &qs), &case.is_thing, &case.track);
+    panoptic_points_f32(&Sequential(ex), x, out.view()).unwrap();
     (qc, qs, out)
 }
 
@@ -251,18 +261,8 @@ fn run_i8(
     let mut qs = vec![0u16; case.t];
     panoptic_queries_i8(params, logits, case.c, &mut qc, &mut qs).unwrap();
     let mut out = OutBufs::<u16>::new(case.n);
-    panoptic_points_i8(
-        &Sequential(ex),
-        params,
-        masks,
-        case.n,
-        &qc,
-        &qs,
-        &case.is_thing,
-        &case.track,
-        out.view(),
-    )
-    .unwrap();
+    let x = inputs(masks, case.n, (&qc, &qs), &case.is_thing, &case.track);
+    panoptic_points_i8(&Sequential(ex), params, x, out.view()).unwrap();
     (qc, qs, out)
 }
 
@@ -747,14 +747,15 @@ fn bad_shapes_and_params() {
     let masks = [0.0f32; 6];
     let ex = Sequential(2);
     let mut o = OutBufs::<f32>::new(3);
-    let call =
-        |m: &[f32],
-         n: usize,
-         qc: &[u16],
-         qs: &[f32],
-         th: &[bool],
-         id: &[u32],
-         o: &mut OutBufs<f32>| { panoptic_points_f32(&ex, m, n, qc, qs, th, id, o.view()) };
+    let call = |m: &[f32],
+                n: usize,
+                qc: &[u16],
+                qs: &[f32],
+                th: &[bool],
+                id: &[u32],
+                o: &mut OutBufs<f32>| {
+        panoptic_points_f32(&ex, inputs(m, n, (qc, qs), th, id), o.view())
+    };
     let sm = |what, expected, got| {
         Err(Error::ShapeMismatch {
             what,
@@ -805,19 +806,19 @@ fn bad_shapes_and_params() {
 
     let mut o8 = OutBufs::<u16>::new(3);
     assert_eq!(
-        panoptic_points_i8(&ex, &p, &[0i8; 7], 3, &qc, &[1, 1], &thing, &ids, o8.view()),
+        panoptic_points_i8(
+            &ex,
+            &p,
+            inputs(&[0i8; 7], 3, (&qc, &[1, 1]), &thing, &ids),
+            o8.view()
+        ),
         sm("panoptic.mask_logits", 6, 7)
     );
     assert_eq!(
         panoptic_points_i8(
             &ex,
             &p,
-            &[0i8; 6],
-            3,
-            &[PANOPTIC_VOID, 5],
-            &[1, 1],
-            &thing,
-            &ids,
+            inputs(&[0i8; 6], 3, (&[PANOPTIC_VOID, 5], &[1, 1]), &thing, &ids),
             o8.view()
         ),
         Err(Error::OutOfRange {
@@ -830,7 +831,12 @@ fn bad_shapes_and_params() {
     );
     let mut e8 = OutBufs::<u16>::new(0);
     assert_eq!(
-        panoptic_points_i8(&ex, &p, &[], 0, &qc, &[1, 1], &thing, &ids, e8.view()),
+        panoptic_points_i8(
+            &ex,
+            &p,
+            inputs(&[], 0, (&qc, &[1, 1]), &thing, &ids),
+            e8.view()
+        ),
         Ok(())
     );
 }

@@ -369,6 +369,25 @@ pub struct PanopticPoints<'a, C> {
     pub query: &'a mut [u16],
 }
 
+/// The per-point step's inputs: the mask logits (`points x T`), each
+/// query's class and score (from the per-query step), which classes are
+/// things, and each query's track id.
+#[derive(Clone, Copy, Debug)]
+pub struct PanopticPointsIn<'a, T, S> {
+    /// Mask logits.
+    pub mask_logits: &'a [T],
+    /// Number of points.
+    pub points: usize,
+    /// Class per query.
+    pub query_class: &'a [u16],
+    /// Score per query.
+    pub query_score: &'a [S],
+    /// Per class: whether it is a thing.
+    pub is_thing: &'a [bool],
+    /// Track id per query.
+    pub track_ids: &'a [u32],
+}
+
 struct PointPart<'a, C> {
     rows: Range<usize>,
     class: &'a mut [u16],
@@ -521,18 +540,20 @@ impl PointPolicy for PanopticI8 {
 
 /// The one point loop: points split through `exec`, each taking the
 /// strict argmax of its kept queries' products.
-#[allow(clippy::too_many_arguments)]
 fn panoptic_points<E: Executor, P: PointPolicy>(
     exec: &E,
     policy: &P,
-    mask_logits: &[P::Mask],
-    points: usize,
-    query_class: &[u16],
-    query_score: &[P::Score],
-    is_thing: &[bool],
-    track_ids: &[u32],
+    x: PanopticPointsIn<'_, P::Mask, P::Score>,
     out: PanopticPoints<'_, P::Conf>,
 ) -> Result<()> {
+    let PanopticPointsIn {
+        mask_logits,
+        points,
+        query_class,
+        query_score,
+        is_thing,
+        track_ids,
+    } = x;
     let t = check_point_step(
         mask_logits.len(),
         points,
@@ -580,7 +601,7 @@ fn panoptic_points<E: Executor, P: PointPolicy>(
     Ok(())
 }
 
-/// f32 per-point step (see the module docs). `mask_logits`: `points x T`
+/// f32 per-point step (see the module docs). `x.mask_logits`: `points x T`
 /// with T = `query_class.len()`; `query_class` / `query_score` from
 /// [`panoptic_queries_f32`]; `is_thing`: one flag per class (its length is
 /// C); `track_ids`: one per query. Points are split through `exec`.
@@ -590,57 +611,25 @@ fn panoptic_points<E: Executor, P: PointPolicy>(
 /// `panoptic.mask_logits` or `panoptic.out.*`;
 /// `OutOfRange("panoptic.query_class")` for a query class that is neither
 /// void nor `< C`. `points == 0` is Ok. NaN: never wins.
-#[allow(clippy::too_many_arguments)]
 pub fn panoptic_points_f32<E: Executor>(
     exec: &E,
-    mask_logits: &[f32],
-    points: usize,
-    query_class: &[u16],
-    query_score: &[f32],
-    is_thing: &[bool],
-    track_ids: &[u32],
+    x: PanopticPointsIn<'_, f32, f32>,
     out: PanopticPoints<'_, f32>,
 ) -> Result<()> {
-    panoptic_points(
-        exec,
-        &PointsF32,
-        mask_logits,
-        points,
-        query_class,
-        query_score,
-        is_thing,
-        track_ids,
-        out,
-    )
+    panoptic_points(exec, &PointsF32, x, out)
 }
 
 /// int8 per-point step (see the module docs): `mask_logits` int8 at the
 /// `mask_q` given to [`PanopticI8::prepare`], scores Q1.15 from
 /// [`panoptic_queries_i8`], confidence u16 Q0.16. Errors as
 /// [`panoptic_points_f32`].
-#[allow(clippy::too_many_arguments)]
 pub fn panoptic_points_i8<E: Executor>(
     exec: &E,
     params: &PanopticI8,
-    mask_logits: &[i8],
-    points: usize,
-    query_class: &[u16],
-    query_score: &[u16],
-    is_thing: &[bool],
-    track_ids: &[u32],
+    x: PanopticPointsIn<'_, i8, u16>,
     out: PanopticPoints<'_, u16>,
 ) -> Result<()> {
-    panoptic_points(
-        exec,
-        params,
-        mask_logits,
-        points,
-        query_class,
-        query_score,
-        is_thing,
-        track_ids,
-        out,
-    )
+    panoptic_points(exec, params, x, out)
 }
 
 /// Maps each point's winning query to its instance: `track_ids[q]` if the

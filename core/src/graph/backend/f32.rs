@@ -3,8 +3,8 @@
 
 use super::{
     ClassLogitsIn, ConcatIn, Conv2dIn, F32Backend, LinearIn, MaskLogitsIn, Numerics, OutParams,
-    PanopticPointsIn, PosEncIn, RowsIn, SampleIn, ScatterMeanIn, SparseConvDims, SparseConvIn,
-    TensorView, UpsampleIn, VoxelToPointIn,
+    PosEncIn, RowsIn, SampleIn, ScatterMeanIn, SparseConvDims, SparseConvIn, TensorView,
+    UpsampleIn, VoxelToPointIn,
 };
 use crate::arena::Arena;
 use crate::error::Result;
@@ -19,7 +19,9 @@ use crate::kernels::concat::concat_f32;
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32};
 use crate::kernels::layer_norm::{layer_norm_f32, LayerNormF32};
 use crate::kernels::linear::{linear_f32, LinearF32};
-use crate::kernels::panoptic::{panoptic_points_f32, panoptic_queries_f32, PanopticPoints};
+use crate::kernels::panoptic::{
+    panoptic_points_f32, panoptic_queries_f32, PanopticPoints, PanopticPointsIn,
+};
 use crate::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_f32, PosEnc};
 use crate::kernels::scatter_mean::scatter_mean_f32;
@@ -272,23 +274,6 @@ impl Numerics for F32Backend {
         x: PanopticPointsIn<'_, f32, f32>,
         out: PanopticPoints<'_, f32>,
     ) -> Result<()> {
-        let PanopticPointsIn {
-            mask_logits,
-            points,
-            query_class,
-            query_score,
-            is_thing,
-            track_ids,
-        } = x;
-        panoptic_points_f32(
-            exec,
-            mask_logits,
-            points,
-            query_class,
-            query_score,
-            is_thing,
-            track_ids,
-            out,
-        )
+        panoptic_points_f32(exec, x, out)
     }
 }

@@ -3,8 +3,9 @@
 //! `B::op(exec, layer, inputs, out)` (plus the arena frame for the ops with
 //! scratch), as TFLite Micro's `Invoke(context, node)` reads a node's input
 //! list. The fields are borrowed slices; shapes are checked by the kernels.
-//! Attention's inputs are the kernel's own
-//! [`AttentionInputs`](crate::kernels::attention::AttentionInputs).
+//! Attention's and the panoptic point step's inputs are the kernels' own
+//! [`AttentionInputs`](crate::kernels::attention::AttentionInputs) and
+//! [`PanopticPointsIn`](crate::kernels::panoptic::PanopticPointsIn).
 
 use crate::kernels::bilinear::MapGeometry;
 use crate::kernels::scatter_mean::VoxelPoints;
@@ -153,23 +154,4 @@ pub struct ClassLogitsIn<'a, T> {
     pub logits: &'a [T],
     /// Classes per query (the last is "no object").
     pub classes: usize,
-}
-
-/// The per-point step's inputs: the mask logits (`points x T`), each
-/// query's class and score (from the per-query step), which classes are
-/// things, and each query's track id.
-#[derive(Clone, Copy, Debug)]
-pub struct PanopticPointsIn<'a, T, S> {
-    /// Mask logits.
-    pub mask_logits: &'a [T],
-    /// Number of points.
-    pub points: usize,
-    /// Class per query.
-    pub query_class: &'a [u16],
-    /// Score per query.
-    pub query_score: &'a [S],
-    /// Per class: whether it is a thing.
-    pub is_thing: &'a [bool],
-    /// Track id per query.
-    pub track_ids: &'a [u32],
 }

@@ -4,8 +4,8 @@
 
 use super::{
     ClassLogitsIn, ConcatIn, Conv2dIn, I8Backend, LinearIn, MaskLogitsIn, Numerics, OutParams,
-    PanopticPointsIn, PosEncIn, RowsIn, SampleIn, ScatterMeanIn, SparseConvDims, SparseConvIn,
-    TensorView, UpsampleIn, VoxelToPointIn,
+    PosEncIn, RowsIn, SampleIn, ScatterMeanIn, SparseConvDims, SparseConvIn, TensorView,
+    UpsampleIn, VoxelToPointIn,
 };
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
@@ -26,7 +26,7 @@ use crate::kernels::layer_norm::{layer_norm_i8, LayerNormI8};
 use crate::kernels::linear::{check_quant_params, linear_i8, LinearI8, LinearI8Parts};
 use crate::kernels::linear_dq::{linear_dq, LinearDq};
 use crate::kernels::panoptic::{
-    panoptic_points_i8, panoptic_queries_i8, PanopticI8, PanopticPoints,
+    panoptic_points_i8, panoptic_queries_i8, PanopticI8, PanopticPoints, PanopticPointsIn,
 };
 use crate::kernels::pool::{max_pool2d_i8, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_i8, PosEnc};
@@ -551,24 +551,6 @@ impl Numerics for I8Backend {
         x: PanopticPointsIn<'_, i8, u16>,
         out: PanopticPoints<'_, u16>,
     ) -> Result<()> {
-        let PanopticPointsIn {
-            mask_logits,
-            points,
-            query_class,
-            query_score,
-            is_thing,
-            track_ids,
-        } = x;
-        panoptic_points_i8(
-            exec,
-            p,
-            mask_logits,
-            points,
-            query_class,
-            query_score,
-            is_thing,
-            track_ids,
-            out,
-        )
+        panoptic_points_i8(exec, p, x, out)
     }
 }

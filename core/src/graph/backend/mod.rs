@@ -45,8 +45,8 @@ mod int8;
 
 pub use self::f32::{AddF32, MaskHeadF32, NoParams, UpsampleAddF32};
 pub use self::inputs::{
-    ClassLogitsIn, ConcatIn, Conv2dIn, LinearIn, MaskLogitsIn, PanopticPointsIn, PosEncIn, RowsIn,
-    SampleIn, ScatterMeanIn, SparseConvIn, UpsampleIn, VoxelToPointIn,
+    ClassLogitsIn, ConcatIn, Conv2dIn, LinearIn, MaskLogitsIn, PosEncIn, RowsIn, SampleIn,
+    ScatterMeanIn, SparseConvIn, UpsampleIn, VoxelToPointIn,
 };
 pub use self::int8::{
     mask_head_i8_prepare_plan, mask_logits_i8_scratch_bytes, AddI8Layer, AttentionI8Layer,
@@ -61,6 +61,7 @@ use crate::fixedpoint::QuantParams;
 use crate::kernels::attention::{AttentionConfig, AttentionInputs};
 use crate::kernels::conv2d::Conv2dDims;
 use crate::kernels::panoptic::PanopticPoints;
+pub use crate::kernels::panoptic::PanopticPointsIn;
 use crate::kernels::pool::MaxPool2dShape;
 use crate::kernels::posenc::PosEnc;
 
