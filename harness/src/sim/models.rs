@@ -49,9 +49,15 @@ pub(crate) fn relabel(parts: Vec<Part>, id: u16) -> Vec<Part> {
     parts.into_iter().map(|p| Part { kitti: id, ..p }).collect()
 }
 
-/// Axis-aligned box part: centre, half extents.
-fn cuboid(c: [f64; 3], half: [f64; 3], look: Look, kitti: u16) -> Part {
-    part(Local::Box(c, half, 0.0), look, kitti)
+/// An axis-aligned box part: centre, half extents, look.
+type BoxPart = ([f64; 3], [f64; 3], Look);
+
+/// The box parts `boxes` of one object, all with SemanticKITTI id `kitti`.
+fn boxes(kitti: u16, boxes: &[BoxPart]) -> Vec<Part> {
+    boxes
+        .iter()
+        .map(|&(c, half, look)| part(Local::Box(c, half, 0.0), look, kitti))
+        .collect()
 }
 
 pub(crate) fn look(albedo: [f32; 3], reflectivity: f32, tex: Tex) -> Look {
@@ -83,53 +89,39 @@ pub(crate) fn car(rng: &mut SplitMix64) -> Vec<Part> {
             lower: RUBBER,
         },
     );
-    vec![
-        cuboid(
-            [0.0, 0.0, 0.575],
-            [l / 2.0, w / 2.0, 0.375],
-            paint,
-            kitti::CAR,
-        ),
-        cuboid(
-            [-0.05 * l, 0.0, 1.19],
-            [0.27 * l, w / 2.0 - 0.06, 0.24],
-            look(GLASS, 0.08, Tex::Plain),
-            kitti::CAR,
-        ),
-        // A painted roof over the glass cabin.
-        cuboid(
-            [-0.05 * l, 0.0, 1.455],
-            [0.27 * l + 0.02, w / 2.0 - 0.04, 0.025],
-            paint,
-            kitti::CAR,
-        ),
-    ]
+    let glass = look(GLASS, 0.08, Tex::Plain);
+    boxes(
+        kitti::CAR,
+        &[
+            ([0.0, 0.0, 0.575], [l / 2.0, w / 2.0, 0.375], paint),
+            (
+                [-0.05 * l, 0.0, 1.19],
+                [0.27 * l, w / 2.0 - 0.06, 0.24],
+                glass,
+            ),
+            // A painted roof over the glass cabin.
+            (
+                [-0.05 * l, 0.0, 1.455],
+                [0.27 * l + 0.02, w / 2.0 - 0.04, 0.025],
+                paint,
+            ),
+        ],
+    )
 }
 
 pub(crate) fn truck(rng: &mut SplitMix64) -> Vec<Part> {
     let (l, w) = (rng.range(6.0, 9.0), rng.range(2.3, 2.4));
     let cab = look(pick(rng, &CAR_COLOURS), 0.3, Tex::Plain);
     let cargo = look(pick(rng, &FACADES[2..4]), 0.35, Tex::Plain);
-    vec![
-        cuboid(
-            [l / 2.0 - 1.1, 0.0, 1.75],
-            [1.1, w / 2.0, 1.3],
-            cab,
-            kitti::TRUCK,
-        ),
-        cuboid(
-            [-1.15, 0.0, 2.25],
-            [(l - 2.3) / 2.0, w / 2.0, 1.35],
-            cargo,
-            kitti::TRUCK,
-        ),
-        cuboid(
-            [0.0, 0.0, 0.625],
-            [l / 2.0, w / 2.0 - 0.15, 0.275],
-            look(RUBBER, 0.1, Tex::Plain),
-            kitti::TRUCK,
-        ),
-    ]
+    let dark = look(RUBBER, 0.1, Tex::Plain);
+    boxes(
+        kitti::TRUCK,
+        &[
+            ([l / 2.0 - 1.1, 0.0, 1.75], [1.1, w / 2.0, 1.3], cab),
+            ([-1.15, 0.0, 2.25], [(l - 2.3) / 2.0, w / 2.0, 1.35], cargo),
+            ([0.0, 0.0, 0.625], [l / 2.0, w / 2.0 - 0.15, 0.275], dark),
+        ],
+    )
 }
 
 /// A city bus, 10.5 to 12.5 m long, 2.4 m wide, 3 m high: a painted lower
@@ -144,27 +136,21 @@ pub(crate) fn bus(rng: &mut SplitMix64) -> Vec<Part> {
         0.35,
         Tex::Plain,
     );
-    vec![
-        cuboid(
-            [0.0, 0.0, 0.3],
-            [l / 2.0 - 0.4, w / 2.0 - 0.15, 0.3],
-            look(RUBBER, 0.1, Tex::Plain),
-            kitti::BUS,
-        ),
-        cuboid(
-            [0.0, 0.0, 1.05],
-            [l / 2.0, w / 2.0, 0.45],
-            paint,
-            kitti::BUS,
-        ),
-        cuboid(
-            [0.0, 0.0, 1.95],
-            [l / 2.0 - 0.02, w / 2.0 - 0.02, 0.45],
-            look(GLASS, 0.08, Tex::Plain),
-            kitti::BUS,
-        ),
-        cuboid([0.0, 0.0, 2.7], [l / 2.0, w / 2.0, 0.3], paint, kitti::BUS),
-    ]
+    let dark = look(RUBBER, 0.1, Tex::Plain);
+    let glass = look(GLASS, 0.08, Tex::Plain);
+    boxes(
+        kitti::BUS,
+        &[
+            ([0.0, 0.0, 0.3], [l / 2.0 - 0.4, w / 2.0 - 0.15, 0.3], dark),
+            ([0.0, 0.0, 1.05], [l / 2.0, w / 2.0, 0.45], paint),
+            (
+                [0.0, 0.0, 1.95],
+                [l / 2.0 - 0.02, w / 2.0 - 0.02, 0.45],
+                glass,
+            ),
+            ([0.0, 0.0, 2.7], [l / 2.0, w / 2.0, 0.3], paint),
+        ],
+    )
 }
 
 /// A box trailer without its tractor: cargo box on one axle, a drawbar
@@ -173,26 +159,18 @@ pub(crate) fn trailer(rng: &mut SplitMix64) -> Vec<Part> {
     let (l, w) = (rng.range(4.8, 6.8), rng.range(2.3, 2.4));
     let cargo = look(pick(rng, &FACADES[1..5]), 0.35, Tex::Plain);
     let dark = look(RUBBER, 0.1, Tex::Plain);
-    vec![
-        cuboid(
-            [-0.35, 0.0, 2.0],
-            [l / 2.0, w / 2.0, 1.3],
-            cargo,
-            kitti::OTHER_VEHICLE,
-        ),
-        cuboid(
-            [-0.35 - l / 6.0, 0.0, 0.36],
-            [0.9, w / 2.0 - 0.15, 0.34],
-            dark,
-            kitti::OTHER_VEHICLE,
-        ),
-        cuboid(
-            [l / 2.0, 0.0, 0.6],
-            [0.35, 0.06, 0.06],
-            dark,
-            kitti::OTHER_VEHICLE,
-        ),
-    ]
+    boxes(
+        kitti::OTHER_VEHICLE,
+        &[
+            ([-0.35, 0.0, 2.0], [l / 2.0, w / 2.0, 1.3], cargo),
+            (
+                [-0.35 - l / 6.0, 0.0, 0.36],
+                [0.9, w / 2.0 - 0.15, 0.34],
+                dark,
+            ),
+            ([l / 2.0, 0.0, 0.6], [0.35, 0.06, 0.06], dark),
+        ],
+    )
 }
 
 /// A tracked excavator, 5.3 m long with its arm down, 2.4 m wide: tracks,
@@ -200,20 +178,18 @@ pub(crate) fn trailer(rng: &mut SplitMix64) -> Vec<Part> {
 pub(crate) fn construction_vehicle(rng: &mut SplitMix64) -> Vec<Part> {
     let paint = look(tint(rng, MACHINE), 0.45, Tex::Plain);
     let dark = look(RUBBER, 0.1, Tex::Plain);
-    let id = kitti::OTHER_VEHICLE;
-    vec![
-        cuboid([0.0, 0.0, 0.45], [1.8, 1.2, 0.45], dark, id),
-        cuboid([-0.4, 0.0, 1.4], [1.4, 1.1, 0.5], paint, id),
-        cuboid(
-            [0.5, 0.5, 2.35],
-            [0.5, 0.45, 0.45],
-            look(GLASS, 0.08, Tex::Plain),
-            id,
-        ),
-        cuboid([1.9, -0.3, 2.1], [1.2, 0.15, 0.15], paint, id),
-        cuboid([3.0, -0.3, 1.3], [0.12, 0.12, 0.9], paint, id),
-        cuboid([3.1, -0.3, 0.3], [0.4, 0.4, 0.3], dark, id),
-    ]
+    let glass = look(GLASS, 0.08, Tex::Plain);
+    boxes(
+        kitti::OTHER_VEHICLE,
+        &[
+            ([0.0, 0.0, 0.45], [1.8, 1.2, 0.45], dark),
+            ([-0.4, 0.0, 1.4], [1.4, 1.1, 0.5], paint),
+            ([0.5, 0.5, 2.35], [0.5, 0.45, 0.45], glass),
+            ([1.9, -0.3, 2.1], [1.2, 0.15, 0.15], paint),
+            ([3.0, -0.3, 1.3], [0.12, 0.12, 0.9], paint),
+            ([3.1, -0.3, 0.3], [0.4, 0.4, 0.3], dark),
+        ],
+    )
 }
 
 /// A motorcycle, with its rider when `ridden` (the nuScenes box includes
@@ -226,11 +202,14 @@ pub(crate) fn motorcycle(rng: &mut SplitMix64, ridden: bool) -> Vec<Part> {
     } else {
         kitti::MOTORCYCLE
     };
-    let mut parts = vec![
-        cuboid([0.72, 0.0, 0.32], [0.32, 0.07, 0.32], wheel, id),
-        cuboid([-0.72, 0.0, 0.32], [0.32, 0.07, 0.32], wheel, id),
-        cuboid([0.0, 0.0, 0.62], [0.6, 0.2, 0.22], paint, id),
-    ];
+    let mut parts = boxes(
+        id,
+        &[
+            ([0.72, 0.0, 0.32], [0.32, 0.07, 0.32], wheel),
+            ([-0.72, 0.0, 0.32], [0.32, 0.07, 0.32], wheel),
+            ([0.0, 0.0, 0.62], [0.6, 0.2, 0.22], paint),
+        ],
+    );
     if ridden {
         parts.extend(relabel(person(rng, [-0.2, 0.0, 0.7], 1.05), id));
     }
@@ -256,10 +235,13 @@ pub(crate) fn traffic_cone(rng: &mut SplitMix64) -> Vec<Part> {
 pub(crate) fn barrier(rng: &mut SplitMix64) -> Vec<Part> {
     let colours = [[0.78, 0.78, 0.76], [0.85, 0.15, 0.12], [0.92, 0.92, 0.9]];
     let c = look(pick(rng, &colours), 0.4, Tex::Plain);
-    vec![
-        cuboid([0.0, 0.0, 0.15], [1.0, 0.3, 0.15], c, kitti::FENCE),
-        cuboid([0.0, 0.0, 0.6], [1.0, 0.12, 0.3], c, kitti::FENCE),
-    ]
+    boxes(
+        kitti::FENCE,
+        &[
+            ([0.0, 0.0, 0.15], [1.0, 0.3, 0.15], c),
+            ([0.0, 0.0, 0.6], [1.0, 0.12, 0.3], c),
+        ],
+    )
 }
 
 pub(crate) fn person(rng: &mut SplitMix64, base: [f64; 3], h: f64) -> Vec<Part> {
@@ -296,11 +278,14 @@ pub(crate) fn cyclist(rng: &mut SplitMix64) -> Vec<Part> {
     let frame = look(pick(rng, &CAR_COLOURS), 0.3, Tex::Plain);
     let wheel = look(RUBBER, 0.1, Tex::Plain);
     let id = kitti::BICYCLIST;
-    let mut parts = vec![
-        cuboid([0.55, 0.0, 0.34], [0.34, 0.03, 0.34], wheel, id),
-        cuboid([-0.55, 0.0, 0.34], [0.34, 0.03, 0.34], wheel, id),
-        cuboid([0.0, 0.0, 0.62], [0.45, 0.04, 0.1], frame, id),
-    ];
+    let mut parts = boxes(
+        id,
+        &[
+            ([0.55, 0.0, 0.34], [0.34, 0.03, 0.34], wheel),
+            ([-0.55, 0.0, 0.34], [0.34, 0.03, 0.34], wheel),
+            ([0.0, 0.0, 0.62], [0.45, 0.04, 0.1], frame),
+        ],
+    );
     // The rider sits from the saddle (0.75 m) up: a shortened person.
     parts.extend(relabel(person(rng, [-0.12, 0.0, 0.72], 1.0), id));
     parts
