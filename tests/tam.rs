@@ -38,7 +38,9 @@ use fourd_core::graph::tam::{
     TAM_LAYERS,
 };
 use fourd_core::model::{Model, Precision, TensorName, TensorProblem};
-use fourd_core::track::{pair_feature_len, pair_features, TrackBank, TrackBankConfig, Tracklets};
+use fourd_core::track::{
+    pair_feature_len, pair_features, PairSide, TrackBank, TrackBankConfig, Tracklets,
+};
 use fourd_core::Error;
 use fourd_quant::{quantise_per_tensor, seeded_float_model, MinMax, TensorMap};
 use fourd_testkit::calib::Record;
@@ -102,7 +104,17 @@ fn rows(d: usize, n: usize, seed: u64) -> Vec<Vec<f32>> {
             };
             let gap = rng.range_i64(1, 4) as f32;
             let mut row = vec![0.0; pair_feature_len(d)];
-            pair_features(ca, cb, &qa, &qb, gap, iou, &mut row).unwrap();
+            let sides = [
+                PairSide {
+                    centroid: ca,
+                    query: &qa,
+                },
+                PairSide {
+                    centroid: cb,
+                    query: &qb,
+                },
+            ];
+            pair_features(sides, gap, iou, &mut row).unwrap();
             row
         })
         .collect()

@@ -7,8 +7,8 @@ use fourd_core::arena::{Arena, ARENA_ALIGN};
 use fourd_core::track::encode::{centroid_omega, gap_omega, CENTROID_FREQS};
 use fourd_core::track::{
     assign_max, assign_scratch_bytes, enc64_centroid, enc64_gap, mask_iou, mask_iou_scratch_bytes,
-    pair_feature_len, pair_features, TrackBank, TrackBankConfig, Tracklets, ENC_DIM, NO_TRACKLET,
-    UNMATCHED,
+    pair_feature_len, pair_features, PairSide, SharedScan, TrackBank, TrackBankConfig, Tracklets,
+    ENC_DIM, NO_TRACKLET, UNMATCHED,
 };
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
@@ -28,6 +28,28 @@ impl Buf {
     fn arena(&mut self) -> Arena<'_> {
         let (p, n) = (self.1, self.2);
         Arena::new(&mut self.0[p..p + n])
+    }
+}
+
+/// The two sides of a TAM pair.
+fn sides<'q>(ca: [f32; 3], cb: [f32; 3], qa: &'q [f32], qb: &'q [f32]) -> [PairSide<'q>; 2] {
+    [
+        PairSide {
+            centroid: ca,
+            query: qa,
+        },
+        PairSide {
+            centroid: cb,
+            query: qb,
+        },
+    ]
+}
+
+/// The shared scan of `prev_ids` and `cur_tracklets`.
+fn scan<'a>(prev_ids: &'a [u32], cur_tracklets: &'a [u32]) -> SharedScan<'a> {
+    SharedScan {
+        prev_ids,
+        cur_tracklets,
     }
 }
 
@@ -172,7 +194,7 @@ fn pair_features_layout_and_errors() {
     let qb: Vec<f32> = (0..d).map(|i| 10.0 + i as f32).collect();
     let (ca, cb) = ([1.0, -2.0, 0.5], [3.0, 4.0, -1.0]);
     let mut row = vec![f32::NAN; pair_feature_len(d)];
-    pair_features(ca, cb, &qa, &qb, 3.0, 0.25, &mut row).unwrap();
+    pair_features(sides(ca, cb, &qa, &qb), 3.0, 0.25, &mut row).unwrap();
     let mut e = [0.0f32; 64];
     enc64_centroid(ca, &mut e);
     assert_eq!(&row[..64], &e);
@@ -184,7 +206,7 @@ fn pair_features_layout_and_errors() {
     assert_eq!(&row[138..202], &e);
     assert_eq!(row[202], 0.25);
     assert_eq!(
-        pair_features(ca, cb, &qa, &qb[..4], 1.0, 0.0, &mut row),
+        pair_features(sides(ca, cb, &qa, &qb[..4]), 1.0, 0.0, &mut row),
         Err(Error::ShapeMismatch {
             what: "tam.query_b",
             expected: 5,
@@ -192,7 +214,7 @@ fn pair_features_layout_and_errors() {
         })
     );
     assert_eq!(
-        pair_features(ca, cb, &qa, &qb, 1.0, 0.0, &mut row[..202]),
+        pair_features(sides(ca, cb, &qa, &qb), 1.0, 0.0, &mut row[..202]),
         Err(Error::ShapeMismatch {
             what: "tam.pair_row",
             expected: 203,
@@ -201,7 +223,7 @@ fn pair_features_layout_and_errors() {
     );
     // d = 0 works.
     let mut row0 = vec![0.0; pair_feature_len(0)];
-    pair_features(ca, cb, &[], &[], 1.0, 1.0, &mut row0).unwrap();
+    pair_features(sides(ca, cb, &[], &[]), 1.0, 1.0, &mut row0).unwrap();
     assert_eq!(row0[192], 1.0);
 }
 
@@ -248,7 +270,7 @@ proptest! {
             .collect();
         let mut buf = Buf::new(mask_iou_scratch_bytes(rows.len(), n_cols));
         let mut out = vec![f32::NAN; rows.len() * n_cols];
-        mask_iou(&prev, &cur, &rows, n_cols, &mut out, &mut buf.arena()).unwrap();
+        mask_iou(scan(&prev, &cur), &rows, n_cols, &mut out, &mut buf.arena()).unwrap();
         prop_assert_eq!(out, iou_ref(&prev, &cur, &rows, n_cols));
     }
 }
@@ -262,17 +284,17 @@ fn mask_iou_bad_input_and_scratch() {
     assert_eq!(need, 3 * 3 * 4);
     let mut out = [0.0f32; 4];
     let mut ok = Buf::new(need);
-    mask_iou(&prev, &cur, &rows, 2, &mut out, &mut ok.arena()).unwrap();
+    mask_iou(scan(&prev, &cur), &rows, 2, &mut out, &mut ok.arena()).unwrap();
     // track 1 = {0,1}, track 2 = {2}; tracklet 0 = {0}, tracklet 1 = {1,2}.
     assert_eq!(out, [0.5, 1.0 / 3.0, 0.0, 0.5]);
     let mut small = Buf::new(need - 1);
     assert!(matches!(
-        mask_iou(&prev, &cur, &rows, 2, &mut out, &mut small.arena()),
+        mask_iou(scan(&prev, &cur), &rows, 2, &mut out, &mut small.arena()),
         Err(Error::ArenaTooSmall { .. })
     ));
     let mut a = ok.arena();
     assert_eq!(
-        mask_iou(&prev, &cur[..3], &rows, 2, &mut out, &mut a),
+        mask_iou(scan(&prev, &cur[..3]), &rows, 2, &mut out, &mut a),
         Err(Error::ShapeMismatch {
             what: "mask_iou.cur_tracklets",
             expected: 4,
@@ -280,7 +302,7 @@ fn mask_iou_bad_input_and_scratch() {
         })
     );
     assert_eq!(
-        mask_iou(&prev, &cur, &rows, 2, &mut out[..3], &mut a),
+        mask_iou(scan(&prev, &cur), &rows, 2, &mut out[..3], &mut a),
         Err(Error::ShapeMismatch {
             what: "mask_iou.iou",
             expected: 4,
@@ -288,7 +310,7 @@ fn mask_iou_bad_input_and_scratch() {
         })
     );
     assert_eq!(
-        mask_iou(&prev, &[0, 2, 0, 0], &rows, 2, &mut out, &mut a),
+        mask_iou(scan(&prev, &[0, 2, 0, 0]), &rows, 2, &mut out, &mut a),
         Err(Error::OutOfRange {
             what: "mask_iou.cur_tracklets",
             index: 1,
@@ -299,7 +321,7 @@ fn mask_iou_bad_input_and_scratch() {
     );
     for bad in [[2u32, 1], [0, 1], [1, 1]] {
         assert!(matches!(
-            mask_iou(&prev, &cur, &bad, 2, &mut out, &mut a),
+            mask_iou(scan(&prev, &cur), &bad, 2, &mut out, &mut a),
             Err(Error::InvalidParameter {
                 what: "mask_iou.row_ids",
                 ..
@@ -307,10 +329,10 @@ fn mask_iou_bad_input_and_scratch() {
         ));
     }
     // Empty points / rows / columns.
-    mask_iou(&[], &[], &rows, 2, &mut out, &mut a).unwrap();
+    mask_iou(scan(&[], &[]), &rows, 2, &mut out, &mut a).unwrap();
     assert_eq!(out, [0.0; 4]);
-    mask_iou(&prev, &[NO_TRACKLET; 4], &rows, 0, &mut [], &mut a).unwrap();
-    mask_iou(&prev, &cur, &[], 2, &mut [], &mut a).unwrap();
+    mask_iou(scan(&prev, &[NO_TRACKLET; 4]), &rows, 0, &mut [], &mut a).unwrap();
+    mask_iou(scan(&prev, &cur), &[], 2, &mut [], &mut a).unwrap();
 }
 
 // ---------------------------------------------------------------- Hungarian
@@ -361,7 +383,7 @@ fn gain(s: &[f32], r: usize, c: usize, thr: f32, a: &[u32], matched: usize) -> f
 fn run_assign(s: &[f32], r: usize, c: usize, thr: f32) -> (Vec<u32>, usize) {
     let mut buf = Buf::new(assign_scratch_bytes(r, c));
     let mut a = vec![7u32; r];
-    let m = assign_max(s, r, c, thr, &mut a, &mut buf.arena()).unwrap();
+    let m = assign_max(s, (r, c), thr, &mut a, &mut buf.arena()).unwrap();
     (a, m)
 }
 
@@ -467,17 +489,17 @@ fn hungarian_errors_and_exact_scratch() {
     let s = [0.5f32; 6];
     let mut a = [0u32; 2];
     let mut ok = Buf::new(need);
-    assert_eq!(assign_max(&s, 2, 3, 0.0, &mut a, &mut ok.arena()), Ok(2));
+    assert_eq!(assign_max(&s, (2, 3), 0.0, &mut a, &mut ok.arena()), Ok(2));
     let mut small = Buf::new(need - 1);
     let mut untouched = [9u32; 2];
     assert!(matches!(
-        assign_max(&s, 2, 3, 0.0, &mut untouched, &mut small.arena()),
+        assign_max(&s, (2, 3), 0.0, &mut untouched, &mut small.arena()),
         Err(Error::ArenaTooSmall { .. })
     ));
     assert_eq!(untouched, [9, 9]);
     let mut ar = ok.arena();
     assert_eq!(
-        assign_max(&s[..5], 2, 3, 0.0, &mut a, &mut ar),
+        assign_max(&s[..5], (2, 3), 0.0, &mut a, &mut ar),
         Err(Error::ShapeMismatch {
             what: "assign.scores",
             expected: 6,
@@ -485,7 +507,7 @@ fn hungarian_errors_and_exact_scratch() {
         })
     );
     assert_eq!(
-        assign_max(&s, 2, 3, 0.0, &mut a[..1], &mut ar),
+        assign_max(&s, (2, 3), 0.0, &mut a[..1], &mut ar),
         Err(Error::ShapeMismatch {
             what: "assign.row_to_col",
             expected: 2,
@@ -494,7 +516,7 @@ fn hungarian_errors_and_exact_scratch() {
     );
     for thr in [f32::NAN, f32::INFINITY, 2e18] {
         assert!(matches!(
-            assign_max(&s, 2, 3, thr, &mut a, &mut ar),
+            assign_max(&s, (2, 3), thr, &mut a, &mut ar),
             Err(Error::InvalidParameter {
                 what: "assign.threshold",
                 ..
@@ -503,7 +525,7 @@ fn hungarian_errors_and_exact_scratch() {
     }
     for big in [f32::INFINITY, 2e18] {
         assert!(matches!(
-            assign_max(&[0.0, big], 1, 2, 0.0, &mut a[..1], &mut ar),
+            assign_max(&[0.0, big], (1, 2), 0.0, &mut a[..1], &mut ar),
             Err(Error::InvalidParameter {
                 what: "assign.scores",
                 ..
@@ -513,7 +535,7 @@ fn hungarian_errors_and_exact_scratch() {
     // A huge score below the threshold is not matchable, so not an error
     // (and large negative ones never are).
     assert_eq!(
-        assign_max(&[-3e38, 0.5], 1, 2, 0.0, &mut a[..1], &mut ar),
+        assign_max(&[-3e38, 0.5], (1, 2), 0.0, &mut a[..1], &mut ar),
         Ok(1)
     );
 }

@@ -11,7 +11,7 @@ use fourd_core::exec::Executor;
 use fourd_core::graph::backend::{F32Backend, Observer};
 use fourd_core::graph::tam::tam_score_observed;
 use fourd_core::model::{Model, Precision};
-use fourd_core::track::{pair_feature_len, pair_features};
+use fourd_core::track::{pair_feature_len, pair_features, PairSide};
 
 use crate::{Result, TensorMap};
 
@@ -69,7 +69,11 @@ pub fn observe_tam_pairs<B: NetBackend, O: Observer>(
     for (i, a) in tracks.iter().enumerate() {
         for (j, b) in tracks.iter().enumerate() {
             let iou = if i == j { 1.0 } else { 0.0 };
-            pair_features(a.1, b.1, &a.0, &b.0, 1.0, iou, &mut row)?;
+            let sides = [a, b].map(|(query, centroid)| PairSide {
+                centroid: *centroid,
+                query,
+            });
+            pair_features(sides, 1.0, iou, &mut row)?;
             tam_score_observed(&engine.network().tam, &row, obs)?;
         }
     }

@@ -30,9 +30,10 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
-use crate::track::encode::{pair_feature_len, pair_features};
+use crate::track::check_matrix;
+use crate::track::encode::{pair_feature_len, pair_features, PairSide};
 use crate::track::hungarian::{assign_max_by, assign_scratch_bytes, MAX_ABS_SCORE, UNMATCHED};
-use crate::track::iou::{mask_iou, mask_iou_scratch_bytes};
+use crate::track::iou::{mask_iou, mask_iou_scratch_bytes, SharedScan};
 
 /// Sizes and parameters of a [`TrackBank`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -298,9 +299,9 @@ impl<'a> TrackBank<'a> {
     fn check_tracklets(&self, t: &Tracklets) -> Result<usize> {
         let n = t.len();
         check_capacity("track_bank.tracklets", self.cfg.max_tracklets, n)?;
-        check_len(
+        check_matrix(
             "track_bank.tracklet_queries",
-            checked_mul("track_bank.tracklet_queries", n, self.cfg.d)?,
+            (n, self.cfg.d),
             t.queries.len(),
         )?;
         Ok(n)
@@ -327,11 +328,11 @@ impl<'a> TrackBank<'a> {
     ) -> Result<()> {
         self.check_frame(frame)?;
         check_capacity("track_bank.tracklets", self.cfg.max_tracklets, n_tracklets)?;
-        check_len(
-            "mask_iou.cur_tracklets",
-            prev_ids.len(),
-            cur_tracklets.len(),
-        )?;
+        let scan = SharedScan {
+            prev_ids,
+            cur_tracklets,
+        };
+        scan.points()?;
         check_len("track_bank.iou", self.len * n_tracklets, iou.len())?;
         let shared = match (self.last_step, frame.checked_sub(1)) {
             (Some(l), Some(p)) if l == p => Some(p),
@@ -354,14 +355,7 @@ impl<'a> TrackBank<'a> {
         ) {
             *dst = id;
         }
-        mask_iou(
-            prev_ids,
-            cur_tracklets,
-            row_ids,
-            n_tracklets,
-            compact,
-            &mut f,
-        )?;
+        mask_iou(scan, row_ids, n_tracklets, compact, &mut f)?;
         let mut k = 0;
         for (out_row, &l) in iou.chunks_exact_mut(n_tracklets.max(1)).zip(tracks.iter()) {
             if l == prev_frame {
@@ -392,30 +386,33 @@ impl<'a> TrackBank<'a> {
         let n = self.check_tracklets(tracklets)?;
         check_index("track_bank.track", 0, i, self.len)?;
         check_index("track_bank.tracklet", 0, j, n)?;
-        self.pair_row_unchecked(frame, i, tracklets, j, iou, row)
-    }
-
-    fn pair_row_unchecked(
-        &self,
-        frame: u64,
-        i: usize,
-        t: &Tracklets,
-        j: usize,
-        iou: f32,
-        row: &mut [f32],
-    ) -> Result<()> {
-        let d = self.cfg.d;
-        // frame > last_step >= last[i]: the gap is >= 1.
-        let gap = frame.saturating_sub(self.last[i]) as f32;
         pair_features(
-            self.centroids[i],
-            t.centroids[j],
-            &self.queries[i * d..(i + 1) * d],
-            &t.queries[j * d..(j + 1) * d],
-            gap,
+            self.pair_sides(i, tracklets, j),
+            self.gap(frame, i),
             iou,
             row,
         )
+    }
+
+    /// Track `i` and tracklet `j` (indices checked by the caller) as the
+    /// two sides of their TAM pair.
+    fn pair_sides<'s>(&'s self, i: usize, t: &Tracklets<'s>, j: usize) -> [PairSide<'s>; 2] {
+        let d = self.cfg.d;
+        let track = PairSide {
+            centroid: self.centroids[i],
+            query: &self.queries[i * d..(i + 1) * d],
+        };
+        let tracklet = PairSide {
+            centroid: t.centroids[j],
+            query: &t.queries[j * d..(j + 1) * d],
+        };
+        [track, tracklet]
+    }
+
+    /// Frames from track `i`'s last occurrence to `frame`.
+    fn gap(&self, frame: u64, i: usize) -> f32 {
+        // frame > last_step >= last[i]: the gap is >= 1.
+        frame.saturating_sub(self.last[i]) as f32
     }
 
     /// Scores every (track, tracklet) pair with `scorer` applied to its pair
@@ -448,7 +445,8 @@ impl<'a> TrackBank<'a> {
                 let k = i * n + j;
                 scores[k] = if live {
                     let v = iou.map_or(0.0, |m| m[k]);
-                    self.pair_row_unchecked(frame, i, tracklets, j, v, row)?;
+                    let sides = self.pair_sides(i, tracklets, j);
+                    pair_features(sides, self.gap(frame, i), v, row)?;
                     scorer(row)?
                 } else {
                     f32::NAN
@@ -509,8 +507,7 @@ impl<'a> TrackBank<'a> {
         let matched = {
             let this = &*self;
             assign_max_by(
-                len,
-                n,
+                (len, n),
                 self.cfg.threshold,
                 |i, j| {
                     if this.is_live(i, frame) {

@@ -99,36 +99,39 @@ pub const fn pair_feature_len(d: usize) -> usize {
     3 * ENC_DIM + 2 * d + 1
 }
 
-/// Writes the TAM input row of one (track `a`, tracklet `b`) pair:
-/// `[enc64(centroid_a), enc64(centroid_b), query_a, query_b, enc64(gap), iou]`
+/// One side of a TAM pair: a track's (or tracklet's) mask centroid and
+/// query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairSide<'q> {
+    /// Mask centroid, metres, world frame.
+    pub centroid: [f32; 3],
+    /// Query (`D` values).
+    pub query: &'q [f32],
+}
+
+/// Writes the TAM input row of one (track `a`, tracklet `b`) pair, `[a, b]
+/// = sides`:
+/// `[enc64(a.centroid), enc64(b.centroid), a.query, b.query, enc64(gap), iou]`
 /// at offsets `0, 64, 128, 128 + d, 128 + 2d, 192 + 2d` (`d =
-/// query_a.len()`). `a` is the memory-bank track, `b` the current tracklet,
+/// a.query.len()`). `a` is the memory-bank track, `b` the current tracklet,
 /// `gap` the frame gap between them (frames), `iou` their mask IoU on the
 /// shared frame (0 when they share none).
 ///
 /// Errors: `ShapeMismatch` for `"tam.query_b"` (length differs from
-/// `query_a`) or `"tam.pair_row"` (length is not [`pair_feature_len`]).
+/// `a.query`) or `"tam.pair_row"` (length is not [`pair_feature_len`]).
 /// NaN inputs propagate into the row.
-pub fn pair_features(
-    centroid_a: [f32; 3],
-    centroid_b: [f32; 3],
-    query_a: &[f32],
-    query_b: &[f32],
-    gap: f32,
-    iou: f32,
-    row: &mut [f32],
-) -> Result<()> {
-    let d = query_a.len();
-    check_len("tam.query_b", d, query_b.len())?;
+pub fn pair_features(sides: [PairSide<'_>; 2], gap: f32, iou: f32, row: &mut [f32]) -> Result<()> {
+    let [a, b] = sides;
+    let d = a.query.len();
+    check_len("tam.query_b", d, b.query.len())?;
     check_len("tam.pair_row", pair_feature_len(d), row.len())?;
     let mut enc = [0.0f32; ENC_DIM];
-    enc64_centroid(centroid_a, &mut enc);
-    row[..ENC_DIM].copy_from_slice(&enc);
-    enc64_centroid(centroid_b, &mut enc);
-    row[ENC_DIM..2 * ENC_DIM].copy_from_slice(&enc);
     let o = 2 * ENC_DIM;
-    row[o..o + d].copy_from_slice(query_a);
-    row[o + d..o + 2 * d].copy_from_slice(query_b);
+    for (k, side) in sides.iter().enumerate() {
+        enc64_centroid(side.centroid, &mut enc);
+        row[k * ENC_DIM..(k + 1) * ENC_DIM].copy_from_slice(&enc);
+        row[o + k * d..o + (k + 1) * d].copy_from_slice(side.query);
+    }
     enc64_gap(gap, &mut enc);
     row[o + 2 * d..o + 2 * d + ENC_DIM].copy_from_slice(&enc);
     row[o + 2 * d + ENC_DIM] = iou;

@@ -33,7 +33,8 @@
 //! be anything.
 
 use crate::arena::{Arena, ArenaPlan};
-use crate::error::{check_capacity, check_len, checked_mul, Error, Result};
+use crate::error::{check_capacity, check_len, Error, Result};
+use crate::track::check_matrix;
 
 /// A row left unmatched in `row_to_col`.
 pub const UNMATCHED: u32 = u32::MAX;
@@ -63,30 +64,20 @@ pub const fn assign_scratch_bytes(n_rows: usize, n_cols: usize) -> usize {
 /// `n_rows * n_cols`), and those of [`assign_max_by`].
 pub fn assign_max(
     scores: &[f32],
-    n_rows: usize,
-    n_cols: usize,
+    (n_rows, n_cols): (usize, usize),
     threshold: f32,
     row_to_col: &mut [u32],
     arena: &mut Arena,
 ) -> Result<usize> {
-    check_len(
-        "assign.scores",
-        checked_mul("assign.scores", n_rows, n_cols)?,
-        scores.len(),
-    )?;
-    assign_max_by(
-        n_rows,
-        n_cols,
-        threshold,
-        |i, j| scores[i * n_cols + j],
-        row_to_col,
-        arena,
-    )
+    check_matrix("assign.scores", (n_rows, n_cols), scores.len())?;
+    let score = |i: usize, j: usize| scores[i * n_cols + j];
+    assign_max_by((n_rows, n_cols), threshold, score, row_to_col, arena)
 }
 
-/// Thresholded maximum-score assignment (see the module doc) on the scores
-/// `score(i, j)`, `i < n_rows`, `j < n_cols` (called only with such indices,
-/// possibly several times per cell: it must be a pure function).
+/// Thresholded maximum-score assignment (see the module doc) of `n_rows`
+/// rows to `n_cols` columns on the scores `score(i, j)`, `i < n_rows`,
+/// `j < n_cols` (called only with such indices, possibly several times per
+/// cell: it must be a pure function).
 ///
 /// Writes `row_to_col[i]` = matched column or [`UNMATCHED`] and returns the
 /// number of matched pairs. Empty dims are fine (everything unmatched).
@@ -97,8 +88,7 @@ pub fn assign_max(
 /// the module doc; `ArenaTooSmall` (needs [`assign_scratch_bytes`]).
 /// `row_to_col` is untouched on error.
 pub fn assign_max_by<F: Fn(usize, usize) -> f32>(
-    n_rows: usize,
-    n_cols: usize,
+    (n_rows, n_cols): (usize, usize),
     threshold: f32,
     score: F,
     row_to_col: &mut [u32],

@@ -14,9 +14,31 @@
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_capacity, check_index, check_len, checked_mul, Error, Result};
+use crate::track::check_matrix;
 
 /// Current-tracklet label of a point that belongs to no thing tracklet.
 pub const NO_TRACKLET: u32 = u32::MAX;
+
+/// The per-point labels of the scan two consecutive clips share, for the
+/// same points in the same order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SharedScan<'a> {
+    /// `prev_ids[p]`: track id of point `p` in the previous clip (0 = none).
+    pub prev_ids: &'a [u32],
+    /// `cur_tracklets[p]`: tracklet index of point `p` in the current clip,
+    /// or [`NO_TRACKLET`].
+    pub cur_tracklets: &'a [u32],
+}
+
+impl SharedScan<'_> {
+    /// The number of points: `ShapeMismatch` `"mask_iou.cur_tracklets"`
+    /// unless both labellings have one label per point.
+    pub fn points(&self) -> Result<usize> {
+        let n = self.prev_ids.len();
+        check_len("mask_iou.cur_tracklets", n, self.cur_tracklets.len())?;
+        Ok(n)
+    }
+}
 
 /// Exact scratch bytes of [`mask_iou`] for `n_rows` tracks and `n_cols`
 /// tracklets (the count table).
@@ -26,11 +48,9 @@ pub const fn mask_iou_scratch_bytes(n_rows: usize, n_cols: usize) -> usize {
         .bytes()
 }
 
-/// Mask IoU of every (track, tracklet) pair on the shared scan.
+/// Mask IoU of every (track, tracklet) pair on the shared scan `scan`
+/// (whose tracklet indices are `< n_cols` or [`NO_TRACKLET`]).
 ///
-/// - `prev_ids[p]`: track id of point `p` in the previous clip (0 = none);
-/// - `cur_tracklets[p]`: tracklet index `< n_cols` of point `p` in the
-///   current clip, or [`NO_TRACKLET`];
 /// - `row_ids`: the track ids of the rows, strictly ascending and nonzero
 ///   (found by binary search); ids in `prev_ids` not among them count as
 ///   "no track";
@@ -42,22 +62,16 @@ pub const fn mask_iou_scratch_bytes(n_rows: usize, n_cols: usize) -> usize {
 /// `OutOfRange` (`"mask_iou.cur_tracklets"` index `>= n_cols`),
 /// `ArenaTooSmall`. Nothing is written to `iou` on error.
 pub fn mask_iou(
-    prev_ids: &[u32],
-    cur_tracklets: &[u32],
+    scan: SharedScan<'_>,
     row_ids: &[u32],
     n_cols: usize,
     iou: &mut [f32],
     arena: &mut Arena,
 ) -> Result<()> {
-    let n_pts = prev_ids.len();
-    check_len("mask_iou.cur_tracklets", n_pts, cur_tracklets.len())?;
+    let n_pts = scan.points()?;
     check_capacity("mask_iou.points", u32::MAX as usize, n_pts)?;
     let n_rows = row_ids.len();
-    check_len(
-        "mask_iou.iou",
-        checked_mul("mask_iou.iou", n_rows, n_cols)?,
-        iou.len(),
-    )?;
+    check_matrix("mask_iou.iou", (n_rows, n_cols), iou.len())?;
     let mut prev = 0u32;
     for &id in row_ids {
         if id <= prev {
@@ -76,7 +90,8 @@ pub fn mask_iou(
     let cells = checked_mul("mask_iou.table", n_rows + 1, stride)?;
     let mut frame = arena.frame();
     let table = frame.alloc_zeroed::<u32>(cells)?;
-    for (p, (&id, &t)) in prev_ids.iter().zip(cur_tracklets.iter()).enumerate() {
+    let labels = scan.prev_ids.iter().zip(scan.cur_tracklets.iter());
+    for (p, (&id, &t)) in labels.enumerate() {
         let c = if t == NO_TRACKLET {
             n_cols
         } else {

@@ -25,6 +25,14 @@ pub mod encode;
 pub mod hungarian;
 pub mod iou;
 
+use crate::error::{check_len, checked_mul, Result};
+
+/// `ShapeMismatch` `what` unless `len` is `rows * cols` (`CapacityExceeded`
+/// when that overflows): the length check of every row-major matrix here.
+fn check_matrix(what: &'static str, (rows, cols): (usize, usize), len: usize) -> Result<()> {
+    check_len(what, checked_mul(what, rows, cols)?, len)
+}
+
 /// How a step's tracklets are scored against the bank's tracks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Association {
@@ -40,6 +48,6 @@ pub enum Association {
 }
 
 pub use bank::{StepSummary, TrackBank, TrackBankConfig, TrackView, Tracklets};
-pub use encode::{enc64_centroid, enc64_gap, pair_feature_len, pair_features, ENC_DIM};
+pub use encode::{enc64_centroid, enc64_gap, pair_feature_len, pair_features, PairSide, ENC_DIM};
 pub use hungarian::{assign_max, assign_max_by, assign_scratch_bytes, UNMATCHED};
-pub use iou::{mask_iou, mask_iou_scratch_bytes, NO_TRACKLET};
+pub use iou::{mask_iou, mask_iou_scratch_bytes, SharedScan, NO_TRACKLET};
