@@ -4,6 +4,7 @@
 //! [`crate::graph::lidar`].
 
 use core::fmt::Write;
+use core::marker::PhantomData;
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{Error, Result};
@@ -158,41 +159,56 @@ fn incomplete() -> Error {
     }
 }
 
+/// The model and arena the branch's layers load from, and the two layer
+/// shapes most of them have (a biased linear layer without residual, a ReLU
+/// sparse conv).
+struct Loader<'a, 'm, B> {
+    m: &'a Model<'m>,
+    arena: &'a mut Arena<'m>,
+    backend: PhantomData<B>,
+}
+
+impl<'m, B: Load> Loader<'_, 'm, B> {
+    /// Linear layer `name` with bias, no residual.
+    fn dense(
+        &mut self,
+        name: &str,
+        dims: (usize, usize),
+        input: B::Params,
+        act: Activation,
+    ) -> Result<B::Linear<'m>> {
+        <B as Load>::linear(self.m, self.arena, name, dims, true, input, None, act)
+    }
+
+    /// Sparse conv `name` with ReLU.
+    fn conv(
+        &mut self,
+        name: &str,
+        dims: SparseConvDims,
+        input: B::Params,
+        residual: Option<B::Params>,
+    ) -> Result<B::SparseConv<'m>> {
+        <B as Load>::sparse_conv(self.m, self.arena, name, dims, input, residual, RELU)
+    }
+}
+
 /// Two residual blocks at width `c` whose input has parameters `input`
 /// and `c_in` channels (`c_in != c` adds the shortcut projection of the
 /// first block). Returns the blocks and the output parameters.
 fn load_res<'m, B: Load>(
-    m: &Model<'m>,
-    arena: &mut Arena<'m>,
+    ld: &mut Loader<'_, 'm, B>,
     prefix: &str,
-    c_in: usize,
-    c: usize,
+    (c_in, c): (usize, usize),
     input: B::Params,
 ) -> Result<([ResBlockWeights<'m, B>; 2], B::Params)> {
     let mut blocks: heapless::Vec<ResBlockWeights<'m, B>, 2> = heapless::Vec::new();
     let mut x = input;
     for r in 1..=2 {
         let ci = if r == 1 { c_in } else { c };
-        let conv1 = <B as Load>::sparse_conv(
-            m,
-            arena,
-            &name(format_args!("{prefix}.res{r}.conv1")),
-            subm(ci, c),
-            x,
-            None,
-            RELU,
-        )?;
+        let layer = |leaf: &str| name(format_args!("{prefix}.res{r}.{leaf}"));
+        let conv1 = ld.conv(&layer("conv1"), subm(ci, c), x, None)?;
         let shortcut = if ci != c {
-            Some(<B as Load>::linear(
-                m,
-                arena,
-                &name(format_args!("{prefix}.res{r}.shortcut")),
-                (ci, c),
-                true,
-                x,
-                None,
-                IDENT,
-            )?)
+            Some(ld.dense(&layer("shortcut"), (ci, c), x, IDENT)?)
         } else {
             None
         };
@@ -200,15 +216,7 @@ fn load_res<'m, B: Load>(
             Some(s) => s.out_params(),
             None => x,
         };
-        let conv2 = <B as Load>::sparse_conv(
-            m,
-            arena,
-            &name(format_args!("{prefix}.res{r}.conv2")),
-            subm(c, c),
-            conv1.out_params(),
-            Some(res),
-            RELU,
-        )?;
+        let conv2 = ld.conv(&layer("conv2"), subm(c, c), conv1.out_params(), Some(res))?;
         x = conv2.out_params();
         let _ = blocks.push(ResBlockWeights {
             conv1,
@@ -234,54 +242,44 @@ const fn res_plan(plan: ArenaPlan, c_in: usize, c: usize, int8: bool) -> ArenaPl
     p
 }
 
-/// Loads point stage `k` (1..4) on `voxels` (parameters of the voxel
-/// features it reads) and `z` (of `Z_{k-1}`).
-#[allow(clippy::too_many_arguments)]
+/// The parameters of the tensors a point stage reads: the voxel features
+/// (v2p), `Z_{k-1}` and the camera map I4.
+#[derive(Clone, Copy)]
+struct StageInputs<P> {
+    voxels: P,
+    z: P,
+    image: P,
+}
+
+/// Loads point stage `k` (1..4) of widths `(c_prev, c)` and query width
+/// `d` on `inputs`.
 fn load_point_stage<'m, B: Load>(
-    m: &Model<'m>,
-    arena: &mut Arena<'m>,
+    ld: &mut Loader<'_, 'm, B>,
     k: usize,
     (c_prev, c): (usize, usize),
     d: usize,
-    voxels: B::Params,
-    z: B::Params,
-    image: B::Params,
+    inputs: StageInputs<B::Params>,
 ) -> Result<PointStageWeights<'m, B>> {
-    let v2p = <B as Load>::v2p(m, &name(format_args!("lidar.point{k}.v2p")), voxels)?;
-    let mlp = <B as Load>::linear(
-        m,
-        arena,
+    let m = ld.m;
+    let v2p = <B as Load>::v2p(m, &name(format_args!("lidar.point{k}.v2p")), inputs.voxels)?;
+    let mlp = ld.dense(
         &name(format_args!("lidar.point{k}.mlp")),
         (c_prev, c),
-        true,
-        z,
-        None,
+        inputs.z,
         RELU,
     )?;
-    let add = <B as Load>::add(
-        m,
-        &name(format_args!("lidar.point{k}")),
-        v2p.out_params(),
-        mlp.out_params(),
-        IDENT,
-    )?;
+    let (v, p) = (v2p.out_params(), mlp.out_params());
+    let add = <B as Load>::add(m, &name(format_args!("lidar.point{k}")), v, p, IDENT)?;
     let zk = add.out_params();
     let out = name(format_args!("lidar.fusion{k}"));
     let fname = |leaf: &str| name(format_args!("lidar.fusion{k}.{leaf}"));
-    let sample = <B as Load>::sample(m, &fname("image"), image)?;
-    let fc1_point = <B as Load>::linear(
-        m,
-        arena,
-        &fname("mlp_fusion.fc1_point"),
-        (c, c),
-        true,
-        zk,
-        None,
-        IDENT,
-    )?;
+    let sample = <B as Load>::sample(m, &fname("image"), inputs.image)?;
+    let fc1_point = ld.dense(&fname("mlp_fusion.fc1_point"), (c, c), zk, IDENT)?;
+    // fc1 of [Z+, image] split in two: the image half, no bias, adds the
+    // point half as its residual.
     let fc1_image = <B as Load>::linear(
         m,
-        arena,
+        ld.arena,
         &fname("mlp_fusion.fc1_image"),
         (d, c),
         false,
@@ -289,58 +287,20 @@ fn load_point_stage<'m, B: Load>(
         Some(fc1_point.out_params()),
         RELU,
     )?;
-    let f2 = <B as Load>::linear(
-        m,
-        arena,
+    let f2 = ld.dense(
         &fname("mlp_fusion.fc2"),
         (c, c),
-        true,
         fc1_image.out_params(),
-        None,
         RELU,
     )?;
-    let f3 = B::linear_as(
-        m,
-        arena,
-        &fname("mlp_fusion.fc3"),
-        &out,
-        (c, c),
-        true,
-        f2.out_params(),
-        None,
-        IDENT,
-    )?;
-    let p1 = <B as Load>::linear(
-        m,
-        arena,
-        &fname("mlp_pseudo.fc1"),
-        (c, c),
-        true,
-        zk,
-        None,
-        RELU,
-    )?;
-    let p2 = <B as Load>::linear(
-        m,
-        arena,
-        &fname("mlp_pseudo.fc2"),
-        (c, c),
-        true,
-        p1.out_params(),
-        None,
-        RELU,
-    )?;
-    let p3 = B::linear_as(
-        m,
-        arena,
-        &fname("mlp_pseudo.fc3"),
-        &out,
-        (c, c),
-        true,
-        p2.out_params(),
-        None,
-        IDENT,
-    )?;
+    // Both fc3 write `lidar.fusion{k}` at one scale (see the module doc).
+    let (f3_name, p3_name) = (fname("mlp_fusion.fc3"), fname("mlp_pseudo.fc3"));
+    let x = f2.out_params();
+    let f3 = B::linear_as(m, ld.arena, &f3_name, &out, (c, c), true, x, None, IDENT)?;
+    let p1 = ld.dense(&fname("mlp_pseudo.fc1"), (c, c), zk, RELU)?;
+    let p2 = ld.dense(&fname("mlp_pseudo.fc2"), (c, c), p1.out_params(), RELU)?;
+    let x = p2.out_params();
+    let p3 = B::linear_as(m, ld.arena, &p3_name, &out, (c, c), true, x, None, IDENT)?;
     let fused = p3.out_params();
     let p2v = if k < 4 {
         Some(<B as Load>::scatter_mean(
@@ -403,45 +363,21 @@ pub fn load_lidar<'m, B: Load>(
     let pw = point_stage_widths(&w);
     let input = B::tensor_params(m, POINTS_INPUT)?;
     let image = B::tensor_params(m, IMAGE_I4)?;
-    let fc1 = <B as Load>::linear(
+    let ld = &mut Loader::<B> {
         m,
         arena,
-        "lidar.point_stem.fc1",
-        (POINT_FEATURES, w[0]),
-        true,
-        input,
-        None,
-        RELU,
-    )?;
-    let fc2 = <B as Load>::linear(
-        m,
-        arena,
-        "lidar.point_stem.fc2",
-        (w[0], w[0]),
-        true,
-        fc1.out_params(),
-        None,
-        RELU,
-    )?;
+        backend: PhantomData,
+    };
+    let fc1 = ld.dense("lidar.point_stem.fc1", (POINT_FEATURES, w[0]), input, RELU)?;
+    let fc2 = ld.dense("lidar.point_stem.fc2", (w[0], w[0]), fc1.out_params(), RELU)?;
     let z0 = fc2.out_params();
     let p2v = <B as Load>::scatter_mean(m, "lidar.p2v.s1", z0)?;
-    let conv1 = <B as Load>::sparse_conv(
-        m,
-        arena,
-        "lidar.stem.conv1",
-        subm(w[0], w[0]),
-        p2v.out_params(),
-        None,
-        RELU,
-    )?;
-    let conv2 = <B as Load>::sparse_conv(
-        m,
-        arena,
+    let conv1 = ld.conv("lidar.stem.conv1", subm(w[0], w[0]), p2v.out_params(), None)?;
+    let conv2 = ld.conv(
         "lidar.stem.conv2",
         subm(w[0], w[0]),
         conv1.out_params(),
         None,
-        RELU,
     )?;
     let stem_out = conv2.out_params();
 
@@ -450,7 +386,8 @@ pub fn load_lidar<'m, B: Load>(
     let mut ups: heapless::Vec<UpStageWeights<'m, B>, 4> = heapless::Vec::new();
     let mut skips: [B::Params; 4] = [stem_out; 4];
 
-    let s1 = load_point_stage::<B>(m, arena, 1, pw[0], d, stem_out, z0, image)?;
+    let inputs = |voxels, z| StageInputs { voxels, z, image };
+    let s1 = load_point_stage(ld, 1, pw[0], d, inputs(stem_out, z0))?;
     let mut x = match &s1.p2v {
         Some(p) => p.out_params(),
         None => return Err(incomplete()),
@@ -459,23 +396,16 @@ pub fn load_lidar<'m, B: Load>(
     let _ = points.push(s1);
     for s in 1..=4 {
         let prefix = name(format_args!("lidar.down{s}"));
-        let conv = <B as Load>::sparse_conv(
-            m,
-            arena,
-            &name(format_args!("{prefix}.conv")),
-            k2(w[s - 1], w[s]),
-            x,
-            None,
-            RELU,
-        )?;
-        let (res, out) = load_res::<B>(m, arena, &prefix, w[s], w[s], conv.out_params())?;
+        let conv_name = name(format_args!("{prefix}.conv"));
+        let conv = ld.conv(&conv_name, k2(w[s - 1], w[s]), x, None)?;
+        let (res, out) = load_res(ld, &prefix, (w[s], w[s]), conv.out_params())?;
         x = out;
         if s < 4 {
             skips[s] = out;
         }
         let _ = downs.push(DownStageWeights { conv, res });
     }
-    let s2 = load_point_stage::<B>(m, arena, 2, pw[1], d, x, z, image)?;
+    let s2 = load_point_stage(ld, 2, pw[1], d, inputs(x, z))?;
     x = match &s2.p2v {
         Some(p) => p.out_params(),
         None => return Err(incomplete()),
@@ -486,31 +416,16 @@ pub fn load_lidar<'m, B: Load>(
         let prefix = name(format_args!("lidar.up{u}"));
         let c = w[4 + u];
         let cs = up_skip_width(&w, u);
-        let deconv = <B as Load>::sparse_conv(
-            m,
-            arena,
-            &name(format_args!("{prefix}.deconv")),
-            k2(w[3 + u], c),
-            x,
-            None,
-            RELU,
-        )?;
-        let concat = <B as Load>::concat(
-            m,
-            &name(format_args!("{prefix}.concat")),
-            deconv.out_params(),
-            skips[4 - u],
-        )?;
-        let (res, out) = load_res::<B>(m, arena, &prefix, c + cs, c, concat.out_params())?;
+        let deconv_name = name(format_args!("{prefix}.deconv"));
+        let deconv = ld.conv(&deconv_name, k2(w[3 + u], c), x, None)?;
+        let concat_name = name(format_args!("{prefix}.concat"));
+        let concat = <B as Load>::concat(m, &concat_name, deconv.out_params(), skips[4 - u])?;
+        let (res, out) = load_res(ld, &prefix, (c + cs, c), concat.out_params())?;
         let heads = ["v8", "v4", "v2", "v1"];
-        let head = <B as Load>::linear(
-            m,
-            arena,
+        let head = ld.dense(
             &name(format_args!("lidar.{}", heads[u - 1])),
             (c, d),
-            true,
             out,
-            None,
             IDENT,
         )?;
         x = out;
@@ -522,7 +437,7 @@ pub fn load_lidar<'m, B: Load>(
         });
         if u == 2 || u == 4 {
             let k = if u == 2 { 3 } else { 4 };
-            let st = load_point_stage::<B>(m, arena, k, pw[k - 1], d, x, z, image)?;
+            let st = load_point_stage(ld, k, pw[k - 1], d, inputs(x, z))?;
             if let Some(p) = &st.p2v {
                 x = p.out_params();
             }
@@ -530,7 +445,7 @@ pub fn load_lidar<'m, B: Load>(
             let _ = points.push(st);
         }
     }
-    let zl = <B as Load>::linear(m, arena, "lidar.z", (w[8], d), true, z, None, IDENT)?;
+    let zl = ld.dense("lidar.z", (w[8], d), z, IDENT)?;
     Ok(LidarWeights {
         d_model: d,
         widths: w,
