@@ -263,9 +263,9 @@ fn a_simulated_drive_gives_a_complete_consistent_deterministic_report() {
     // The drop is int8 minus float also where they differ: with the
     // perfect ground-truth scores standing in for int8.
     let mut rep = r.report.clone();
-    rep.int8 = Some(gtm.clone());
+    rep.truth.as_mut().unwrap().int8 = gtm.clone();
     let dj = rep.drop_json().unwrap();
-    let fm = r.report.float.as_ref().unwrap();
+    let fm = &r.report.truth.as_ref().unwrap().float;
     let mut nonzero = 0;
     for k in METRIC_KEYS {
         let (f, q) = (fm.get(k).unwrap(), gtm.get(k).unwrap());
@@ -340,7 +340,7 @@ fn real_semantickitti_frames_give_metrics_against_their_ground_truth() {
         }
     }
     // Ground truth has road, cars, buildings: the metrics ran on it.
-    let float = r.report.float.as_ref().unwrap();
+    let float = &r.report.truth.as_ref().unwrap().float;
     assert_eq!(float.frames, 2);
     let gt_segments: u64 = float.per_class.iter().map(|c| c.tp + c.fn_).sum();
     assert!(gt_segments > 0, "ground-truth segments were counted");

@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use fourd_core::config::ClassSet;
-use fourd_harness::data::{read_kitti_drive, read_kitti_sequence, read_sim_json};
+use fourd_harness::data::{read_kitti_drive, read_kitti_sequence, read_sim_json, DriveRead};
 use fourd_harness::eval::sources::read_semantickitti_with;
 use fourd_harness::labels::{read_labels, semantic};
 use fourd_harness::metrics::classes as devkit;
@@ -38,6 +38,15 @@ fn small(lidar: LidarModel, seed: u64, frames: usize, cameras: usize) -> SimConf
     }
 }
 
+/// Every frame, with up to `max_cameras` cameras resized to `image`.
+fn cameras(image: Option<(u32, u32)>, max_cameras: usize) -> DriveRead {
+    DriveRead {
+        frames: None,
+        image,
+        max_cameras,
+    }
+}
+
 #[test]
 fn write_then_read_is_bit_exact() {
     for lidar in [LidarModel::Hdl32, LidarModel::Hdl64] {
@@ -51,7 +60,7 @@ fn write_then_read_is_bit_exact() {
         assert_eq!(meta.lidar, lidar.name());
         assert_eq!(meta.image, (96, 64));
         assert_eq!(meta.frame_dt, lidar.frame_dt());
-        let drive = read_kitti_drive(&dir, None, None, 6).unwrap();
+        let drive = read_kitti_drive(&dir, cameras(None, 6)).unwrap();
         assert_eq!(drive.set, lidar.class_set());
         assert_eq!(drive.scans.len(), 3);
         for k in 0..3 {
@@ -136,7 +145,7 @@ fn the_reader_takes_real_kitti_style_camera_calibration() {
         image::ExtendedColorType::Rgb8,
     )
     .unwrap();
-    let d = read_kitti_drive(&dir, None, None, 6).unwrap();
+    let d = read_kitti_drive(&dir, cameras(None, 6)).unwrap();
     assert!(d.sim.is_none() && d.set == ClassSet::SemanticKitti);
     let c = &d.cameras[0][0];
     assert_eq!(c.name, "image_2");
@@ -184,7 +193,7 @@ fn the_reader_takes_real_kitti_style_camera_calibration() {
     // Camera 2 is 6 cm left of camera 0.
     assert!((tx - 0.0599).abs() < 1e-4, "{tx}");
     // Resized to the engine's size, intrinsics scaled per axis.
-    let d = read_kitti_drive(&dir, None, Some((62, 19)), 6).unwrap();
+    let d = read_kitti_drive(&dir, cameras(Some((62, 19)), 6)).unwrap();
     let c = &d.cameras[0][0];
     assert_eq!((c.width, c.height, c.rgb.len()), (62, 19, 62 * 19 * 3));
     assert_eq!(c.intrinsic[0][0], (p2[0] * 0.5) as f32);
@@ -298,7 +307,7 @@ fn every_class_in_a_written_hdl32_drive_and_ego_is_label_0() {
     let cfg = small(LidarModel::Hdl32, 9, 8, 0);
     let dir = tmp("classes32");
     write(&cfg, &dir);
-    let seq = read_semantickitti_with(&dir, None, None, 0).unwrap();
+    let seq = read_semantickitti_with(&dir, DriveRead::lidar(None)).unwrap();
     assert_eq!(seq.set, ClassSet::NuScenes);
     let gt = seq.gt.as_ref().unwrap();
     let mut seen = BTreeSet::new();
@@ -321,7 +330,7 @@ fn every_class_in_a_written_hdl32_drive_and_ego_is_label_0() {
 }
 
 fn expect_err(dir: &Path, needle: &str) {
-    let e = read_semantickitti_with(dir, None, Some((96, 64)), 6).unwrap_err();
+    let e = read_semantickitti_with(dir, cameras(Some((96, 64)), 6)).unwrap_err();
     assert!(e.contains(needle), "{e:?} does not name {needle:?}");
 }
 

@@ -70,14 +70,14 @@ fn shipped_model_segments_and_its_tam_keeps_ids_on_a_held_out_drive() {
         progress: false,
     };
     let run = run_pipeline(&seq, &args).unwrap();
-    let [f, q] = run
+    let truth = run
         .report
-        .ids_kept
+        .truth
+        .as_ref()
         .expect("a simulated drive has ground truth");
-    let miou = |m: &Option<fourd_harness::metrics::MetricsReport>| {
-        100.0 * m.as_ref().unwrap().get("mIoU").unwrap()
-    };
-    let (mf, mq) = (miou(&run.report.float), miou(&run.report.int8));
+    let [f, q] = truth.ids_kept;
+    let miou = |m: &fourd_harness::metrics::MetricsReport| 100.0 * m.get("mIoU").unwrap();
+    let (mf, mq) = (miou(&truth.float), miou(&truth.int8));
     eprintln!("ids kept f32 {f:?} int8 {q:?}; mIoU f32 {mf:.1} int8 {mq:.1}");
     assert!(mf >= MIN_MIOU && mq >= MIN_MIOU, "mIoU f32 {mf} int8 {mq}");
     for (what, k) in [("f32", f), ("int8", q)] {
@@ -109,7 +109,12 @@ fn shipped_model_segments_and_its_tam_keeps_ids_on_a_held_out_drive() {
         "{:?}",
         run.report.notes
     );
-    let f = run.report.float.as_ref().expect("KITTI labels are mapped");
+    let f = &run
+        .report
+        .truth
+        .as_ref()
+        .expect("KITTI labels are mapped")
+        .float;
     let (pq, miou) = (100.0 * f.pq, 100.0 * f.miou);
     eprintln!("KITTI float PQ {pq:.2} mIoU {miou:.2}");
     assert!((pq - CARD_KITTI_PQ).abs() < 0.01, "KITTI float PQ {pq}");

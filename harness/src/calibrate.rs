@@ -13,7 +13,7 @@ use fourd_quant::RangeMethod;
 
 use crate::clips::{camera_inputs, scan, CalibData, OwnedCamera, OwnedScan};
 use crate::compare::lockstep_tensors;
-use crate::data::{read_kitti_drive, read_nuscenes_sample};
+use crate::data::{read_kitti_drive, read_nuscenes_sample, DriveRead};
 
 /// Reads up to `clips` scans from `data`: a SemanticKITTI sequence folder
 /// (has `velodyne/`) or a nuScenes sample folder (has `calib.json`).
@@ -43,12 +43,12 @@ pub fn read_calib_data(
         // A SemanticKITTI sequence folder, real or `fourd sim`, with its
         // cameras.
         let (w, h) = cfg.capacities.max_image;
-        let d = read_kitti_drive(
-            data,
-            Some(clips),
-            Some((w as u32, h as u32)),
-            cfg.capacities.max_cameras,
-        )?;
+        let what = DriveRead {
+            frames: Some(clips),
+            image: Some((w as u32, h as u32)),
+            max_cameras: cfg.capacities.max_cameras,
+        };
+        let d = read_kitti_drive(data, what)?;
         (d.scans, d.cameras)
     } else if data.join("calib.json").is_file() {
         let (w, h) = cfg.capacities.max_image;

@@ -84,7 +84,7 @@ fn f32m(m: &[[f64; 4]; 4]) -> [[f32; 4]; 4] {
 /// the KITTI odometry convention) and times; no cameras
 /// ([`read_kitti_drive`] reads those too).
 pub fn read_kitti_sequence(dir: &Path, frames: Option<usize>) -> Result<Vec<OwnedScan>, String> {
-    Ok(read_kitti_drive(dir, frames, None, 0)?.scans)
+    Ok(read_kitti_drive(dir, DriveRead::lidar(frames))?.scans)
 }
 
 /// A simulated drive's `sim.json` ([`crate::sim::files`]).
@@ -278,19 +278,41 @@ pub struct KittiDrive {
     pub cameras_left_out: Vec<String>,
 }
 
+/// What to read of a sequence folder ([`read_kitti_drive`]): how many
+/// frames, and how many cameras at what image size.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DriveRead {
+    /// The first `frames` frames (all when `None`).
+    pub frames: Option<usize>,
+    /// Camera images resized to `(width, height)` when given and different.
+    pub image: Option<(u32, u32)>,
+    /// Cameras to read at most (0: LiDAR only).
+    pub max_cameras: usize,
+}
+
+impl DriveRead {
+    /// The first `frames` frames (all when `None`), LiDAR only.
+    pub fn lidar(frames: Option<usize>) -> Self {
+        DriveRead {
+            frames,
+            ..Self::default()
+        }
+    }
+}
+
 /// The first `frames` frames (all when `None`) of sequence folder `dir`
 /// (real SemanticKITTI or a simulated drive, [`crate::sim::files`]) with
 /// up to `max_cameras` cameras: the folders `image_2` ... `image_7` that
 /// exist (a simulated drive: exactly the `sim.json` cameras), each frame's
 /// `NNNNNN.png`, resized to `image` when given and different (intrinsics
 /// scaled per axis, as the nuScenes reader does), calibration by
-/// [`KittiCalib::camera`].
-pub fn read_kitti_drive(
-    dir: &Path,
-    frames: Option<usize>,
-    image: Option<(u32, u32)>,
-    max_cameras: usize,
-) -> Result<KittiDrive, String> {
+/// [`KittiCalib::camera`]; `frames`, `image`, `max_cameras` from `read`.
+pub fn read_kitti_drive(dir: &Path, read: DriveRead) -> Result<KittiDrive, String> {
+    let DriveRead {
+        frames,
+        image,
+        max_cameras,
+    } = read;
     let sim = read_sim_json(dir)?;
     let calib_path = dir.join("calib.txt");
     let calib = read_kitti_calib(&calib_path)?;

@@ -49,7 +49,7 @@ use fourd_core::config::Config;
 use fourd_quant::{RangeMethod, TensorMap};
 
 pub use pipeline::{run_pipeline, to_labels, EvalRun, PipelineArgs};
-pub use report::{EvalReport, FrameRow, LayerRow};
+pub use report::{EvalReport, FrameRow, LayerRow, TruthMetrics};
 pub use run::{eval, eval_printout, EvalOptions, DEFAULT_SIM_FRAMES};
 pub use sources::Sequence;
 

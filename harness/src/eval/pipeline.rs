@@ -11,7 +11,7 @@ use fourd_core::model::Model;
 use fourd_core::track::Association;
 use fourd_quant::TensorMap;
 
-use super::report::{EvalReport, FrameRow, LayerRow};
+use super::report::{EvalReport, FrameRow, LayerRow, TruthMetrics};
 use super::Sequence;
 use crate::clips::{camera_inputs, CalibData};
 use crate::compare::{lockstep_tensors_with, sqnr_from, LayerStat, Out};
@@ -334,36 +334,33 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         }
         (None, _) => None,
     };
-    let (float, int8) = match &gt {
-        Some((gt, reach)) => (
-            Some(evaluate_sequence_over(
-                set,
-                reach,
-                gt,
-                &float_labels,
-                "ground truth",
-                "f32 prediction",
-            )?),
-            Some(evaluate_sequence_over(
-                set,
-                reach,
-                gt,
-                &int8_labels,
-                "ground truth",
-                "int8 prediction",
-            )?),
-        ),
-        None => (None, None),
-    };
-    let ids_kept = match &gt {
-        Some((gt, _)) => {
+    let truth = match &gt {
+        Some((gt, reach)) => {
             let mp = crate::metrics::default_min_points(set);
-            Some([
-                crate::metrics::id_keeping(set, gt, &float_labels, mp)?,
-                crate::metrics::id_keeping(set, gt, &int8_labels, mp)?,
-            ])
+            Some(TruthMetrics {
+                float: evaluate_sequence_over(
+                    set,
+                    reach,
+                    gt,
+                    &float_labels,
+                    "ground truth",
+                    "f32 prediction",
+                )?,
+                int8: evaluate_sequence_over(
+                    set,
+                    reach,
+                    gt,
+                    &int8_labels,
+                    "ground truth",
+                    "int8 prediction",
+                )?,
+                ids_kept: [
+                    crate::metrics::id_keeping(set, gt, &float_labels, mp)?,
+                    crate::metrics::id_keeping(set, gt, &int8_labels, mp)?,
+                ],
+            })
         }
-        _ => None,
+        None => None,
     };
     let agreement = evaluate_sequence(
         set,
@@ -381,10 +378,8 @@ pub fn run_pipeline(seq: &Sequence, a: &PipelineArgs<'_>) -> Result<EvalRun, Str
         threads: a.threads,
         notes,
         frames,
-        float,
-        int8,
+        truth,
         agreement,
-        ids_kept,
         layers,
         latency_float_ms: f_ms,
         latency_int8_ms: q_ms,

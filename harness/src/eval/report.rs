@@ -4,7 +4,9 @@
 use fourd_core::config::Config;
 use serde_json::{json, Map, Value};
 
-use crate::metrics::{dataset_name, IdKeeping, MetricsReport, METRIC_KEYS};
+use crate::metrics::{
+    dataset_name, ClassMetrics, IdKeeping, MetricsReport, CLASS_KEYS, METRIC_KEYS,
+};
 
 /// One layer's int8-vs-float error over all clips (energies summed over
 /// the clips before the ratio, as `fourd calibrate` reports it).
@@ -38,6 +40,18 @@ pub struct FrameRow {
     pub class_agreement: f64,
 }
 
+/// Both engines' predictions against the sequence's ground truth.
+#[derive(Clone, Debug)]
+pub struct TruthMetrics {
+    /// Float predictions vs ground truth.
+    pub float: MetricsReport,
+    /// Int8 predictions vs ground truth.
+    pub int8: MetricsReport,
+    /// Ids kept from frame to frame (`[float, int8]`, [`crate::metrics::id_keeping()`]
+    /// at the evaluator's minimum points).
+    pub ids_kept: [IdKeeping; 2],
+}
+
 /// Everything one f32-vs-int8 comparison measured.
 #[derive(Clone, Debug)]
 pub struct EvalReport {
@@ -56,15 +70,10 @@ pub struct EvalReport {
     pub notes: Vec<String>,
     /// Per frame.
     pub frames: Vec<FrameRow>,
-    /// Float predictions vs ground truth (`None` without ground truth).
-    pub float: Option<MetricsReport>,
-    /// Int8 predictions vs ground truth (`None` without ground truth).
-    pub int8: Option<MetricsReport>,
+    /// Both engines vs ground truth (`None` without ground truth).
+    pub truth: Option<TruthMetrics>,
     /// Int8 predictions vs the float ones taken as ground truth.
     pub agreement: MetricsReport,
-    /// Ids kept from frame to frame (`[float, int8]`, [`crate::metrics::id_keeping()`]
-    /// at the evaluator's minimum points); `None` without ground truth.
-    pub ids_kept: Option<[IdKeeping; 2]>,
     /// Per layer, in the order the engines produce them.
     pub layers: Vec<LayerRow>,
     /// Float step latency per clip, milliseconds.
@@ -102,21 +111,6 @@ fn num(x: f64) -> Value {
     }
 }
 
-/// Per-class metric keys of the drop (those of `MetricsReport::to_json`'s
-/// `per_class` that are fractions).
-pub const CLASS_KEYS: [&str; 6] = ["PQ", "SQ", "RQ", "IoU", "PTQ", "sPTQ"];
-
-fn class_value(c: &crate::metrics::ClassMetrics, key: &str) -> f64 {
-    match key {
-        "PQ" => c.pq,
-        "SQ" => c.sq,
-        "RQ" => c.rq,
-        "IoU" => c.iou,
-        "PTQ" => c.ptq,
-        _ => c.sptq,
-    }
-}
-
 fn latency_json(v: &[f64]) -> Value {
     json!({ "per_clip": v, "mean": num(mean(v)) })
 }
@@ -125,7 +119,9 @@ impl EvalReport {
     /// The int8-minus-float drop per metric key and per class (`None`
     /// without ground truth).
     pub fn drop_json(&self) -> Option<Value> {
-        let (f, q) = (self.float.as_ref()?, self.int8.as_ref()?);
+        let TruthMetrics {
+            float: f, int8: q, ..
+        } = self.truth.as_ref()?;
         let mut o = Map::new();
         for k in METRIC_KEYS {
             let (a, b) = (f.get(k).unwrap_or(f64::NAN), q.get(k).unwrap_or(f64::NAN));
@@ -136,10 +132,8 @@ impl EvalReport {
             let row: Map<String, Value> = CLASS_KEYS
                 .iter()
                 .map(|k| {
-                    (
-                        k.to_string(),
-                        num(diff(class_value(a, k), class_value(b, k))),
-                    )
+                    let (x, y) = (a.get(k).unwrap_or(f64::NAN), b.get(k).unwrap_or(f64::NAN));
+                    (k.to_string(), num(diff(x, y)))
                 })
                 .collect();
             pc.insert(a.name.clone(), Value::Object(row));
@@ -172,7 +166,8 @@ impl EvalReport {
                 })
             })
             .collect();
-        let opt = |m: &Option<MetricsReport>| m.as_ref().map_or(Value::Null, |m| m.to_json());
+        let json = |m: Option<&MetricsReport>| m.map_or(Value::Null, MetricsReport::to_json);
+        let truth = self.truth.as_ref();
         json!({
             "config": {
                 "name": c.name, "classes": dataset_name(c.classes), "d_model": c.d_model,
@@ -186,14 +181,15 @@ impl EvalReport {
             "notes": self.notes,
             "frames": self.frames.len(),
             "per_frame": frames,
-            "ground_truth": self.float.is_some(),
+            "ground_truth": self.truth.is_some(),
             "metrics": {
-                "float": opt(&self.float),
-                "int8": opt(&self.int8),
+                "float": json(truth.map(|t| &t.float)),
+                "int8": json(truth.map(|t| &t.int8)),
                 "agreement": self.agreement.to_json(),
             },
             "drop": self.drop_json().unwrap_or(Value::Null),
-            "ids_kept": self.ids_kept.map_or(Value::Null, |k| {
+            "ids_kept": truth.map_or(Value::Null, |t| {
+                let k = t.ids_kept;
                 let one = |k: IdKeeping| json!({
                     "kept": k.kept, "pairs": k.pairs, "fraction": num(k.fraction().unwrap_or(f64::NAN)),
                 });
@@ -228,7 +224,9 @@ impl EvalReport {
             Some(x) if x.is_finite() => format!("{:>8.2}", 100.0 * x),
             _ => format!("{:>8}", "-"),
         };
-        let get = |m: &Option<MetricsReport>, k: &str| m.as_ref().and_then(|m| m.get(k));
+        let float = self.truth.as_ref().map(|t| &t.float);
+        let int8 = self.truth.as_ref().map(|t| &t.int8);
+        let get = |m: Option<&MetricsReport>, k: &str| m.and_then(|m| m.get(k));
         let mut s = format!(
             "{} | config {} | {} frames | model: {}\n",
             self.source,
@@ -244,7 +242,7 @@ impl EvalReport {
             "metric", "float", "int8", "drop", "agree"
         );
         for k in METRIC_KEYS {
-            let (f, q) = (get(&self.float, k), get(&self.int8, k));
+            let (f, q) = (get(float, k), get(int8, k));
             let d = f.zip(q).map(|(a, b)| diff(a, b));
             s += &format!(
                 "{k:<10}{}{}{}{}\n",
@@ -259,10 +257,9 @@ impl EvalReport {
             "class", "IoU f32", "int8", "drop", "PQ f32", "int8", "drop", "agree IoU"
         );
         for (i, a) in self.agreement.per_class.iter().enumerate() {
-            let f = self.float.as_ref().and_then(|m| m.per_class.get(i));
-            let q = self.int8.as_ref().and_then(|m| m.per_class.get(i));
-            let cell =
-                |m: Option<&crate::metrics::ClassMetrics>, k: &str| m.map(|c| class_value(c, k));
+            let f = float.and_then(|m| m.per_class.get(i));
+            let q = int8.and_then(|m| m.per_class.get(i));
+            let cell = |m: Option<&ClassMetrics>, k: &str| m.and_then(|c| c.get(k));
             let d = |k: &str| cell(f, k).zip(cell(q, k)).map(|(x, y)| diff(x, y));
             s += &format!(
                 "{:<22}{}{}{}{}{}{}  {}\n",
@@ -277,7 +274,7 @@ impl EvalReport {
             );
         }
         s += "* thing class (tracked)\n";
-        if let Some(k) = self.ids_kept {
+        if let Some(k) = self.truth.as_ref().map(|t| t.ids_kept) {
             let one = |k: IdKeeping| {
                 let f = k
                     .fraction()

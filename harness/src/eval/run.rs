@@ -23,6 +23,7 @@ use super::{
     run_pipeline_after, seeded_config, seeded_models, write_outputs, EvalRun, PipelineArgs,
     Sequence,
 };
+use crate::data::DriveRead;
 use crate::models::read_blob_models;
 use crate::options::check_threads;
 
@@ -65,8 +66,12 @@ fn read_sequence(o: &EvalOptions, cfg: &Config) -> Result<Sequence, String> {
     let max_cams = max_cameras(cfg, o.cameras)?;
     match &o.source {
         Source::SemanticKitti(dir) => {
-            let cams = o.cameras.unwrap_or(max_cams);
-            read_semantickitti_with(dir, o.frames, Some(image), cams)
+            let what = DriveRead {
+                frames: o.frames,
+                image: Some(image),
+                max_cameras: o.cameras.unwrap_or(max_cams),
+            };
+            read_semantickitti_with(dir, what)
         }
         Source::NuScenes(dir) => {
             let mut seq = read_nuscenes(dir, image, o.cameras.unwrap_or(max_cams))?;

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use fourd_core::config::ClassSet;
 
 use crate::data::{
-    read_kitti_drive, read_nuscenes_sample_with, read_sim_json, OwnedCamera, OwnedScan,
+    read_kitti_drive, read_nuscenes_sample_with, read_sim_json, DriveRead, OwnedCamera, OwnedScan,
 };
 use crate::labels::read_labels_expect;
 use crate::sim::{simulate, SimConfig};
@@ -153,21 +153,16 @@ pub fn max_cameras(
 /// sequence folder `dir`, LiDAR only: [`read_semantickitti_with`] without
 /// cameras.
 pub fn read_semantickitti(dir: &Path, frames: Option<usize>) -> Result<Sequence, String> {
-    read_semantickitti_with(dir, frames, None, 0)
+    read_semantickitti_with(dir, DriveRead::lidar(frames))
 }
 
-/// The first `frames` frames (all when `None`) of the sequence folder
-/// `dir` (real SemanticKITTI, or a simulated drive written by `fourd sim`,
-/// whose `sim.json` gives the class set), with up to `max_cameras` of its
-/// cameras (`image_2` ..., resized to `image` when given) and ground truth
-/// from `dir/labels/` when that folder exists (then every frame needs its
-/// `NNNNNN.label`, with one label per point).
-pub fn read_semantickitti_with(
-    dir: &Path,
-    frames: Option<usize>,
-    image: Option<(u32, u32)>,
-    max_cameras: usize,
-) -> Result<Sequence, String> {
+/// The frames of the sequence folder `dir` (real SemanticKITTI, or a
+/// simulated drive written by `fourd sim`, whose `sim.json` gives the class
+/// set) that `read` asks for, with its cameras (`image_2` ...,
+/// [`read_kitti_drive`]) and ground truth from `dir/labels/` when that
+/// folder exists (then every frame needs its `NNNNNN.label`, with one
+/// label per point).
+pub fn read_semantickitti_with(dir: &Path, read: DriveRead) -> Result<Sequence, String> {
     if !dir.join("velodyne").is_dir() {
         return Err(format!(
             "--semantickitti {}: not a SemanticKITTI sequence folder (it has no velodyne/); give \
@@ -175,7 +170,7 @@ pub fn read_semantickitti_with(
             dir.display()
         ));
     }
-    let drive = read_kitti_drive(dir, frames, image, max_cameras)?;
+    let drive = read_kitti_drive(dir, read)?;
     let scans = drive.scans;
     let labels = dir.join("labels");
     let mut notes = Vec::new();
@@ -200,7 +195,8 @@ pub fn read_semantickitti_with(
     };
     if !drive.cameras_left_out.is_empty() {
         notes.push(format!(
-            "cameras beyond {max_cameras} left out: {}",
+            "cameras beyond {} left out: {}",
+            read.max_cameras,
             drive.cameras_left_out.join(", ")
         ));
     }

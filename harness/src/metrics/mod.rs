@@ -36,7 +36,7 @@ use fourd_core::config::ClassSet;
 pub use classes::{dataset_by_name, dataset_name, default_min_points};
 pub use folders::evaluate_dirs;
 pub use id_keeping::{id_keeping, IdKeeping};
-pub use report::{ClassMetrics, MetricsReport, METRIC_KEYS};
+pub use report::{ClassMetrics, MetricsReport, CLASS_KEYS, METRIC_KEYS};
 
 use frame::FrameStats;
 use lstq::LstqAcc;

@@ -3,89 +3,136 @@
 
 use serde_json::{json, Map, Value};
 
-/// The overall metric keys of the JSON report, in print order.
-pub const METRIC_KEYS: [&str; 12] = [
-    "PQ",
-    "SQ",
-    "RQ",
-    "PQ_dagger",
-    "mIoU",
-    "PTQ",
-    "sPTQ",
-    "PAT",
-    "TQ",
-    "LSTQ",
-    "S_assoc",
-    "S_cls",
-];
+/// Declares a metrics struct whose `f64` metrics are listed once, each
+/// with its JSON key, in print order. Gives the struct (the other fields
+/// before and after the metrics, as written), `$keys` (the keys), `get`
+/// (a metric by key) and `read_metrics` (the metrics of a JSON object,
+/// `null` as NaN, the other fields at their defaults), so a metric cannot
+/// be missing from one of them.
+macro_rules! keyed_metrics {
+    (
+        $(#[$attr:meta])*
+        pub struct $name:ident {
+            $($(#[$head_attr:meta])* pub $head:ident: $head_ty:ty,)*
+            metrics {
+                $($(#[$field_attr:meta])* $field:ident = $key:literal,)*
+            }
+            $($(#[$tail_attr:meta])* pub $tail:ident: $tail_ty:ty,)*
+        }
+        $(#[$keys_attr:meta])*
+        pub const $keys:ident;
+    ) => {
+        $(#[$keys_attr])*
+        pub const $keys: [&str; [$($key),*].len()] = [$($key),*];
 
-/// One class's results.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ClassMetrics {
-    /// Devkit class name.
-    pub name: String,
-    /// Thing (tracked) or stuff.
-    pub thing: bool,
-    /// PQ.
-    pub pq: f64,
-    /// SQ.
-    pub sq: f64,
-    /// RQ.
-    pub rq: f64,
-    /// Semantic IoU.
-    pub iou: f64,
-    /// PTQ (equals PQ for stuff).
-    pub ptq: f64,
-    /// Soft PTQ.
-    pub sptq: f64,
-    /// True positive segments.
-    pub tp: u64,
-    /// False positive segments.
-    pub fp: u64,
-    /// False negative segments.
-    pub fn_: u64,
-    /// ID switches.
-    pub id_switches: u64,
+        $(#[$attr])*
+        pub struct $name {
+            $($(#[$head_attr])* pub $head: $head_ty,)*
+            $($(#[$field_attr])* pub $field: f64,)*
+            $($(#[$tail_attr])* pub $tail: $tail_ty,)*
+        }
+
+        impl $name {
+            /// A metric by its JSON key.
+            pub fn get(&self, key: &str) -> Option<f64> {
+                match key {
+                    $($key => Some(self.$field),)*
+                    _ => None,
+                }
+            }
+
+            /// The metrics of the JSON object `v` (`null` is NaN; `what`
+            /// names it in errors), the other fields at their defaults.
+            fn read_metrics(v: &Value, what: &str) -> Result<Self, String> {
+                Ok(Self {
+                    $($field: num(v, $key, what)?,)*
+                    ..Self::default()
+                })
+            }
+        }
+    };
 }
 
-/// Every metric of an evaluation, as fractions (devkit NaN where a mean
-/// has no terms).
-#[derive(Clone, Debug, PartialEq)]
-pub struct MetricsReport {
-    /// `semantickitti` or `nuscenes`.
-    pub dataset: String,
-    /// Minimum points of a counted segment.
-    pub min_points: usize,
-    /// Frames evaluated.
-    pub frames: u64,
-    /// Sequences evaluated.
-    pub sequences: u64,
-    /// Panoptic quality.
-    pub pq: f64,
-    /// Segmentation quality.
-    pub sq: f64,
-    /// Recognition quality.
-    pub rq: f64,
-    /// PQ for things, IoU for stuff.
-    pub pq_dagger: f64,
-    /// Mean IoU.
-    pub miou: f64,
-    /// Panoptic tracking quality.
-    pub ptq: f64,
-    /// Soft PTQ.
-    pub sptq: f64,
-    /// Panoptic tracking (harmonic mean of PQ and TQ).
-    pub pat: f64,
-    /// Tracking quality.
-    pub tq: f64,
-    /// LiDAR segmentation and tracking quality.
-    pub lstq: f64,
-    /// Association score.
-    pub s_assoc: f64,
-    /// Classification score (mIoU).
-    pub s_cls: f64,
-    /// Per class, in class-id order.
-    pub per_class: Vec<ClassMetrics>,
+keyed_metrics! {
+    /// One class's results.
+    #[derive(Clone, Debug, Default, PartialEq)]
+    pub struct ClassMetrics {
+        /// Devkit class name.
+        pub name: String,
+        /// Thing (tracked) or stuff.
+        pub thing: bool,
+        metrics {
+            /// PQ.
+            pq = "PQ",
+            /// SQ.
+            sq = "SQ",
+            /// RQ.
+            rq = "RQ",
+            /// Semantic IoU.
+            iou = "IoU",
+            /// PTQ (equals PQ for stuff).
+            ptq = "PTQ",
+            /// Soft PTQ.
+            sptq = "sPTQ",
+        }
+        /// True positive segments.
+        pub tp: u64,
+        /// False positive segments.
+        pub fp: u64,
+        /// False negative segments.
+        pub fn_: u64,
+        /// ID switches.
+        pub id_switches: u64,
+    }
+    /// The per-class metric keys of the JSON report (the fractions of
+    /// `per_class`), in print order.
+    pub const CLASS_KEYS;
+}
+
+keyed_metrics! {
+    /// Every metric of an evaluation, as fractions (devkit NaN where a mean
+    /// has no terms).
+    #[derive(Clone, Debug, Default, PartialEq)]
+    pub struct MetricsReport {
+        /// `semantickitti` or `nuscenes`.
+        pub dataset: String,
+        /// Minimum points of a counted segment.
+        pub min_points: usize,
+        /// Frames evaluated.
+        pub frames: u64,
+        /// Sequences evaluated.
+        pub sequences: u64,
+        metrics {
+            /// Panoptic quality.
+            pq = "PQ",
+            /// Segmentation quality.
+            sq = "SQ",
+            /// Recognition quality.
+            rq = "RQ",
+            /// PQ for things, IoU for stuff.
+            pq_dagger = "PQ_dagger",
+            /// Mean IoU.
+            miou = "mIoU",
+            /// Panoptic tracking quality.
+            ptq = "PTQ",
+            /// Soft PTQ.
+            sptq = "sPTQ",
+            /// Panoptic tracking (harmonic mean of PQ and TQ).
+            pat = "PAT",
+            /// Tracking quality.
+            tq = "TQ",
+            /// LiDAR segmentation and tracking quality.
+            lstq = "LSTQ",
+            /// Association score.
+            s_assoc = "S_assoc",
+            /// Classification score (mIoU).
+            s_cls = "S_cls",
+        }
+        /// Per class, in class-id order.
+        pub per_class: Vec<ClassMetrics>,
+    }
+    /// The overall metric keys of the JSON report, in print order.
+    pub const METRIC_KEYS;
 }
 
 fn num(v: &Value, key: &str, what: &str) -> Result<f64, String> {
@@ -104,25 +151,6 @@ fn count(v: &Value, key: &str, what: &str) -> Result<u64, String> {
 }
 
 impl MetricsReport {
-    /// An overall metric by its JSON key.
-    pub fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "PQ" => self.pq,
-            "SQ" => self.sq,
-            "RQ" => self.rq,
-            "PQ_dagger" => self.pq_dagger,
-            "mIoU" => self.miou,
-            "PTQ" => self.ptq,
-            "sPTQ" => self.sptq,
-            "PAT" => self.pat,
-            "TQ" => self.tq,
-            "LSTQ" => self.lstq,
-            "S_assoc" => self.s_assoc,
-            "S_cls" => self.s_cls,
-            _ => return None,
-        })
-    }
-
     /// The JSON object: the [`METRIC_KEYS`], `per_class` (name -> PQ, SQ,
     /// RQ, IoU, PTQ, sPTQ, TP, FP, FN, IDS), `dataset`, `min_points`,
     /// `frames`, `sequences`.
@@ -153,26 +181,21 @@ impl MetricsReport {
     /// Reads [`MetricsReport::to_json`]'s object back (`null` is NaN);
     /// `what` names the source in errors. Classes come back in name order.
     pub fn from_json(v: &Value, what: &str) -> Result<Self, String> {
-        let g = |k: &str| num(v, k, what);
         let per_class = v["per_class"]
             .as_object()
             .ok_or_else(|| format!("{what}: per_class is not an object"))?
             .iter()
             .map(|(name, c)| {
                 let w = format!("{what}: per_class.{name}");
+                let metrics = ClassMetrics::read_metrics(c, &w)?;
                 Ok(ClassMetrics {
                     name: name.clone(),
                     thing: c["thing"].as_bool().unwrap_or(false),
-                    pq: num(c, "PQ", &w)?,
-                    sq: num(c, "SQ", &w)?,
-                    rq: num(c, "RQ", &w)?,
-                    iou: num(c, "IoU", &w)?,
-                    ptq: num(c, "PTQ", &w)?,
-                    sptq: num(c, "sPTQ", &w)?,
                     tp: count(c, "TP", &w)?,
                     fp: count(c, "FP", &w)?,
                     fn_: count(c, "FN", &w)?,
                     id_switches: count(c, "IDS", &w)?,
+                    ..metrics
                 })
             })
             .collect::<Result<Vec<_>, String>>()?;
@@ -184,19 +207,8 @@ impl MetricsReport {
             min_points: count(v, "min_points", what)? as usize,
             frames: count(v, "frames", what)?,
             sequences: count(v, "sequences", what)?,
-            pq: g("PQ")?,
-            sq: g("SQ")?,
-            rq: g("RQ")?,
-            pq_dagger: g("PQ_dagger")?,
-            miou: g("mIoU")?,
-            ptq: g("PTQ")?,
-            sptq: g("sPTQ")?,
-            pat: g("PAT")?,
-            tq: g("TQ")?,
-            lstq: g("LSTQ")?,
-            s_assoc: g("S_assoc")?,
-            s_cls: g("S_cls")?,
             per_class,
+            ..MetricsReport::read_metrics(v, what)?
         })
     }
 

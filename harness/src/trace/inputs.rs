@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use fourd_core::config::{ClassSet, Config};
 
 use super::{record_trace, write_trace, TraceInputs, DEFAULT_TRACE_FRAMES};
+use crate::data::DriveRead;
 use crate::eval::sources::{
     max_cameras, read_nuscenes_with, read_semantickitti_with, sequence_class_set,
     simulate_sequence, Source,
@@ -81,7 +82,12 @@ pub fn trace_inputs(args: &TraceOptions) -> Result<TraceInputs, String> {
     let image = (w as u32, h as u32);
     let mut seq = match source {
         Source::SemanticKitti(dir) => {
-            let seq = read_semantickitti_with(dir, Some(frames), Some(image), cams)?;
+            let what = DriveRead {
+                frames: Some(frames),
+                image: Some(image),
+                max_cameras: cams,
+            };
+            let seq = read_semantickitti_with(dir, what)?;
             let found = seq.cameras.first().map_or(0, Vec::len);
             if args.cameras.is_some_and(|c| found < c) {
                 return Err(format!(
