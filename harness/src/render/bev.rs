@@ -79,10 +79,8 @@ pub fn screen_axes(set: ClassSet, x: f32, y: f32) -> (f32, f32) {
 /// [`MIN_PANEL_PX`]`..=`[`MAX_PANEL_PX`], a non-finite or non-positive
 /// extent, points and labels of different lengths, non-finite
 /// coordinates, semantic ids the dataset does not have.
-// The tuple slice is the API the demo and eval commands call.
-#[allow(clippy::type_complexity)]
 pub fn bev_panel_png(
-    panels: &[(&str, &[[f32; 4]], &[u32])],
+    panels: &[Panel<'_>],
     set: ClassSet,
     extent_m: f32,
     size_px: u32,
