@@ -364,7 +364,7 @@ fn linear_relu_clamp_equals_relu_lut() {
                 max: 127
             }
         );
-        let mut parts = *layer.parts();
+        let mut parts = layer.parts();
         parts.epilogue = parts.epilogue.with_act(ActI8::Lut(&lut)).unwrap();
         let via_lut = LinearI8::new(parts).unwrap();
         let mut y1 = vec![0i8; rows * 13];

@@ -489,7 +489,7 @@ impl Load for I8Backend {
             )?;
             let io = DqIo::new(input, residual, output)?;
             return Ok(I8Op {
-                kernel: I8Kernel::Float(LinearDq { layer, io }),
+                kernel: I8Kernel::Float(LinearDq::new(layer, io)),
                 output,
             });
         }
@@ -533,7 +533,7 @@ impl Load for I8Backend {
                 <F32Backend as Load>::conv2d(m, arena, name, shape, (), residual.map(|_| ()), act)?;
             let io = DqIo::new(input, residual, output)?;
             return Ok(I8Op {
-                kernel: I8Kernel::Float(Conv2dDq { layer, io }),
+                kernel: I8Kernel::Float(Conv2dDq::new(layer, io)),
                 output,
             });
         }

@@ -68,7 +68,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, QuantParams, Requant};
-use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
+use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
 
 /// Output size of a convolution or pooling window along one dimension:
@@ -224,17 +224,81 @@ pub(crate) fn tap_range(
 }
 
 // ---------------------------------------------------------------------------
-// f32
+// the layer
 // ---------------------------------------------------------------------------
 
-/// The f32 convolution: weights, bias and activation bound to a shape.
+/// A convolution in any precision: the validated shape, the weights
+/// (`[c_out][k][k][c_in]`) and what the layer keeps of its precision
+/// ([`DotLayer`]). [`Conv2dF32`], [`Conv2dI8`] and
+/// [`Conv2dDq`](crate::kernels::conv2d_dq::Conv2dDq) are its precisions;
+/// [`Conv2d::run`] runs any of them.
 #[derive(Clone, Copy, Debug)]
-pub struct Conv2dF32<'a> {
-    pub(crate) shape: Conv2dShape,
-    pub(crate) dims: Conv2dDims,
-    pub(crate) weights: &'a [f32],
-    pub(crate) bias: Option<&'a [f32]>,
-    pub(crate) act: Activation,
+pub struct Conv2d<'a, L: DotLayer> {
+    shape: Conv2dShape,
+    dims: Conv2dDims,
+    weights: &'a [<L::Dot as DotPolicy>::Weight],
+    layer: L,
+}
+
+/// The f32 convolution: weights, bias and activation bound to a shape.
+pub type Conv2dF32<'a> = Conv2d<'a, F32Dot<'a>>;
+
+impl<'a, L: DotLayer> Conv2d<'a, L> {
+    /// The validated sizes.
+    pub fn dims(&self) -> Conv2dDims {
+        self.dims
+    }
+
+    /// What the layer keeps of its precision.
+    pub(crate) fn layer(&self) -> &L {
+        &self.layer
+    }
+
+    /// The same weights and shape in another precision `layer`.
+    pub(crate) fn with_layer<M>(&self, layer: M) -> Conv2d<'a, M>
+    where
+        M: DotLayer<Dot: DotPolicy<Weight = <L::Dot as DotPolicy>::Weight>>,
+    {
+        Conv2d {
+            shape: self.shape,
+            dims: self.dims,
+            weights: self.weights,
+            layer,
+        }
+    }
+
+    /// `out = act(bias + conv(input) [+ residual])` in the layer's
+    /// precision (int8: `act(requant(bias + conv(input - zp_in)) [+
+    /// residual])`; a float layer of an int8 model: `quantize` of the f32
+    /// result on the dequantised input and residual).
+    ///
+    /// NaN (f32): a NaN (or inf) input value reaches every output whose
+    /// window covers it (ReLU keeps NaN: [`Activation::eval`]); outputs
+    /// whose window does not cover it are unaffected (padding taps are
+    /// skipped, not multiplied). NaN weights/bias/residual propagate
+    /// likewise.
+    ///
+    /// `residual` is optional for an f32 layer and required exactly when an
+    /// int8 layer was prepared with residual parameters. Errors:
+    /// `InvalidParameter` (`"conv2d.residual"`) for a residual missing
+    /// although prepared, or given although not prepared
+    /// ([`DotLayer::check_residual`]); `ShapeMismatch` for
+    /// `"conv2d.input"`, `"conv2d.residual"`, `"conv2d.output"`.
+    pub fn run<E: Executor>(
+        &self,
+        exec: &E,
+        input: &[<L::Dot as DotPolicy>::In],
+        residual: Option<&[<L::Dot as DotPolicy>::In]>,
+        out: &mut [<L::Dot as DotPolicy>::Out],
+    ) -> Result<()> {
+        self.layer
+            .check_residual("conv2d.residual", residual.is_some())?;
+        // int8: int32 accumulator, integer units of s_in*s_w[co];
+        // |acc| <= max|bias| + k*k*c_in*127*X < 2^31 (prepare).
+        let g = (&self.shape, &self.dims);
+        let pol = self.layer.policy();
+        conv2d_run(exec, &pol, g, self.weights, input, residual, out)
+    }
 }
 
 impl<'a> Conv2dF32<'a> {
@@ -251,46 +315,12 @@ impl<'a> Conv2dF32<'a> {
         if let Some(b) = bias {
             check_len("conv2d.bias", shape.c_out, b.len())?;
         }
-        Ok(Conv2dF32 {
+        Ok(Conv2d {
             shape,
             dims,
             weights,
-            bias,
-            act,
+            layer: F32Dot { bias, act },
         })
-    }
-
-    /// The validated sizes.
-    pub fn dims(&self) -> Conv2dDims {
-        self.dims
-    }
-
-    /// `out = act(bias + conv(input) + residual)`.
-    ///
-    /// NaN: a NaN (or inf) input value reaches every output whose window
-    /// covers it (ReLU keeps NaN: [`Activation::eval`]); outputs whose window
-    /// does not cover it are unaffected (padding taps are skipped, not
-    /// multiplied). NaN weights/bias/residual propagate likewise.
-    ///
-    /// Errors: `ShapeMismatch` for `"conv2d.input"`, `"conv2d.residual"`,
-    /// `"conv2d.output"`.
-    pub fn run<E: Executor>(
-        &self,
-        exec: &E,
-        input: &[f32],
-        residual: Option<&[f32]>,
-        out: &mut [f32],
-    ) -> Result<()> {
-        let g = (&self.shape, &self.dims);
-        conv2d_run(exec, &self.policy(), g, self.weights, input, residual, out)
-    }
-
-    /// The element policy of this layer's math.
-    pub(crate) fn policy(&self) -> F32Dot<'a> {
-        F32Dot {
-            bias: self.bias,
-            act: self.act,
-        }
     }
 }
 
@@ -300,7 +330,7 @@ impl<'a> Conv2dF32<'a> {
 /// [`DotPolicy::bias`] (or [`DotPolicy::zero`]), then kernel rows `ky`
 /// ascending, each one [`DotPolicy::dot`] over the contiguous valid columns
 /// and channels (padding taps skipped), then [`DotPolicy::finish`].
-pub(crate) fn conv2d_run<P: DotPolicy, E: Executor>(
+fn conv2d_run<P: DotPolicy, E: Executor>(
     exec: &E,
     pol: &P,
     (s, d): (&Conv2dShape, &Conv2dDims),
@@ -389,17 +419,11 @@ pub const fn conv2d_i8_prepare_plan(plan: ArenaPlan, c_out: usize) -> ArenaPlan 
     plan.slice::<Requant>(c_out)
 }
 
-/// A prepared int8 convolution: integer-only hot path.
-#[derive(Clone, Copy, Debug)]
-pub struct Conv2dI8<'a> {
-    shape: Conv2dShape,
-    dims: Conv2dDims,
-    weights: &'a [i8],
-    /// The bias (empty for none), the input zero point, and the output
-    /// stage: per channel `s_in*s_w[c]/s_out` (times 2^12 with a residual),
-    /// residual, activation.
-    pol: I8Dot<'a>,
-}
+/// A prepared int8 convolution: integer-only hot path. Its policy is
+/// [`I8Dot::with_zero_point`]: the bias (empty for none), the input zero
+/// point subtracted per element, and the output stage (per channel
+/// `s_in*s_w[c]/s_out`, times 2^12 with a residual; residual; activation).
+pub type Conv2dI8<'a> = Conv2d<'a, I8Dot<'a>>;
 
 impl<'a> Conv2dI8<'a> {
     /// Validates everything and derives the multipliers into `requant`
@@ -433,11 +457,11 @@ impl<'a> Conv2dI8<'a> {
                 requested: usize::try_from(bound).unwrap_or(usize::MAX),
             });
         }
-        Ok(Conv2dI8 {
+        Ok(Conv2d {
             shape,
             dims,
             weights,
-            pol: I8Dot::with_zero_point(bias.unwrap_or(&[]), epilogue, input.zero_point),
+            layer: I8Dot::with_zero_point(bias.unwrap_or(&[]), epilogue, input.zero_point),
         })
     }
 
@@ -446,34 +470,6 @@ impl<'a> Conv2dI8<'a> {
     pub fn prepare_in(cfg: &Conv2dI8Config<'a>, arena: &mut Arena<'a>) -> Result<Self> {
         let requant = arena.alloc::<Requant>(cfg.shape.c_out)?;
         Self::prepare(cfg, requant)
-    }
-
-    /// The validated sizes.
-    pub fn dims(&self) -> Conv2dDims {
-        self.dims
-    }
-
-    /// `out = act(requant(bias + conv(input - zp_in)) [+ residual])`.
-    ///
-    /// `residual` must be given exactly when the config had residual
-    /// parameters. Errors: `ShapeMismatch` for `"conv2d.input"`,
-    /// `"conv2d.output"`, `"conv2d.residual"`; `InvalidParameter`
-    /// (`"conv2d.residual"`) for a residual missing although prepared, or
-    /// given although not prepared ([`EpilogueI8::check_residual`](crate::kernels::epilogue::EpilogueI8::check_residual)).
-    pub fn run<E: Executor>(
-        &self,
-        exec: &E,
-        input: &[i8],
-        residual: Option<&[i8]>,
-        out: &mut [i8],
-    ) -> Result<()> {
-        self.pol
-            .epilogue
-            .check_residual("conv2d.residual", residual.is_some())?;
-        // int32 accumulator, integer units of s_in*s_w[co];
-        // |acc| <= max|bias| + k*k*c_in*127*X < 2^31 (prepare).
-        let g = (&self.shape, &self.dims);
-        conv2d_run(exec, &self.pol, g, self.weights, input, residual, out)
     }
 }
 

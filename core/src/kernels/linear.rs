@@ -60,7 +60,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, QuantParams, Requant};
-use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
+use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
 
@@ -84,17 +84,54 @@ pub(crate) fn row_mut<T>(s: &mut [T], r: usize, len: usize) -> &mut [T] {
 }
 
 // ---------------------------------------------------------------------------
-// f32
+// the layer
 // ---------------------------------------------------------------------------
 
-/// A validated f32 fully connected layer (a view of its weights).
+/// A validated fully connected layer in any precision: a view of its
+/// weights (`[c_out][c_in]`) and what the layer keeps of its precision
+/// ([`DotLayer`]). [`LinearF32`], [`LinearI8`] and
+/// [`LinearDq`](crate::kernels::linear_dq::LinearDq) are its precisions;
+/// [`linear`] runs any of them.
 #[derive(Clone, Copy, Debug)]
-pub struct LinearF32<'a> {
+pub struct Linear<'a, L: DotLayer> {
     c_in: usize,
     c_out: usize,
-    weights: &'a [f32],
-    bias: Option<&'a [f32]>,
-    act: Activation,
+    weights: &'a [<L::Dot as DotPolicy>::Weight],
+    layer: L,
+}
+
+/// A validated f32 fully connected layer.
+pub type LinearF32<'a> = Linear<'a, F32Dot<'a>>;
+
+impl<'a, L: DotLayer> Linear<'a, L> {
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.c_in
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.c_out
+    }
+    /// The weights, `[c_out][c_in]`.
+    pub fn weights(&self) -> &'a [<L::Dot as DotPolicy>::Weight] {
+        self.weights
+    }
+    /// What the layer keeps of its precision.
+    pub(crate) fn layer(&self) -> &L {
+        &self.layer
+    }
+    /// The same weights in another precision `layer` (its shape unchanged).
+    pub(crate) fn with_layer<M>(&self, layer: M) -> Linear<'a, M>
+    where
+        M: DotLayer<Dot: DotPolicy<Weight = <L::Dot as DotPolicy>::Weight>>,
+    {
+        Linear {
+            c_in: self.c_in,
+            c_out: self.c_out,
+            weights: self.weights,
+            layer,
+        }
+    }
 }
 
 impl<'a> LinearF32<'a> {
@@ -116,41 +153,21 @@ impl<'a> LinearF32<'a> {
         if let Some(b) = bias {
             check_len("linear.bias", c_out, b.len())?;
         }
-        Ok(LinearF32 {
+        Ok(Linear {
             c_in,
             c_out,
             weights,
-            bias,
-            act,
+            layer: F32Dot { bias, act },
         })
     }
 
-    /// Input channels.
-    pub fn c_in(&self) -> usize {
-        self.c_in
-    }
-    /// Output channels.
-    pub fn c_out(&self) -> usize {
-        self.c_out
-    }
     /// The activation.
     pub fn act(&self) -> Activation {
-        self.act
-    }
-    /// The weights, `[c_out][c_in]`.
-    pub fn weights(&self) -> &'a [f32] {
-        self.weights
+        self.layer.act
     }
     /// The bias, `[c_out]`, if any.
     pub fn bias(&self) -> Option<&'a [f32]> {
-        self.bias
-    }
-    /// The element policy of this layer's math.
-    pub(crate) fn policy(&self) -> F32Dot<'a> {
-        F32Dot {
-            bias: self.bias,
-            act: self.act,
-        }
+        self.layer.bias
     }
 }
 
@@ -208,21 +225,37 @@ pub(crate) fn linear_run<P: DotPolicy, E: Executor>(
     Ok(())
 }
 
-/// `y = act(x W^T + b [+ residual])` in f32 for `rows` rows, split by output
-/// rows through `exec`. `x` is `rows x c_in`, `residual` and `out` are
-/// `rows x c_out`.
-pub fn linear_f32<E: Executor>(
+/// `y = act(x W^T + b [+ residual])` for `rows` rows in the layer's
+/// precision, split by output rows through `exec`. `x` is `rows x c_in`,
+/// `residual` and `out` are `rows x c_out`. An f32 layer takes a residual
+/// or not; an int8 layer (and a float layer of an int8 model) requires one
+/// exactly when it was prepared with residual parameters.
+///
+/// Errors: `InvalidParameter` (`"linear.residual"`) for a residual whose
+/// presence differs from the prepared parameters, then `ShapeMismatch` for
+/// any wrong length.
+pub fn linear<E: Executor, L: DotLayer>(
     exec: &E,
-    layer: &LinearF32<'_>,
+    layer: &Linear<'_, L>,
     rows: usize,
-    x: &[f32],
-    residual: Option<&[f32]>,
-    out: &mut [f32],
+    x: &[<L::Dot as DotPolicy>::In],
+    residual: Option<&[<L::Dot as DotPolicy>::In]>,
+    out: &mut [<L::Dot as DotPolicy>::Out],
 ) -> Result<()> {
-    let pol = layer.policy();
-    let (c_in, c_out, w) = (layer.c_in, layer.c_out, layer.weights);
-    linear_run(exec, &pol, c_in, c_out, w, rows, x, residual, out)
+    let l = layer;
+    l.layer
+        .check_residual("linear.residual", residual.is_some())?;
+    // int8: acc i32 at s_in * s_w[o]; `LinearI8::new` bounds it below 2^31.
+    let pol = l.layer.policy();
+    linear_run(
+        exec, &pol, l.c_in, l.c_out, l.weights, rows, x, residual, out,
+    )
 }
+
+/// [`linear`] under the name the f32 tests call.
+pub use self::linear as linear_f32;
+/// [`linear`] under the name the int8 tests call.
+pub use self::linear as linear_i8;
 
 // ---------------------------------------------------------------------------
 // int8
@@ -248,10 +281,8 @@ pub struct LinearI8Parts<'a> {
 
 /// A validated int8 fully connected layer: a plain view of slices, the hot
 /// path uses integers only. See the module docs for the pipeline and bounds.
-#[derive(Clone, Copy, Debug)]
-pub struct LinearI8<'a> {
-    p: LinearI8Parts<'a>,
-}
+/// Its policy is [`I8Dot::folded`]: the bias holds the input zero point.
+pub type LinearI8<'a> = Linear<'a, I8Dot<'a>>;
 
 /// Float description of an int8 layer, for [`LinearI8::prepare`]. The
 /// fields mean what the same fields of `Conv2dI8Config` and
@@ -319,7 +350,12 @@ impl<'a> LinearI8<'a> {
                 max: headroom,
             });
         }
-        Ok(LinearI8 { p })
+        Ok(Linear {
+            c_in: p.c_in,
+            c_out: p.c_out,
+            weights: p.weights,
+            layer: I8Dot::folded(p.bias, p.epilogue),
+        })
     }
 
     /// Derives the int8 parameters from float scales into caller storage,
@@ -382,42 +418,18 @@ impl<'a> LinearI8<'a> {
         Self::prepare(cfg, requant, folded_bias)
     }
 
-    /// Input channels.
-    pub fn c_in(&self) -> usize {
-        self.p.c_in
-    }
-    /// Output channels.
-    pub fn c_out(&self) -> usize {
-        self.p.c_out
-    }
     /// Whether the layer adds a residual (then every call must pass one).
     pub fn has_residual(&self) -> bool {
-        self.p.epilogue.has_residual()
+        self.layer.epilogue.has_residual()
     }
     /// The validated parameters.
-    pub fn parts(&self) -> &LinearI8Parts<'a> {
-        &self.p
+    pub fn parts(&self) -> LinearI8Parts<'a> {
+        LinearI8Parts {
+            c_in: self.c_in,
+            c_out: self.c_out,
+            weights: self.weights,
+            bias: self.layer.bias,
+            epilogue: self.layer.epilogue,
+        }
     }
-}
-
-/// `y = act(x W^T + b [+ residual])` in int8 for `rows` rows, split by
-/// output rows through `exec`. `x` is `rows x c_in`, `residual` (required
-/// exactly when the layer was prepared with residual parameters) and `out`
-/// are `rows x c_out`.
-pub fn linear_i8<E: Executor>(
-    exec: &E,
-    layer: &LinearI8<'_>,
-    rows: usize,
-    x: &[i8],
-    residual: Option<&[i8]>,
-    out: &mut [i8],
-) -> Result<()> {
-    let p = &layer.p;
-    p.epilogue
-        .check_residual("linear.residual", residual.is_some())?;
-    // acc: i32 at s_in * s_w[o]; `LinearI8::new` bounds it below 2^31.
-    let pol = I8Dot::folded(p.bias, p.epilogue);
-    linear_run(
-        exec, &pol, p.c_in, p.c_out, p.weights, rows, x, residual, out,
-    )
 }

@@ -18,7 +18,7 @@ use crate::kernels::bilinear::bilinear_sample_f32;
 use crate::kernels::concat::concat_f32;
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32};
 use crate::kernels::layer_norm::{layer_norm_f32, LayerNormF32};
-use crate::kernels::linear::{linear_f32, LinearF32};
+use crate::kernels::linear::{linear, LinearF32};
 use crate::kernels::panoptic::{
     panoptic_points_f32, panoptic_queries_f32, PanopticPoints, PanopticPointsIn,
 };
@@ -173,7 +173,7 @@ impl Numerics for F32Backend {
         x: LinearIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        linear_f32(exec, layer, x.rows, x.x, x.residual, out)
+        linear(exec, layer, x.rows, x.x, x.residual, out)
     }
     fn add<E: Executor>(
         exec: &E,
@@ -200,7 +200,7 @@ impl Numerics for F32Backend {
     ) -> Result<()> {
         attention_f32(exec, layer, x, out, arena)
     }
-    /// `linear_f32` with `q` as the `[T][D]` weights: each logit is the dot
+    /// [`linear`] with `q` as the `[T][D]` weights: each logit is the dot
     /// product in channel order `c = 0, 1, ...` (NaN propagates).
     fn mask_logits<E: Executor>(
         exec: &E,
@@ -210,7 +210,7 @@ impl Numerics for F32Backend {
         _arena: &mut Arena<'_>,
     ) -> Result<()> {
         let lin = LinearF32::new(layer.d, layer.t, x.q, None, Activation::Identity)?;
-        linear_f32(exec, &lin, x.n, x.z, None, out)
+        linear(exec, &lin, x.n, x.z, None, out)
     }
     fn scatter_mean<E: Executor>(
         exec: &E,

@@ -23,8 +23,8 @@ use crate::kernels::conv2d::{Conv2dDims, Conv2dI8};
 use crate::kernels::conv2d_dq::Conv2dDq;
 use crate::kernels::epilogue::{ActI8, EpilogueI8};
 use crate::kernels::layer_norm::{layer_norm_i8, LayerNormI8};
-use crate::kernels::linear::{check_quant_params, linear_i8, LinearI8, LinearI8Parts};
-use crate::kernels::linear_dq::{linear_dq, LinearDq};
+use crate::kernels::linear::{check_quant_params, linear, LinearI8, LinearI8Parts};
+use crate::kernels::linear_dq::LinearDq;
 use crate::kernels::panoptic::{
     panoptic_points_i8, panoptic_queries_i8, PanopticI8, PanopticPoints, PanopticPointsIn,
 };
@@ -101,7 +101,7 @@ impl<'m> Conv2dI8Layer<'m> {
     pub fn dims(&self) -> Conv2dDims {
         match &self.kernel {
             I8Kernel::Int8(k) => k.dims(),
-            I8Kernel::Float(f) => f.layer.dims(),
+            I8Kernel::Float(f) => f.dims(),
         }
     }
 }
@@ -118,7 +118,7 @@ impl<'m> LinearI8Layer<'m> {
     pub fn dims(&self) -> (usize, usize) {
         match &self.kernel {
             I8Kernel::Int8(k) => (k.c_in(), k.c_out()),
-            I8Kernel::Float(f) => (f.layer.c_in(), f.layer.c_out()),
+            I8Kernel::Float(f) => (f.c_in(), f.c_out()),
         }
     }
 }
@@ -416,8 +416,8 @@ impl Numerics for I8Backend {
         out: &mut [i8],
     ) -> Result<()> {
         match &layer.kernel {
-            I8Kernel::Int8(k) => linear_i8(exec, k, x.rows, x.x, x.residual, out),
-            I8Kernel::Float(f) => linear_dq(exec, f, x.rows, x.x, x.residual, out),
+            I8Kernel::Int8(k) => linear(exec, k, x.rows, x.x, x.residual, out),
+            I8Kernel::Float(f) => linear(exec, f, x.rows, x.x, x.residual, out),
         }
     }
     fn add<E: Executor>(
@@ -481,7 +481,7 @@ impl Numerics for I8Backend {
             bias,
             epilogue: layer.epilogue,
         })?;
-        linear_i8(exec, &lin, n, z, None, out)
+        linear(exec, &lin, n, z, None, out)
     }
 
     fn scatter_mean<E: Executor>(
