@@ -12,7 +12,7 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::SingleThread;
 use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_testkit::rng::Rng;
 use std::hint::black_box;
 
@@ -29,13 +29,15 @@ fn int8_case(c: &mut Criterion, group: &str, s: Conv2dShape) {
     let ws = vec![0.005f32; s.c_out];
     let cfg = Conv2dI8Config {
         shape: s,
-        weights: &w,
-        weight_scales: &ws,
-        bias: Some(&b),
-        input: QuantParams::new(0.05, -10).unwrap(),
-        output: QuantParams::new(0.5, -128).unwrap(),
-        residual: None,
-        act: ActI8::relu(-128),
+        layer: I8LayerConfig {
+            weights: &w,
+            weight_scales: &ws,
+            bias: Some(&b),
+            input: QuantParams::new(0.05, -10).unwrap(),
+            output: QuantParams::new(0.5, -128).unwrap(),
+            residual: None,
+            act: ActI8::relu(-128),
+        },
     };
     let mut rq = vec![Requant::ZERO; s.c_out];
     let conv = Conv2dI8::prepare(&cfg, &mut rq).unwrap();

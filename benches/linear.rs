@@ -7,7 +7,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::SingleThread;
 use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::layer_norm::{
     layer_norm_f32, layer_norm_i8, LayerNormChannelI8, LayerNormF32, LayerNormI8,
 };
@@ -36,13 +36,15 @@ fn bench_linear(c: &mut Criterion) {
     let cfg = LinearI8Config {
         c_in: C_IN,
         c_out: C_OUT,
-        weights: &w,
-        weight_scales: &ws,
-        bias: Some(&bias),
-        input: QuantParams::new(0.05, -3).unwrap(),
-        output: QuantParams::new(0.5, 10).unwrap(),
-        residual: None,
-        act: ActI8::relu(10),
+        layer: I8LayerConfig {
+            weights: &w,
+            weight_scales: &ws,
+            bias: Some(&bias),
+            input: QuantParams::new(0.05, -3).unwrap(),
+            output: QuantParams::new(0.5, 10).unwrap(),
+            residual: None,
+            act: ActI8::relu(10),
+        },
     };
     let (mut rq, mut b) = (vec![Requant::ZERO; C_OUT], vec![0i32; C_OUT]);
     let layer = LinearI8::prepare(&cfg, &mut rq, &mut b).unwrap();

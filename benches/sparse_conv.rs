@@ -12,7 +12,7 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::arena::Arena;
 use fourd_core::exec::{Executor, SingleThread};
 use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::{hash_slots, CoordHash};
 use fourd_core::kernels::sparse::kernel_map::*;
@@ -124,13 +124,15 @@ fn benches(c: &mut Criterion) {
             volume: 27,
             c_in: ch,
             c_out: ch,
-            weights: &wi,
-            weight_scales: &sw,
-            bias: Some(&bi),
-            input: QuantParams::new(0.05, -3).unwrap(),
-            output: QuantParams::new(0.1, -20).unwrap(),
-            residual: None,
-            act: ActI8::relu(-20),
+            layer: I8LayerConfig {
+                weights: &wi,
+                weight_scales: &sw,
+                bias: Some(&bi),
+                input: QuantParams::new(0.05, -3).unwrap(),
+                output: QuantParams::new(0.1, -20).unwrap(),
+                residual: None,
+                act: ActI8::relu(-20),
+            },
         };
         let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
         let mut buf = vec![0u8; sparse_conv_i8_scratch_bytes(ch, ch, parts) + 64];

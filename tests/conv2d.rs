@@ -30,7 +30,7 @@ use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::conv2d::{
     conv2d_i8_prepare_plan, conv_out_dim, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
 };
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
 use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8, Upsample2xShape};
 use fourd_core::Error;
@@ -205,13 +205,15 @@ fn i8_case(s: Conv2dShape, seed: u64, with_res: bool) -> I8Case {
 fn run_i8(c: &I8Case, act: ActI8, parts: usize) -> Vec<i8> {
     let cfg = Conv2dI8Config {
         shape: c.shape,
-        weights: &c.w,
-        weight_scales: &c.ws,
-        bias: Some(&c.b),
-        input: c.input,
-        output: c.output,
-        residual: c.residual,
-        act,
+        layer: I8LayerConfig {
+            weights: &c.w,
+            weight_scales: &c.ws,
+            bias: Some(&c.b),
+            input: c.input,
+            output: c.output,
+            residual: c.residual,
+            act,
+        },
     };
     let mut rq = vec![Requant::ZERO; c.shape.c_out];
     let conv = Conv2dI8::prepare(&cfg, &mut rq).unwrap();
@@ -549,13 +551,15 @@ fn cfg<'s>(
 ) -> Conv2dI8Config<'s> {
     Conv2dI8Config {
         shape,
-        weights: &[],
-        weight_scales: ws,
-        bias: None,
-        input: p(0.05, zp_in),
-        output: p(0.1, 0),
-        residual,
-        act: ActI8::identity(),
+        layer: I8LayerConfig {
+            weights: &[],
+            weight_scales: ws,
+            bias: None,
+            input: p(0.05, zp_in),
+            output: p(0.1, 0),
+            residual,
+            act: ActI8::identity(),
+        },
     }
 }
 
@@ -567,8 +571,11 @@ fn prepare_wb<'s>(
     requant: &'s mut [Requant],
 ) -> Result<Conv2dI8<'s>, Error> {
     let c = Conv2dI8Config {
-        weights,
-        bias,
+        layer: I8LayerConfig {
+            weights,
+            bias,
+            ..c.layer
+        },
         ..*c
     };
     Conv2dI8::prepare(&c, requant)
@@ -720,11 +727,11 @@ fn conv2d_i8_prepare_errors() {
     .unwrap_err();
     assert!(matches!(e, Error::NonFinite { index: 1, .. }), "{e:?}");
     let mut bad = c;
-    bad.output.scale = 0.0;
+    bad.layer.output.scale = 0.0;
     let e = prepare_wb(&bad, &w, None, &mut rq).unwrap_err();
     assert_err!(e, InvalidParameter, "conv2d.output");
     let mut bad = c;
-    bad.input.zero_point = 200;
+    bad.layer.input.zero_point = 200;
     assert!(matches!(
         prepare_wb(&bad, &w, None, &mut rq),
         Err(Error::OutOfRange { .. })
@@ -738,7 +745,13 @@ fn conv2d_i8_prepare_errors() {
     );
     // prepare_in carves exactly that plan (from an aligned start); one byte
     // less is too small.
-    let c = Conv2dI8Config { weights: &w, ..c };
+    let c = Conv2dI8Config {
+        layer: I8LayerConfig {
+            weights: &w,
+            ..c.layer
+        },
+        ..c
+    };
     let n = conv2d_i8_prepare_plan(ArenaPlan::new(), 3).bytes();
     let mut buf = ArenaBuffer::<64>::new();
     let conv = Conv2dI8::prepare_in(&c, &mut Arena::new(&mut buf.as_mut_bytes()[..n])).unwrap();

@@ -28,7 +28,7 @@ use fourd_core::graph::decoder::{
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::add::AddI8;
 use fourd_core::kernels::attention::{AttentionConfig, AttentionQuant};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::layer_norm::{LayerNormChannelI8, LayerNormF32, LayerNormI8};
 use fourd_core::kernels::linear::{LinearF32, LinearI8, LinearI8Config};
 use fourd_core::Error;
@@ -256,16 +256,18 @@ fn i8_weights(p: &'static F32Params, r: &Ranges, mask: bool) -> FusionBlockWeigh
         let cfg = LinearI8Config {
             c_in: *ci,
             c_out: *co,
-            weights: &qw.0,
-            weight_scales: &qw.1,
-            bias: Some(bias),
-            input: ip,
-            output,
-            residual: residual.map(|x| r.params(&x)),
-            act: if relu {
-                ActI8::relu(output.zero_point as i8)
-            } else {
-                ActI8::identity()
+            layer: I8LayerConfig {
+                weights: &qw.0,
+                weight_scales: &qw.1,
+                bias: Some(bias),
+                input: ip,
+                output,
+                residual: residual.map(|x| r.params(&x)),
+                act: if relu {
+                    ActI8::relu(output.zero_point as i8)
+                } else {
+                    ActI8::identity()
+                },
             },
         };
         let kernel = LinearI8::prepare_in(&cfg, &mut arena).unwrap();

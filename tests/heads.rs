@@ -20,7 +20,7 @@ use fourd_core::graph::heads::{
     MaskHeadF32, MaskHeadI8, MaskHeadI8Config, MaskPoolI8, MASK_HEAD_I8_MAX_D,
 };
 use fourd_core::graph::Ctx;
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::linear::{LinearF32, LinearI8, LinearI8Config};
 use fourd_core::kernels::scatter_mean::{scatter_mean_scratch_len, VoxelPoints, NOT_VOXELISED};
 use fourd_core::Error;
@@ -183,13 +183,15 @@ fn i8_heads(p: &ClassParams, r: &Ranges) -> Heads<'static, Ib> {
             &LinearI8Config {
                 c_in: D,
                 c_out: C1,
-                weights: wq,
-                weight_scales: ws,
-                bias: Some(bias),
-                input: qp,
-                output: out,
-                residual: None,
-                act: ActI8::identity(),
+                layer: I8LayerConfig {
+                    weights: wq,
+                    weight_scales: ws,
+                    bias: Some(bias),
+                    input: qp,
+                    output: out,
+                    residual: None,
+                    act: ActI8::identity(),
+                },
             },
             &mut arena,
         )

@@ -27,7 +27,7 @@ use fourd_core::graph::image::{
 };
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8};
 use fourd_core::Error;
@@ -233,13 +233,15 @@ fn i8_weights<'m>(g: &ImageGraph, q: &'m I8Params, arena: &mut Arena<'m>) -> Ima
         };
         let cfg = Conv2dI8Config {
             shape: c.shape,
-            weights: &q.w[i],
-            weight_scales: &q.s[i],
-            bias: Some(&q.b[i]),
-            input: q.ranges.params(c.input),
-            output,
-            residual: c.residual.map(|r| q.ranges.params(r)),
-            act,
+            layer: I8LayerConfig {
+                weights: &q.w[i],
+                weight_scales: &q.s[i],
+                bias: Some(&q.b[i]),
+                input: q.ranges.params(c.input),
+                output,
+                residual: c.residual.map(|r| q.ranges.params(r)),
+                act,
+            },
         };
         let kernel = Conv2dI8::prepare_in(&cfg, arena).unwrap();
         assert!(wv.convs.push(Conv2dI8Layer::int8(kernel, output)).is_ok());

@@ -32,7 +32,7 @@ use fourd_core::graph::image::{
 use fourd_core::graph::load::Load;
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::upsample::Upsample2xAddI8;
 use fourd_core::model::{DType, Model, Precision, TensorProblem};
 use fourd_core::Error;
@@ -294,22 +294,24 @@ fn hand_i8<'m>(
         };
         let cfg = Conv2dI8Config {
             shape: c.shape,
-            weights: map
-                .get(&format!("{}.weight", c.name))
-                .unwrap()
-                .as_i8()
-                .unwrap(),
-            weight_scales: f32_of(map, &format!("{}.weight_scale", c.name)),
-            bias: Some(
-                map.get(&format!("{}.bias", c.name))
+            layer: I8LayerConfig {
+                weights: map
+                    .get(&format!("{}.weight", c.name))
                     .unwrap()
-                    .as_i32()
+                    .as_i8()
                     .unwrap(),
-            ),
-            input: qp(map, c.input),
-            output,
-            residual: c.residual.map(|r| qp(map, r)),
-            act,
+                weight_scales: f32_of(map, &format!("{}.weight_scale", c.name)),
+                bias: Some(
+                    map.get(&format!("{}.bias", c.name))
+                        .unwrap()
+                        .as_i32()
+                        .unwrap(),
+                ),
+                input: qp(map, c.input),
+                output,
+                residual: c.residual.map(|r| qp(map, r)),
+                act,
+            },
         };
         let kernel = Conv2dI8::prepare_in(&cfg, arena).unwrap();
         assert!(wv.convs.push(Conv2dI8Layer::int8(kernel, output)).is_ok());

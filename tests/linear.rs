@@ -12,7 +12,7 @@ use fourd_core::arena::{Arena, ArenaPlan};
 use fourd_core::exec::{Sequential, SingleThread};
 use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::add::{add_f32, add_f32_inplace, add_i8, add_i8_inplace, AddI8};
-use fourd_core::kernels::epilogue::{ActI8, AddTerm, EpilogueI8};
+use fourd_core::kernels::epilogue::{ActI8, AddTerm, EpilogueI8, I8LayerConfig};
 use fourd_core::kernels::linear::{
     linear_f32, linear_i8, linear_i8_prepare_plan, LinearF32, LinearI8, LinearI8Config,
     LinearI8Parts,
@@ -66,13 +66,15 @@ impl I8Layer {
         let cfg = LinearI8Config {
             c_in: self.c_in,
             c_out: self.c_out,
-            weights: &self.w,
-            weight_scales: &self.ws,
-            bias: self.bias.as_deref(),
-            input: self.input,
-            output: pre,
-            residual: self.res,
-            act,
+            layer: I8LayerConfig {
+                weights: &self.w,
+                weight_scales: &self.ws,
+                bias: self.bias.as_deref(),
+                input: self.input,
+                output: pre,
+                residual: self.res,
+                act,
+            },
         };
         LinearI8::prepare(&cfg, &mut self.st_rq, &mut self.st_bias).unwrap()
     }
@@ -387,13 +389,15 @@ fn linear_i8_folds_input_zero_point_exactly() {
     let cfg = LinearI8Config {
         c_in,
         c_out,
-        weights: &w,
-        weight_scales: &ws,
-        bias: Some(&bias),
-        input: qp(1.0, -3),
-        output: qp(1.0, 2),
-        residual: None,
-        act: ActI8::identity(),
+        layer: I8LayerConfig {
+            weights: &w,
+            weight_scales: &ws,
+            bias: Some(&bias),
+            input: qp(1.0, -3),
+            output: qp(1.0, 2),
+            residual: None,
+            act: ActI8::identity(),
+        },
     };
     let mut buf = vec![0u8; linear_i8_prepare_plan(ArenaPlan::new(), c_out).bytes_unaligned()];
     let mut arena = Arena::new(&mut buf);
@@ -521,13 +525,15 @@ fn linear_bad_input() {
     let base = LinearI8Config {
         c_in: 3,
         c_out: 2,
-        weights: &wi,
-        weight_scales: &ws,
-        bias: None,
-        input: qp(0.1, 0),
-        output: qp(0.1, 0),
-        residual: None,
-        act: ActI8::identity(),
+        layer: I8LayerConfig {
+            weights: &wi,
+            weight_scales: &ws,
+            bias: None,
+            input: qp(0.1, 0),
+            output: qp(0.1, 0),
+            residual: None,
+            act: ActI8::identity(),
+        },
     };
     let prep = |cfg: &LinearI8Config<'_>| {
         let (mut r, mut b) = (vec![Requant::ZERO; cfg.c_out], vec![0i32; cfg.c_out]);
@@ -544,7 +550,10 @@ fn linear_bad_input() {
     );
     assert_eq!(
         prep(&LinearI8Config {
-            weight_scales: &ws[..1],
+            layer: I8LayerConfig {
+                weight_scales: &ws[..1],
+                ..base.layer
+            },
             ..base
         }),
         Err(Error::ShapeMismatch {
@@ -555,7 +564,10 @@ fn linear_bad_input() {
     );
     assert_eq!(
         prep(&LinearI8Config {
-            bias: Some(&[1]),
+            layer: I8LayerConfig {
+                bias: Some(&[1]),
+                ..base.layer
+            },
             ..base
         }),
         Err(Error::ShapeMismatch {
@@ -566,7 +578,10 @@ fn linear_bad_input() {
     );
     assert_eq!(
         prep(&LinearI8Config {
-            weight_scales: &[0.01, f32::NAN],
+            layer: I8LayerConfig {
+                weight_scales: &[0.01, f32::NAN],
+                ..base.layer
+            },
             ..base
         }),
         Err(Error::NonFinite {
@@ -576,7 +591,10 @@ fn linear_bad_input() {
     );
     assert_err!(
         prep(&LinearI8Config {
-            weight_scales: &[0.01, -1.0],
+            layer: I8LayerConfig {
+                weight_scales: &[0.01, -1.0],
+                ..base.layer
+            },
             ..base
         }),
         InvalidParameter,
@@ -588,7 +606,10 @@ fn linear_bad_input() {
     };
     assert_err!(
         prep(&LinearI8Config {
-            input: bad_scale,
+            layer: I8LayerConfig {
+                input: bad_scale,
+                ..base.layer
+            },
             ..base
         }),
         InvalidParameter,
@@ -600,7 +621,10 @@ fn linear_bad_input() {
     };
     assert!(matches!(
         prep(&LinearI8Config {
-            output: bad_zp,
+            layer: I8LayerConfig {
+                output: bad_zp,
+                ..base.layer
+            },
             ..base
         }),
         Err(Error::OutOfRange {
@@ -611,7 +635,10 @@ fn linear_bad_input() {
     ));
     assert_err!(
         prep(&LinearI8Config {
-            residual: Some(bad_zp),
+            layer: I8LayerConfig {
+                residual: Some(bad_zp),
+                ..base.layer
+            },
             ..base
         }),
         OutOfRange,
@@ -620,7 +647,10 @@ fn linear_bad_input() {
     let wneg = vec![1i8, 1, 1, 1, -128, 1];
     assert_eq!(
         prep(&LinearI8Config {
-            weights: &wneg,
+            layer: I8LayerConfig {
+                weights: &wneg,
+                ..base.layer
+            },
             ..base
         }),
         Err(Error::OutOfRange {
@@ -637,9 +667,11 @@ fn linear_bad_input() {
     let cfg_big = LinearI8Config {
         c_in: big,
         c_out: 1,
-        weights: &wbig,
-        weight_scales: &ws[..1],
-        ..base
+        layer: I8LayerConfig {
+            weights: &wbig,
+            weight_scales: &ws[..1],
+            ..base.layer
+        },
     };
     assert_eq!(
         prep(&cfg_big),
@@ -654,13 +686,19 @@ fn linear_bad_input() {
     assert_eq!(
         prep(&LinearI8Config {
             c_in: big - 1,
-            weights: &wbig[1..],
+            layer: I8LayerConfig {
+                weights: &wbig[1..],
+                ..cfg_big.layer
+            },
             ..cfg_big
         }),
         Ok(())
     );
     let cfg_bias = LinearI8Config {
-        bias: Some(&[i32::MAX - 100, 0]),
+        layer: I8LayerConfig {
+            bias: Some(&[i32::MAX - 100, 0]),
+            ..base.layer
+        },
         ..base
     };
     assert!(matches!(
@@ -673,8 +711,11 @@ fn linear_bad_input() {
     ));
     // Folding the zero point into a bias near i32::MIN overflows i32.
     let cfg_fold = LinearI8Config {
-        bias: Some(&[i32::MIN, 0]),
-        input: qp(0.1, 5),
+        layer: I8LayerConfig {
+            bias: Some(&[i32::MIN, 0]),
+            input: qp(0.1, 5),
+            ..base.layer
+        },
         ..base
     };
     assert!(matches!(
@@ -688,7 +729,10 @@ fn linear_bad_input() {
     // A clamp with min > max.
     assert_err!(
         prep(&LinearI8Config {
-            act: ActI8::Clamp { min: 3, max: 2 },
+            layer: I8LayerConfig {
+                act: ActI8::Clamp { min: 3, max: 2 },
+                ..base.layer
+            },
             ..base
         }),
         InvalidParameter,
@@ -887,13 +931,15 @@ fn empty_and_zero_width() {
     let cfg = LinearI8Config {
         c_in: 0,
         c_out: 2,
-        weights: &[],
-        weight_scales: &ws,
-        bias: Some(&[30, -30]),
-        input: qp(0.1, 4),
-        output: qp(0.01, 1),
-        residual: None,
-        act: ActI8::identity(),
+        layer: I8LayerConfig {
+            weights: &[],
+            weight_scales: &ws,
+            bias: Some(&[30, -30]),
+            input: qp(0.1, 4),
+            output: qp(0.01, 1),
+            residual: None,
+            act: ActI8::identity(),
+        },
     };
     let (mut rr, mut bb) = (vec![Requant::ZERO; 2], vec![0; 2]);
     let li = LinearI8::prepare(&cfg, &mut rr, &mut bb).unwrap();

@@ -13,7 +13,7 @@
 use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::{Executor, Sequential};
 use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::*;
 use fourd_core::kernels::sparse::kernel_map::*;
@@ -470,16 +470,18 @@ fn check_i8_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, wi
         volume: vol,
         c_in,
         c_out,
-        weights: &w,
-        weight_scales: &sw,
-        bias: Some(&b),
-        input: inp,
-        output: outp,
-        residual: with_res.then_some(resp),
-        act: if relu {
-            ActI8::relu(outp.zero_point as i8)
-        } else {
-            ActI8::identity()
+        layer: I8LayerConfig {
+            weights: &w,
+            weight_scales: &sw,
+            bias: Some(&b),
+            input: inp,
+            output: outp,
+            residual: with_res.then_some(resp),
+            act: if relu {
+                ActI8::relu(outp.zero_point as i8)
+            } else {
+                ActI8::identity()
+            },
         },
     };
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
@@ -607,13 +609,15 @@ fn run_i8(
         volume: case.volume(),
         c_in,
         c_out,
-        weights: &p.w,
-        weight_scales: &p.sw,
-        bias: Some(&p.b),
-        input: p.inp,
-        output: p.outp,
-        residual: p.res,
-        act,
+        layer: I8LayerConfig {
+            weights: &p.w,
+            weight_scales: &p.sw,
+            bias: Some(&p.b),
+            input: p.inp,
+            output: p.outp,
+            residual: p.res,
+            act,
+        },
     };
     let mut rq = vec![Requant::ZERO; c_out];
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
@@ -1206,13 +1210,15 @@ fn conv_shape_and_parameter_errors() {
         volume: 27,
         c_in,
         c_out,
-        weights: &wi,
-        weight_scales: &sw,
-        bias: Some(&bi),
-        input: q,
-        output: q,
-        residual: None,
-        act: ActI8::relu(q.zero_point as i8),
+        layer: I8LayerConfig {
+            weights: &wi,
+            weight_scales: &sw,
+            bias: Some(&bi),
+            input: q,
+            output: q,
+            residual: None,
+            act: ActI8::relu(q.zero_point as i8),
+        },
     };
     let mut rq = vec![Requant::ZERO; c_out];
     // The error `prepare` gives for `cfg` (with `c_out` multipliers).
@@ -1222,21 +1228,30 @@ fn conv_shape_and_parameter_errors() {
     let shape_cases = [
         (
             SparseConvI8Config {
-                weights: &wi[1..],
+                layer: I8LayerConfig {
+                    weights: &wi[1..],
+                    ..spec.layer
+                },
                 ..spec
             },
             "sparse_conv.weights",
         ),
         (
             SparseConvI8Config {
-                weight_scales: &sw[1..],
+                layer: I8LayerConfig {
+                    weight_scales: &sw[1..],
+                    ..spec.layer
+                },
                 ..spec
             },
             "sparse_conv.weight_scales",
         ),
         (
             SparseConvI8Config {
-                bias: Some(&bi[1..]),
+                layer: I8LayerConfig {
+                    bias: Some(&bi[1..]),
+                    ..spec.layer
+                },
                 ..spec
             },
             "sparse_conv.bias",
@@ -1274,7 +1289,10 @@ fn conv_shape_and_parameter_errors() {
     let range_cases = [
         (
             SparseConvI8Config {
-                weights: &w128,
+                layer: I8LayerConfig {
+                    weights: &w128,
+                    ..spec.layer
+                },
                 ..spec
             },
             "sparse_conv.weights",
@@ -1282,7 +1300,10 @@ fn conv_shape_and_parameter_errors() {
         ),
         (
             SparseConvI8Config {
-                input: bad_zp,
+                layer: I8LayerConfig {
+                    input: bad_zp,
+                    ..spec.layer
+                },
                 ..spec
             },
             "sparse_conv.input",
@@ -1297,7 +1318,10 @@ fn conv_shape_and_parameter_errors() {
     }
     let neg = [0.01, -0.01, 0.01];
     assert!(prepare_err(SparseConvI8Config {
-        weight_scales: &neg,
+        layer: I8LayerConfig {
+            weight_scales: &neg,
+            ..spec.layer
+        },
         ..spec
     })
     .is_some());
@@ -1306,7 +1330,10 @@ fn conv_shape_and_parameter_errors() {
     let wb = vec![0i8; 27 * c_out * big_c_in];
     let big = SparseConvI8Config {
         c_in: big_c_in,
-        weights: &wb,
+        layer: I8LayerConfig {
+            weights: &wb,
+            ..spec.layer
+        },
         ..spec
     };
     assert!(matches!(
@@ -1321,7 +1348,10 @@ fn conv_shape_and_parameter_errors() {
     let wb = vec![0i8; 27 * c_out * ok_c_in];
     assert!(prepare_err(SparseConvI8Config {
         c_in: ok_c_in,
-        weights: &wb,
+        layer: I8LayerConfig {
+            weights: &wb,
+            ..spec.layer
+        },
         ..spec
     })
     .is_none());
@@ -1382,13 +1412,15 @@ fn worst_case_accumulator_does_not_overflow() {
         volume: 27,
         c_in,
         c_out: 1,
-        weights: &w,
-        weight_scales: &sw,
-        bias: Some(&[0]),
-        input: inp,
-        output: outp,
-        residual: None,
-        act: ActI8::identity(),
+        layer: I8LayerConfig {
+            weights: &w,
+            weight_scales: &sw,
+            bias: Some(&[0]),
+            input: inp,
+            output: outp,
+            residual: None,
+            act: ActI8::identity(),
+        },
     };
     let mut rq = [Requant::ZERO];
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();

@@ -42,7 +42,7 @@ use crate::kernels::conv2d::{
 };
 use crate::kernels::conv2d_dq::Conv2dDq;
 use crate::kernels::dq::DqIo;
-use crate::kernels::epilogue::ActI8;
+use crate::kernels::epilogue::{ActI8, I8LayerConfig};
 use crate::kernels::layer_norm::{LayerNormChannelI8, LayerNormF32, LayerNormI8};
 use crate::kernels::linear::{linear_i8_prepare_plan, LinearF32, LinearI8, LinearI8Config};
 use crate::kernels::linear_dq::LinearDq;
@@ -504,13 +504,15 @@ impl Load for I8Backend {
         let cfg = LinearI8Config {
             c_in,
             c_out,
-            weights,
-            weight_scales,
-            bias,
-            input,
-            output,
-            residual,
-            act: clamp_act("linear.act", act, output)?,
+            layer: I8LayerConfig {
+                weights,
+                weight_scales,
+                bias,
+                input,
+                output,
+                residual,
+                act: clamp_act("linear.act", act, output)?,
+            },
         };
         Ok(LinearI8Layer::int8(
             LinearI8::prepare_in(&cfg, arena)?,
@@ -544,13 +546,15 @@ impl Load for I8Backend {
         let output = m.qparams(name)?;
         let cfg = Conv2dI8Config {
             shape,
-            weights,
-            weight_scales,
-            bias: Some(bias),
-            input,
-            output,
-            residual,
-            act: clamp_act("conv2d.act", act, output)?,
+            layer: I8LayerConfig {
+                weights,
+                weight_scales,
+                bias: Some(bias),
+                input,
+                output,
+                residual,
+                act: clamp_act("conv2d.act", act, output)?,
+            },
         };
         Ok(Conv2dI8Layer::int8(
             Conv2dI8::prepare_in(&cfg, arena)?,
@@ -674,13 +678,15 @@ impl Load for I8Backend {
             volume: d.volume,
             c_in: d.c_in,
             c_out: d.c_out,
-            weights,
-            weight_scales,
-            bias: Some(bias),
-            input,
-            output,
-            residual,
-            act: clamp_act("lidar.act", act, output)?,
+            layer: I8LayerConfig {
+                weights,
+                weight_scales,
+                bias: Some(bias),
+                input,
+                output,
+                residual,
+                act: clamp_act("lidar.act", act, output)?,
+            },
         };
         Ok(I8Op {
             kernel: I8Kernel::Int8(SparseConvI8::prepare_in(&cfg, arena)?),

@@ -63,13 +63,16 @@
 //! output value is computed from its inputs alone in the fixed order bias,
 //! taps `ky, kx, ci` ascending, residual, activation. Any part count gives
 //! bit-identical results, f32 included. No scratch is needed.
+//!
+//! [`ActI8`]: crate::kernels::epilogue::ActI8
+//! [`ActI8::relu`]: crate::kernels::epilogue::ActI8::relu
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::fixedpoint::{Activation, QuantParams, Requant};
+use crate::fixedpoint::{Activation, Requant};
 use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
-use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
+use crate::kernels::epilogue::{prepare_i8_layer, I8LayerConfig};
 
 /// Output size of a convolution or pooling window along one dimension:
 /// `(input + 2 * pad - k) / stride + 1` (floor), `Some(0)` for `input == 0`,
@@ -389,28 +392,14 @@ fn window<T>(s: &[T], at: usize, len: usize) -> &[T] {
 // ---------------------------------------------------------------------------
 
 /// One-time parameters of an int8 convolution (float scales, read once),
-/// for [`Conv2dI8::prepare`]. The fields mean what the same fields of
-/// `LinearI8Config` and `SparseConvI8Config` mean.
+/// for [`Conv2dI8::prepare`]: the geometry and the [`I8LayerConfig`]
+/// every int8 dot-product layer carries.
 #[derive(Clone, Copy, Debug)]
 pub struct Conv2dI8Config<'a> {
     /// Geometry.
     pub shape: Conv2dShape,
-    /// `[c_out][k][k][c_in]`, symmetric per output channel, in [-127, 127].
-    pub weights: &'a [i8],
-    /// Per-output-channel weight scales (`c_out`), zero point 0.
-    pub weight_scales: &'a [f32],
-    /// Optional int32 bias at scale `s_in * s_w[c]` (`c_out`).
-    pub bias: Option<&'a [i32]>,
-    /// Input activation parameters.
-    pub input: QuantParams,
-    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
-    /// i.e. the LUT's input params; with a clamp such as
-    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
-    pub output: QuantParams,
-    /// Residual parameters, if the convolution fuses the shortcut add.
-    pub residual: Option<QuantParams>,
-    /// Activation.
-    pub act: ActI8<'a>,
+    /// Weights `[c_out][k][k][c_in]` and their quantisation.
+    pub layer: I8LayerConfig<'a>,
 }
 
 /// Appends the storage [`Conv2dI8::prepare_in`] carves (one [`Requant`]
@@ -437,10 +426,10 @@ impl<'a> Conv2dI8<'a> {
     /// `CapacityExceeded` (`"conv2d.accumulator"`, capacity `i32::MAX`) when
     /// `max|bias| + k*k*c_in*127*X` does not fit an i32 (module docs).
     pub fn prepare(cfg: &Conv2dI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
-        let (shape, weights, bias) = (cfg.shape, cfg.weights, cfg.bias);
+        let (shape, q) = (cfg.shape, &cfg.layer);
+        let (weights, bias, input) = (q.weights, q.bias, q.input);
         let dims = shape.validate()?;
-        let epilogue = prepare_i8_layer!("conv2d", cfg, dims.weights_len, shape.c_out, requant)?;
-        let input = cfg.input;
+        let epilogue = prepare_i8_layer!("conv2d", q, dims.weights_len, shape.c_out, requant)?;
         // Accumulator bound (u64, exact): max|bias| + k*k*c_in * 127 * X.
         let x_max = (127 - input.zero_point).max(128 + input.zero_point) as u64;
         let taps = (shape.k as u64)

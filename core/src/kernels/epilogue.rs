@@ -133,7 +133,8 @@ pub fn check_quant_params(what: &'static str, p: QuantParams) -> Result<()> {
 }
 
 /// The error names of one int8 dot-product layer's config checks
-/// ([`I8Layer::prepare`]), built from the op's name by `prepare_i8_layer!`.
+/// ([`I8LayerConfig::prepare`]), built from the op's name by
+/// `prepare_i8_layer!`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct I8LayerNames {
     pub weights: &'static str,
@@ -145,24 +146,12 @@ pub(crate) struct I8LayerNames {
     pub residual: &'static str,
 }
 
-/// [`I8Layer::prepare`] of the int8 layer config `$cfg` (a
-/// `LinearI8Config`, `Conv2dI8Config` or `SparseConvI8Config`: the same
-/// quantisation fields) of the op `$op`, its errors named `"$op.weights"`,
+/// [`I8LayerConfig::prepare`] of the quantisation `$cfg` (an
+/// [`I8LayerConfig`]) of the op `$op`, its errors named `"$op.weights"`,
 /// `"$op.input"`, ...
 macro_rules! prepare_i8_layer {
     ($op:literal, $cfg:expr, $weights_len:expr, $c_out:expr, $requant:expr) => {
-        $crate::kernels::epilogue::I8Layer {
-            weights_len: $weights_len,
-            c_out: $c_out,
-            weights: $cfg.weights,
-            bias: $cfg.bias,
-            weight_scales: $cfg.weight_scales,
-            input: $cfg.input,
-            output: $cfg.output,
-            residual: $cfg.residual,
-            act: $cfg.act,
-        }
-        .prepare(
+        $cfg.prepare(
             &$crate::kernels::epilogue::I8LayerNames {
                 weights: concat!($op, ".weights"),
                 weight_scales: concat!($op, ".weight_scales"),
@@ -172,52 +161,63 @@ macro_rules! prepare_i8_layer {
                 output: concat!($op, ".output"),
                 residual: concat!($op, ".residual"),
             },
+            $weights_len,
+            $c_out,
             $requant,
         )
     };
 }
 pub(crate) use prepare_i8_layer;
 
-/// The float-side quantisation every int8 dot-product layer config carries
-/// (the same-named fields of `LinearI8Config`, `Conv2dI8Config` and
-/// `SparseConvI8Config`), with the lengths its shape implies.
+/// The float-side description every int8 dot-product layer config
+/// (`LinearI8Config`, `Conv2dI8Config`, `SparseConvI8Config`) carries
+/// beside its shape: the int8 tensors and their quantisation.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct I8Layer<'a> {
-    /// Expected `weights.len()` (from the layer's shape).
-    pub weights_len: usize,
-    /// Output channels: the length of `weight_scales`, `bias`, `requant`.
-    pub c_out: usize,
-    /// The layer's tensors, then their quantisation (fields as in the
-    /// configs).
+pub struct I8LayerConfig<'a> {
+    /// The weights in the op's layout, symmetric per output channel, in
+    /// [-127, 127].
     pub weights: &'a [i8],
-    pub bias: Option<&'a [i32]>,
+    /// Per-output-channel weight scales `s_w[c]` (`c_out`, finite, `> 0`),
+    /// zero point 0.
     pub weight_scales: &'a [f32],
+    /// Optional int32 bias at scale `s_in * s_w[c]` (`c_out`, unfolded).
+    pub bias: Option<&'a [i32]>,
+    /// Input activation parameters `(s_in, zp_in)`.
     pub input: QuantParams,
+    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
+    /// i.e. the LUT's input params; with a clamp such as
+    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
     pub output: QuantParams,
+    /// Parameters of the residual tensor, when the layer adds one.
     pub residual: Option<QuantParams>,
+    /// Activation.
     pub act: ActI8<'a>,
 }
 
-impl<'a> I8Layer<'a> {
+impl<'a> I8LayerConfig<'a> {
     /// The one prepare-time check of an int8 dot-product layer (linear,
-    /// conv2d, sparse conv), then its output stage ([`EpilogueI8::prepare`]
-    /// into `requant`). Checks, in order: `ShapeMismatch` for the lengths of
-    /// weights, weight scales, bias and `requant`; `OutOfRange` for a weight
-    /// of -128 (symmetric weights keep `|w| <= 127`, which the accumulator
-    /// bounds assume); [`check_quant_params`] of input, output and residual;
-    /// weight scales finite and `> 0`. Each error names the `names` entry.
+    /// conv2d, sparse conv) whose shape implies `weights_len` weights and
+    /// `c_out` output channels, then its output stage
+    /// ([`EpilogueI8::prepare`] into `requant`). Checks, in order:
+    /// `ShapeMismatch` for the lengths of weights, weight scales, bias and
+    /// `requant`; `OutOfRange` for a weight of -128 (symmetric weights keep
+    /// `|w| <= 127`, which the accumulator bounds assume);
+    /// [`check_quant_params`] of input, output and residual; weight scales
+    /// finite and `> 0`. Each error names the `names` entry.
     pub(crate) fn prepare(
         &self,
         names: &I8LayerNames,
+        weights_len: usize,
+        c_out: usize,
         requant: &'a mut [Requant],
     ) -> Result<EpilogueI8<'a>> {
         let l = self;
-        check_len(names.weights, l.weights_len, l.weights.len())?;
-        check_len(names.weight_scales, l.c_out, l.weight_scales.len())?;
+        check_len(names.weights, weights_len, l.weights.len())?;
+        check_len(names.weight_scales, c_out, l.weight_scales.len())?;
         if let Some(b) = l.bias {
-            check_len(names.bias, l.c_out, b.len())?;
+            check_len(names.bias, c_out, b.len())?;
         }
-        check_len(names.requant, l.c_out, requant.len())?;
+        check_len(names.requant, c_out, requant.len())?;
         if let Some(i) = l.weights.iter().position(|&w| w == i8::MIN) {
             return Err(Error::OutOfRange {
                 what: names.weights,

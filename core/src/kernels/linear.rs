@@ -55,14 +55,20 @@
 //! accumulated in f32 in channel order `c = 0, 1, ...`, then bias, then
 //! residual, then [`Activation::eval`]. NaN in any input propagates to the
 //! outputs it reaches (ReLU of NaN is NaN); `inf * 0` gives NaN.
+//!
+//! [`ActI8`]: crate::kernels::epilogue::ActI8
+//! [`ActI8::identity`]: crate::kernels::epilogue::ActI8::identity
+//! [`ActI8::relu`]: crate::kernels::epilogue::ActI8::relu
+//! [`ActI8::Lut`]: crate::kernels::epilogue::ActI8::Lut
+//! [`ActI8::for_activation`]: crate::kernels::epilogue::ActI8::for_activation
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::fixedpoint::{Activation, QuantParams, Requant};
+use crate::fixedpoint::{Activation, Requant};
 use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
-use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
+use crate::kernels::epilogue::{prepare_i8_layer, EpilogueI8, I8LayerConfig};
 
 /// Largest magnitude of an int8 activation (`-128`).
 const X_ABS_MAX: i64 = 128;
@@ -284,31 +290,16 @@ pub struct LinearI8Parts<'a> {
 /// Its policy is [`I8Dot::folded`]: the bias holds the input zero point.
 pub type LinearI8<'a> = Linear<'a, I8Dot<'a>>;
 
-/// Float description of an int8 layer, for [`LinearI8::prepare`]. The
-/// fields mean what the same fields of `Conv2dI8Config` and
-/// `SparseConvI8Config` mean.
+/// Float description of an int8 layer, for [`LinearI8::prepare`]: its
+/// shape and the [`I8LayerConfig`] every int8 dot-product layer carries.
 #[derive(Clone, Copy, Debug)]
 pub struct LinearI8Config<'a> {
     /// Input channels.
     pub c_in: usize,
     /// Output channels.
     pub c_out: usize,
-    /// `[c_out][c_in]`, symmetric int8 in `[-127, 127]`.
-    pub weights: &'a [i8],
-    /// Per output channel weight scales `s_w[o]` (finite, `> 0`).
-    pub weight_scales: &'a [f32],
-    /// Optional bias, i32 at `s_in * s_w[o]` (unfolded).
-    pub bias: Option<&'a [i32]>,
-    /// Input parameters `(s_in, zp_in)`.
-    pub input: QuantParams,
-    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
-    /// i.e. the LUT's input params; with a clamp such as
-    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
-    pub output: QuantParams,
-    /// Parameters of the residual tensor, when the layer adds one.
-    pub residual: Option<QuantParams>,
-    /// Activation.
-    pub act: ActI8<'a>,
+    /// Weights `[c_out][c_in]` and their quantisation.
+    pub layer: I8LayerConfig<'a>,
 }
 
 /// Appends the storage [`LinearI8::prepare_in`] carves (one [`Requant`] per
@@ -382,12 +373,12 @@ impl<'a> LinearI8<'a> {
         let (c_in, c_out) = (cfg.c_in, cfg.c_out);
         check_len("linear.folded_bias", c_out, folded_bias.len())?;
         let n_w = checked_mul("linear.weights", c_out, c_in)?;
-        let epilogue = prepare_i8_layer!("linear", cfg, n_w, c_out, requant)?;
-        let zp_in = cfg.input.zero_point as i64;
+        let epilogue = prepare_i8_layer!("linear", cfg.layer, n_w, c_out, requant)?;
+        let zp_in = cfg.layer.input.zero_point as i64;
         for o in 0..c_out {
-            let w = row(cfg.weights, o, c_in);
+            let w = row(cfg.layer.weights, o, c_in);
             let wsum: i64 = w.iter().map(|&v| v as i64).sum();
-            let b = cfg.bias.and_then(|b| b.get(o)).copied().unwrap_or(0) as i64;
+            let b = cfg.layer.bias.and_then(|b| b.get(o)).copied().unwrap_or(0) as i64;
             // |b| < 2^31, |zp_in * wsum| <= 128 * 127 * c_in: exact in i64.
             let folded = b - zp_in * wsum;
             let folded = i32::try_from(folded).map_err(|_| Error::OutOfRange {
@@ -404,7 +395,7 @@ impl<'a> LinearI8<'a> {
         LinearI8::new(LinearI8Parts {
             c_in,
             c_out,
-            weights: cfg.weights,
+            weights: cfg.layer.weights,
             bias: folded_bias,
             epilogue,
         })

@@ -48,13 +48,16 @@
 //! zero point ([`ActI8::relu`], exact), a
 //! [`Lut256`](crate::fixedpoint::Lut256) maps `q` to its table entry (whose
 //! output parameters are the LUT's). The block accumulates in i32 scratch.
+//!
+//! [`ActI8`]: crate::kernels::epilogue::ActI8
+//! [`ActI8::relu`]: crate::kernels::epilogue::ActI8::relu
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::fixedpoint::{Activation, QuantParams, Requant};
+use crate::fixedpoint::{Activation, Requant};
 use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
-use crate::kernels::epilogue::{prepare_i8_layer, ActI8};
+use crate::kernels::epilogue::{prepare_i8_layer, I8LayerConfig};
 use crate::kernels::sparse::kernel_map::KernelMap;
 
 /// Output rows per gather block (the tile height).
@@ -462,8 +465,8 @@ pub(crate) fn f32_layer(c_out: usize, bias: &[f32], act: Activation) -> Result<F
 }
 
 /// Float-side description of an int8 sparse convolution, turned into a
-/// [`SparseConvI8`] by [`SparseConvI8::prepare`]. The fields mean what the
-/// same fields of `LinearI8Config` and `Conv2dI8Config` mean.
+/// [`SparseConvI8`] by [`SparseConvI8::prepare`]: its shape and the
+/// [`I8LayerConfig`] every int8 dot-product layer carries.
 #[derive(Clone, Copy, Debug)]
 pub struct SparseConvI8Config<'a> {
     /// Kernel volume K (27 subm k3, 8 k2 s2).
@@ -472,22 +475,8 @@ pub struct SparseConvI8Config<'a> {
     pub c_in: usize,
     /// Output channels.
     pub c_out: usize,
-    /// `[K][c_out][c_in]`, symmetric per output channel, in [-127, 127].
-    pub weights: &'a [i8],
-    /// Per-output-channel weight scales `s_w[co]` (`c_out`).
-    pub weight_scales: &'a [f32],
-    /// Optional int32 bias at scale `s_in * s_w[co]` (`c_out`).
-    pub bias: Option<&'a [i32]>,
-    /// Input activation parameters.
-    pub input: QuantParams,
-    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
-    /// i.e. the LUT's input params; with a clamp such as
-    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
-    pub output: QuantParams,
-    /// Parameters of the residual tensor, if one is added.
-    pub residual: Option<QuantParams>,
-    /// Activation.
-    pub act: ActI8<'a>,
+    /// Weights `[K][c_out][c_in]` and their quantisation.
+    pub layer: I8LayerConfig<'a>,
 }
 
 impl<'a> SparseConvI8<'a> {
@@ -500,19 +489,13 @@ impl<'a> SparseConvI8<'a> {
     pub fn prepare(cfg: &SparseConvI8Config<'a>, requant: &'a mut [Requant]) -> Result<Self> {
         let (vol, c_in, c_out) = (cfg.volume, cfg.c_in, cfg.c_out);
         let n_w = weights_len(vol, c_in, c_out)?;
-        let epi = prepare_i8_layer!("sparse_conv", cfg, n_w, c_out, requant)?;
+        let q = &cfg.layer;
+        let epi = prepare_i8_layer!("sparse_conv", q, n_w, c_out, requant)?;
         let terms = checked_mul("sparse_conv.accumulator_terms", vol, c_in)?;
         crate::error::check_capacity("sparse_conv.accumulator_terms", MAX_I8_TERMS, terms)?;
         // zp_in subtracted per element: a missing neighbour is real 0.
-        let pol = I8Dot::with_zero_point(cfg.bias.unwrap_or(&[]), epi, cfg.input.zero_point);
-        Self::with_weights(
-            vol,
-            c_in,
-            c_out,
-            cfg.weights,
-            WeightLayout::OffsetMajor,
-            pol,
-        )
+        let pol = I8Dot::with_zero_point(q.bias.unwrap_or(&[]), epi, q.input.zero_point);
+        Self::with_weights(vol, c_in, c_out, q.weights, WeightLayout::OffsetMajor, pol)
     }
 
     /// [`SparseConvI8::prepare`] with the storage carved from `arena`
