@@ -290,8 +290,9 @@ pub(crate) fn check_inputs<T>(
 /// and its output. The skeleton ([`run_attention`]) owns the loops and the
 /// order: per query row, per head, logits of every key in index order,
 /// the softmax, then the output columns in blocks of [`PV_BLOCK`] with the
-/// keys summed in index order.
-pub(crate) trait AttentionPolicy: Sync {
+/// keys summed in index order. Each prepared layer builds its policy per
+/// call ([`AttentionLayer`]).
+pub trait AttentionPolicy: Sync {
     /// An element of Q, K+E, V and M.
     type In: Copy + Sync;
     /// An output element.
@@ -325,11 +326,49 @@ pub(crate) trait AttentionPolicy: Sync {
 
 /// Shape of an attention layer: `d_model`, heads and the head dimension.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Heads {
+pub struct Heads {
     pub(crate) d_model: usize,
     pub(crate) heads: usize,
     pub(crate) head_dim: usize,
 }
+
+/// A prepared attention layer of any precision ([`AttentionConfig`] in
+/// f32, [`AttentionI8`], [`AttentionDq`](super::attention_dq::AttentionDq)):
+/// what [`attention`] needs to run it.
+pub trait AttentionLayer {
+    /// The policy of one call.
+    type Policy: AttentionPolicy;
+    /// The policy of one call and the layer's shape (checked).
+    fn policy(&self) -> Result<(Self::Policy, Heads)>;
+}
+
+/// Multi-head attention of any precision (see the module docs; f32 NaN
+/// propagates as documented there). `out` is `tq x D` (int8: at the
+/// layer's output parameters); scratch ([`attention_scratch_bytes`] for
+/// int8, [`attention_f32_scratch_bytes`] for f32 and a float layer of an
+/// int8 model) comes from a frame of `arena`, released on return.
+///
+/// Errors: f32: `InvalidParameter` / `ShapeMismatch` for bad heads or
+/// `d_model % heads != 0`, `NonFinite` for a non-finite alpha; then
+/// `ShapeMismatch` for any wrong length, `InvalidParameter` when the
+/// mask's presence differs from a prepared int8 layer, `CapacityExceeded`
+/// for int8 `nk > ATTENTION_MAX_KEYS`, `ArenaTooSmall` when the scratch
+/// does not fit.
+pub fn attention<E: Executor, L: AttentionLayer>(
+    exec: &E,
+    layer: &L,
+    x: &AttentionInputs<'_, <L::Policy as AttentionPolicy>::In>,
+    out: &mut [<L::Policy as AttentionPolicy>::Out],
+    arena: &mut Arena<'_>,
+) -> Result<()> {
+    let (p, shape) = layer.policy()?;
+    run_attention(exec, &p, shape, x, out, arena)
+}
+
+/// [`attention`] of an f32 layer ([`AttentionConfig`]).
+pub use self::attention as attention_f32;
+/// [`attention`] of an int8 layer ([`AttentionI8`]).
+pub use self::attention as attention_i8;
 
 /// The attention skeleton (see [`AttentionPolicy`] and the module docs):
 /// checks lengths, then splits the query rows into parts, each with a
@@ -447,26 +486,17 @@ impl AttentionPolicy for AttentionI8 {
     }
 }
 
-/// int8 attention (see the module docs). `out` is `tq x D` int8 at
-/// `quant.out`; scratch ([`attention_scratch_bytes`]) comes from a frame of
-/// `arena`, released on return.
-///
-/// Errors: `ShapeMismatch` for any wrong length, `InvalidParameter` when the
-/// mask's presence differs from the prepared layer, `CapacityExceeded` for
-/// `nk > ATTENTION_MAX_KEYS`, `ArenaTooSmall` when the scratch does not fit.
-pub fn attention_i8<E: Executor>(
-    exec: &E,
-    params: &AttentionI8,
-    x: &AttentionInputs<'_, i8>,
-    out: &mut [i8],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    let shape = Heads {
-        d_model: params.d_model,
-        heads: params.heads,
-        head_dim: params.head_dim,
-    };
-    run_attention(exec, params, shape, x, out, arena)
+/// The prepared int8 layer is its own policy.
+impl AttentionLayer for AttentionI8 {
+    type Policy = AttentionI8;
+    fn policy(&self) -> Result<(AttentionI8, Heads)> {
+        let shape = Heads {
+            d_model: self.d_model,
+            heads: self.heads,
+            head_dim: self.head_dim,
+        };
+        Ok((*self, shape))
+    }
 }
 
 /// `round(acc * 2^16 / sum)` (ties up, exact i128 arithmetic): the
@@ -488,7 +518,7 @@ fn normalise_q16(acc: i64, sum: u64) -> i32 {
 /// tensors as they are ([`F32Io`]), or int8 tensors dequantised and the
 /// output quantised once (the float layer of an int8 model,
 /// `attention_dq`).
-pub(crate) trait FloatIo: Sync {
+pub trait FloatIo: Sync {
     /// An element of Q, K+E, V and M.
     type In: Copy + Sync;
     /// An output element.
@@ -511,7 +541,7 @@ pub(crate) trait FloatIo: Sync {
 
 /// f32 tensors in and out.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct F32Io;
+pub struct F32Io;
 
 impl FloatIo for F32Io {
     type In = f32;
@@ -547,7 +577,7 @@ impl FloatIo for F32Io {
 /// products exact in f64 (24 + 24 bits), summed in f64 in index order and
 /// rounded once to f32.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct FloatAttention<X> {
+pub struct FloatAttention<X> {
     pub(crate) alpha: f32,
     pub(crate) inv_sqrt_d: f32,
     pub(crate) io: X,
@@ -606,25 +636,16 @@ impl<X: FloatIo> AttentionPolicy for FloatAttention<X> {
     }
 }
 
-/// f32 attention (see the module docs; NaN propagates as documented there).
-/// Scratch ([`attention_f32_scratch_bytes`]) comes from a frame of `arena`.
-///
-/// Errors: `InvalidParameter` / `ShapeMismatch` for bad heads or
-/// `d_model % heads != 0`, `NonFinite` for a non-finite alpha,
-/// `ShapeMismatch` for any wrong length, `ArenaTooSmall`.
-pub fn attention_f32<E: Executor>(
-    exec: &E,
-    cfg: &AttentionConfig,
-    x: &AttentionInputs<'_, f32>,
-    out: &mut [f32],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    let d = cfg.head_dim()?;
-    let shape = Heads {
-        d_model: cfg.d_model,
-        heads: cfg.heads,
-        head_dim: d,
-    };
-    let p = FloatAttention::new(cfg.alpha, d, F32Io);
-    run_attention(exec, &p, shape, x, out, arena)
+/// An f32 layer: its configuration.
+impl AttentionLayer for AttentionConfig {
+    type Policy = FloatAttention<F32Io>;
+    fn policy(&self) -> Result<(FloatAttention<F32Io>, Heads)> {
+        let d = self.head_dim()?;
+        let shape = Heads {
+            d_model: self.d_model,
+            heads: self.heads,
+            head_dim: d,
+        };
+        Ok((FloatAttention::new(self.alpha, d, F32Io), shape))
+    }
 }

@@ -15,13 +15,13 @@
 //! [`attention_scratch_bytes`]),
 //! so a kept attention fits the all-int8 arena plan.
 
-use crate::arena::Arena;
 use crate::error::Result;
-use crate::exec::Executor;
 use crate::fixedpoint::QuantParams;
+#[cfg(doc)]
+use crate::kernels::attention::attention;
 use crate::kernels::attention::{
-    attention_f32_scratch_bytes, attention_scratch_bytes, run_attention, AttentionConfig,
-    AttentionInputs, AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
+    attention_f32_scratch_bytes, attention_scratch_bytes, AttentionConfig, AttentionLayer,
+    AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
 };
 use crate::kernels::dq::{dequant_table, lookup};
 use crate::kernels::epilogue::check_quant_params;
@@ -76,7 +76,7 @@ impl AttentionDq {
 
 /// The int8 interface of the float policy: each input dequantised through
 /// its table as it is read, the output quantised once.
-struct DqIo {
+pub struct DqAttentionIo {
     q: [f32; 256],
     ke: [f32; 256],
     v: [f32; 256],
@@ -84,7 +84,7 @@ struct DqIo {
     out: QuantParams,
 }
 
-impl FloatIo for DqIo {
+impl FloatIo for DqAttentionIo {
     type In = i8;
     type Out = i8;
     const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
@@ -113,30 +113,29 @@ impl FloatIo for DqIo {
     }
 }
 
-/// Float attention on int8 tensors (see the module docs); scratch
-/// ([`attention_dq_scratch_bytes`]) from a frame of `arena`.
-///
-/// Errors: as [`attention_i8`](super::attention::attention_i8).
-pub fn attention_dq<E: Executor>(
-    exec: &E,
-    l: &AttentionDq,
-    x: &AttentionInputs<'_, i8>,
-    out: &mut [i8],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    let (cfg, qp) = (l.config, l.quant);
-    let shape = Heads {
-        d_model: cfg.d_model,
-        heads: cfg.heads,
-        head_dim: l.head_dim,
-    };
-    let io = DqIo {
-        q: dequant_table(qp.q),
-        ke: dequant_table(qp.ke),
-        v: dequant_table(qp.v),
-        m: qp.mask.map(dequant_table),
-        out: qp.out,
-    };
-    let p = FloatAttention::new(cfg.alpha, l.head_dim, io);
-    run_attention(exec, &p, shape, x, out, arena)
+/// A float layer of an int8 model: the f32 policy over its int8
+/// interface (the dequantisation tables built per call).
+impl AttentionLayer for AttentionDq {
+    type Policy = FloatAttention<DqAttentionIo>;
+    fn policy(&self) -> Result<(FloatAttention<DqAttentionIo>, Heads)> {
+        let (cfg, qp) = (self.config, self.quant);
+        let shape = Heads {
+            d_model: cfg.d_model,
+            heads: cfg.heads,
+            head_dim: self.head_dim,
+        };
+        let io = DqAttentionIo {
+            q: dequant_table(qp.q),
+            ke: dequant_table(qp.ke),
+            v: dequant_table(qp.v),
+            m: qp.mask.map(dequant_table),
+            out: qp.out,
+        };
+        Ok((FloatAttention::new(cfg.alpha, self.head_dim, io), shape))
+    }
 }
+
+/// Float attention on int8 tensors (see the module docs): [`attention`]
+/// of an [`AttentionDq`]; scratch ([`attention_dq_scratch_bytes`]) from a
+/// frame of `arena`. Errors: as [`attention`] of an int8 layer.
+pub use crate::kernels::attention::attention as attention_dq;

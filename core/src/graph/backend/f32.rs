@@ -12,7 +12,7 @@ use crate::exec::Executor;
 use crate::fixedpoint::Activation;
 use crate::kernels::add::add_f32;
 use crate::kernels::attention::{
-    attention_f32, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
+    attention, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
 };
 use crate::kernels::bilinear::bilinear_sample_f32;
 use crate::kernels::concat::concat_f32;
@@ -198,7 +198,7 @@ impl Numerics for F32Backend {
         out: &mut [f32],
         arena: &mut Arena<'_>,
     ) -> Result<()> {
-        attention_f32(exec, layer, x, out, arena)
+        attention(exec, layer, x, out, arena)
     }
     /// [`linear`] with `q` as the `[T][D]` weights: each logit is the dot
     /// product in channel order `c = 0, 1, ...` (NaN propagates).

@@ -13,10 +13,10 @@ use crate::exec::Executor;
 use crate::fixedpoint::{requantize_i8, QuantParams, Requant};
 use crate::kernels::add::{add_i8, AddI8};
 use crate::kernels::attention::{
-    attention_i8, attention_scratch_bytes, AttentionConfig, AttentionI8, AttentionInputs,
+    attention, attention_scratch_bytes, AttentionConfig, AttentionI8, AttentionInputs,
     AttentionQuant,
 };
-use crate::kernels::attention_dq::{attention_dq, AttentionDq};
+use crate::kernels::attention_dq::AttentionDq;
 use crate::kernels::bilinear::{bilinear_sample_i8, BilinearQ8};
 use crate::kernels::concat::{concat_i8, ConcatI8};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dI8};
@@ -444,8 +444,8 @@ impl Numerics for I8Backend {
         arena: &mut Arena<'_>,
     ) -> Result<()> {
         match &layer.kernel {
-            I8Kernel::Int8(k) => attention_i8(exec, k, x, out, arena),
-            I8Kernel::Float(f) => attention_dq(exec, f, x, out, arena),
+            I8Kernel::Int8(k) => attention(exec, k, x, out, arena),
+            I8Kernel::Float(f) => attention(exec, f, x, out, arena),
         }
     }
     fn mask_logits<E: Executor>(
