@@ -14,10 +14,9 @@ use fourd_core::kernels::attention::{
 };
 use fourd_core::kernels::attention_dq::{attention_dq, attention_dq_scratch_bytes, AttentionDq};
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dShape};
-use fourd_core::kernels::conv2d_dq::Conv2dDq;
 use fourd_core::kernels::dq::DqIo;
 use fourd_core::kernels::linear::{linear_f32, LinearF32};
-use fourd_core::kernels::linear_dq::{linear_dq, LinearDq};
+use fourd_core::kernels::linear_dq::linear_dq;
 use fourd_core::kernels::sparse::conv::{sparse_conv_f32_ref, SparseConvF32};
 use fourd_core::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
 use fourd_core::kernels::sparse::hash::{hash_slots, CoordHash};
@@ -70,7 +69,7 @@ fn check_linear(seed: u64, rows: usize, c_in: usize, c_out: usize, res: bool, ac
     )
     .unwrap();
     let want = quant(po, &want);
-    let dq = LinearDq::new(layer, DqIo::new(pi, res.then_some(pr), po).unwrap());
+    let dq = layer.keep_float(DqIo::new(pi, res.then_some(pr), po).unwrap());
     for parts in PARTS {
         let mut got = vec![0i8; rows * c_out];
         linear_dq(&Sequential(parts), &dq, rows, &x, res_q, &mut got).unwrap();
@@ -103,7 +102,7 @@ fn check_conv2d(seed: u64, h: usize, w: usize, k: usize, stride: usize, res: boo
         .run(&Sequential(1), &deq(pi, &x), res_f.as_deref(), &mut want)
         .unwrap();
     let want = quant(po, &want);
-    let dq = Conv2dDq::new(layer, DqIo::new(pi, res.then_some(pr), po).unwrap());
+    let dq = layer.keep_float(DqIo::new(pi, res.then_some(pr), po).unwrap());
     for parts in PARTS {
         let mut got = vec![0i8; dims.output_len];
         dq.run(&Sequential(parts), &x, res.then_some(&r[..]), &mut got)
@@ -317,8 +316,8 @@ fn residual_presence_must_match_the_prepared_layer() {
     let x = [1i8; 3];
     let r = [1i8; 2];
     let mut out = [0i8; 2];
-    let without = LinearDq::new(layer, DqIo::new(p, None, p).unwrap());
-    let with = LinearDq::new(layer, DqIo::new(p, Some(p), p).unwrap());
+    let without = layer.keep_float(DqIo::new(p, None, p).unwrap());
+    let with = layer.keep_float(DqIo::new(p, Some(p), p).unwrap());
     let e = linear_dq(&Sequential(1), &without, 1, &x, Some(&r), &mut out).unwrap_err();
     assert!(matches!(e, Error::InvalidParameter { .. }), "{e:?}");
     let e = linear_dq(&Sequential(1), &with, 1, &x, None, &mut out).unwrap_err();
@@ -348,7 +347,7 @@ fn nan_weights_cannot_leave_a_float_layer() {
     let p = QuantParams::new(0.1, 3).unwrap();
     let w = [f32::NAN, 1.0, 1.0, 1.0];
     let layer = LinearF32::new(2, 2, &w, None, Activation::Relu).unwrap();
-    let dq = LinearDq::new(layer, DqIo::new(p, None, p).unwrap());
+    let dq = layer.keep_float(DqIo::new(p, None, p).unwrap());
     let mut out = [0i8; 2];
     linear_dq(&Sequential(1), &dq, 1, &[13, 13], None, &mut out).unwrap();
     // Row 0 is NaN -> zp 3; row 1: 2 x (1.0 x 1.0) = 2.0 -> 20 + 3.

@@ -40,12 +40,10 @@ use crate::kernels::concat::ConcatI8;
 use crate::kernels::conv2d::{
     conv2d_i8_prepare_plan, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
 };
-use crate::kernels::conv2d_dq::Conv2dDq;
 use crate::kernels::dq::DqIo;
 use crate::kernels::epilogue::{ActI8, I8LayerConfig};
 use crate::kernels::layer_norm::{LayerNormChannelI8, LayerNormF32, LayerNormI8};
 use crate::kernels::linear::{linear_i8_prepare_plan, LinearF32, LinearI8, LinearI8Config};
-use crate::kernels::linear_dq::LinearDq;
 use crate::kernels::panoptic::PanopticI8;
 use crate::kernels::sparse::conv::{
     sparse_conv_i8_prepare_plan, SparseConvF32, SparseConvI8, SparseConvI8Config,
@@ -489,7 +487,7 @@ impl Load for I8Backend {
             )?;
             let io = DqIo::new(input, residual, output)?;
             return Ok(I8Op {
-                kernel: I8Kernel::Float(LinearDq::new(layer, io)),
+                kernel: I8Kernel::Float(layer.keep_float(io)),
                 output,
             });
         }
@@ -535,7 +533,7 @@ impl Load for I8Backend {
                 <F32Backend as Load>::conv2d(m, arena, name, shape, (), residual.map(|_| ()), act)?;
             let io = DqIo::new(input, residual, output)?;
             return Ok(I8Op {
-                kernel: I8Kernel::Float(Conv2dDq::new(layer, io)),
+                kernel: I8Kernel::Float(layer.keep_float(io)),
                 output,
             });
         }

@@ -71,7 +71,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, Requant};
-use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
+use crate::kernels::dot::{DotLayer, DotOp, DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, I8LayerConfig};
 
 /// Output size of a convolution or pooling window along one dimension:
@@ -230,44 +230,20 @@ pub(crate) fn tap_range(
 // the layer
 // ---------------------------------------------------------------------------
 
-/// A convolution in any precision: the validated shape, the weights
-/// (`[c_out][k][k][c_in]`) and what the layer keeps of its precision
-/// ([`DotLayer`]). [`Conv2dF32`], [`Conv2dI8`] and
+/// A convolution in any precision: the validated shape and sizes, the
+/// weights (`[c_out][k][k][c_in]`) and what the layer keeps of its
+/// precision ([`DotLayer`]). [`Conv2dF32`], [`Conv2dI8`] and
 /// [`Conv2dDq`](crate::kernels::conv2d_dq::Conv2dDq) are its precisions;
 /// [`Conv2d::run`] runs any of them.
-#[derive(Clone, Copy, Debug)]
-pub struct Conv2d<'a, L: DotLayer> {
-    shape: Conv2dShape,
-    dims: Conv2dDims,
-    weights: &'a [<L::Dot as DotPolicy>::Weight],
-    layer: L,
-}
+pub type Conv2d<'a, L> = DotOp<'a, (Conv2dShape, Conv2dDims), L>;
 
 /// The f32 convolution: weights, bias and activation bound to a shape.
 pub type Conv2dF32<'a> = Conv2d<'a, F32Dot<'a>>;
 
-impl<'a, L: DotLayer> Conv2d<'a, L> {
+impl<L: DotLayer> Conv2d<'_, L> {
     /// The validated sizes.
     pub fn dims(&self) -> Conv2dDims {
-        self.dims
-    }
-
-    /// What the layer keeps of its precision.
-    pub(crate) fn layer(&self) -> &L {
-        &self.layer
-    }
-
-    /// The same weights and shape in another precision `layer`.
-    pub(crate) fn with_layer<M>(&self, layer: M) -> Conv2d<'a, M>
-    where
-        M: DotLayer<Dot: DotPolicy<Weight = <L::Dot as DotPolicy>::Weight>>,
-    {
-        Conv2d {
-            shape: self.shape,
-            dims: self.dims,
-            weights: self.weights,
-            layer,
-        }
+        self.geom.1
     }
 
     /// `out = act(bias + conv(input) [+ residual])` in the layer's
@@ -298,7 +274,7 @@ impl<'a, L: DotLayer> Conv2d<'a, L> {
             .check_residual("conv2d.residual", residual.is_some())?;
         // int8: int32 accumulator, integer units of s_in*s_w[co];
         // |acc| <= max|bias| + k*k*c_in*127*X < 2^31 (prepare).
-        let g = (&self.shape, &self.dims);
+        let g = (&self.geom.0, &self.geom.1);
         let pol = self.layer.policy();
         conv2d_run(exec, &pol, g, self.weights, input, residual, out)
     }
@@ -318,9 +294,8 @@ impl<'a> Conv2dF32<'a> {
         if let Some(b) = bias {
             check_len("conv2d.bias", shape.c_out, b.len())?;
         }
-        Ok(Conv2d {
-            shape,
-            dims,
+        Ok(DotOp {
+            geom: (shape, dims),
             weights,
             layer: F32Dot { bias, act },
         })
@@ -446,9 +421,8 @@ impl<'a> Conv2dI8<'a> {
                 requested: usize::try_from(bound).unwrap_or(usize::MAX),
             });
         }
-        Ok(Conv2d {
-            shape,
-            dims,
+        Ok(DotOp {
+            geom: (shape, dims),
             weights,
             layer: I8Dot::with_zero_point(bias.unwrap_or(&[]), epilogue, input.zero_point),
         })

@@ -9,24 +9,12 @@
 //! columns and channels, then the residual, then the activation), then one
 //! quantisation; padding taps are skipped.
 
-use crate::kernels::conv2d::{Conv2d, Conv2dF32};
+use crate::kernels::conv2d::Conv2d;
+#[cfg(doc)]
+use crate::kernels::conv2d::Conv2dF32;
 use crate::kernels::dot::DqLayer;
-use crate::kernels::dq::DqIo;
 
 /// A prepared float convolution of an int8 model: the float layer (weights
-/// borrowed from the model, bound to its input size) and its int8 interface.
+/// borrowed from the model, bound to its input size) and its int8
+/// interface, made by [`Conv2dF32::keep_float`](crate::kernels::dot::DotOp::keep_float).
 pub type Conv2dDq<'a> = Conv2d<'a, DqLayer<'a>>;
-
-impl<'a> Conv2dDq<'a> {
-    /// The float layer `f32` reading and writing int8 at `io`.
-    pub fn new(f32: Conv2dF32<'a>, io: DqIo) -> Self {
-        f32.with_layer(DqLayer {
-            f32: *f32.layer(),
-            io,
-        })
-    }
-    /// The int8 interface.
-    pub fn io(&self) -> DqIo {
-        self.layer().io
-    }
-}

@@ -266,3 +266,36 @@ impl<'a> DotLayer for DqLayer<'a> {
         crate::kernels::epilogue::check_residual_presence(what, self.io.residual.is_some(), given)
     }
 }
+
+/// A prepared dot-product op (linear, conv2d): its geometry `G` (checked
+/// against the weights by the op's constructor), its weights, and what it
+/// keeps of its precision ([`DotLayer`]). `Linear` and `Conv2d` name it.
+#[derive(Clone, Copy, Debug)]
+pub struct DotOp<'a, G, L: DotLayer> {
+    pub(crate) geom: G,
+    pub(crate) weights: &'a [<L::Dot as DotPolicy>::Weight],
+    pub(crate) layer: L,
+}
+
+impl<'a, G: Copy> DotOp<'a, G, F32Dot<'a>> {
+    /// This f32 op as a float layer of an int8 model (`--keep-float`): the
+    /// same geometry and weights, reading and writing int8 at `io`.
+    pub fn keep_float(&self, io: DqIo) -> DotOp<'a, G, DqLayer<'a>> {
+        let layer = DqLayer {
+            f32: self.layer,
+            io,
+        };
+        DotOp {
+            geom: self.geom,
+            weights: self.weights,
+            layer,
+        }
+    }
+}
+
+impl<G> DotOp<'_, G, DqLayer<'_>> {
+    /// The int8 interface of a float layer of an int8 model.
+    pub fn io(&self) -> DqIo {
+        self.layer.io
+    }
+}

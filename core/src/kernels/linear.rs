@@ -66,7 +66,7 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, Requant};
-use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
+use crate::kernels::dot::{DotLayer, DotOp, DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::{prepare_i8_layer, EpilogueI8, I8LayerConfig};
 
@@ -93,18 +93,12 @@ pub(crate) fn row_mut<T>(s: &mut [T], r: usize, len: usize) -> &mut [T] {
 // the layer
 // ---------------------------------------------------------------------------
 
-/// A validated fully connected layer in any precision: a view of its
-/// weights (`[c_out][c_in]`) and what the layer keeps of its precision
-/// ([`DotLayer`]). [`LinearF32`], [`LinearI8`] and
+/// A validated fully connected layer in any precision: its `(c_in,
+/// c_out)`, a view of its weights (`[c_out][c_in]`) and what the layer
+/// keeps of its precision ([`DotLayer`]). [`LinearF32`], [`LinearI8`] and
 /// [`LinearDq`](crate::kernels::linear_dq::LinearDq) are its precisions;
 /// [`linear`] runs any of them.
-#[derive(Clone, Copy, Debug)]
-pub struct Linear<'a, L: DotLayer> {
-    c_in: usize,
-    c_out: usize,
-    weights: &'a [<L::Dot as DotPolicy>::Weight],
-    layer: L,
-}
+pub type Linear<'a, L> = DotOp<'a, (usize, usize), L>;
 
 /// A validated f32 fully connected layer.
 pub type LinearF32<'a> = Linear<'a, F32Dot<'a>>;
@@ -112,31 +106,15 @@ pub type LinearF32<'a> = Linear<'a, F32Dot<'a>>;
 impl<'a, L: DotLayer> Linear<'a, L> {
     /// Input channels.
     pub fn c_in(&self) -> usize {
-        self.c_in
+        self.geom.0
     }
     /// Output channels.
     pub fn c_out(&self) -> usize {
-        self.c_out
+        self.geom.1
     }
     /// The weights, `[c_out][c_in]`.
     pub fn weights(&self) -> &'a [<L::Dot as DotPolicy>::Weight] {
         self.weights
-    }
-    /// What the layer keeps of its precision.
-    pub(crate) fn layer(&self) -> &L {
-        &self.layer
-    }
-    /// The same weights in another precision `layer` (its shape unchanged).
-    pub(crate) fn with_layer<M>(&self, layer: M) -> Linear<'a, M>
-    where
-        M: DotLayer<Dot: DotPolicy<Weight = <L::Dot as DotPolicy>::Weight>>,
-    {
-        Linear {
-            c_in: self.c_in,
-            c_out: self.c_out,
-            weights: self.weights,
-            layer,
-        }
     }
 }
 
@@ -159,9 +137,8 @@ impl<'a> LinearF32<'a> {
         if let Some(b) = bias {
             check_len("linear.bias", c_out, b.len())?;
         }
-        Ok(Linear {
-            c_in,
-            c_out,
+        Ok(DotOp {
+            geom: (c_in, c_out),
             weights,
             layer: F32Dot { bias, act },
         })
@@ -253,9 +230,8 @@ pub fn linear<E: Executor, L: DotLayer>(
         .check_residual("linear.residual", residual.is_some())?;
     // int8: acc i32 at s_in * s_w[o]; `LinearI8::new` bounds it below 2^31.
     let pol = l.layer.policy();
-    linear_run(
-        exec, &pol, l.c_in, l.c_out, l.weights, rows, x, residual, out,
-    )
+    let (c_in, c_out) = l.geom;
+    linear_run(exec, &pol, c_in, c_out, l.weights, rows, x, residual, out)
 }
 
 /// [`linear`] under the name the f32 tests call.
@@ -341,9 +317,8 @@ impl<'a> LinearI8<'a> {
                 max: headroom,
             });
         }
-        Ok(Linear {
-            c_in: p.c_in,
-            c_out: p.c_out,
+        Ok(DotOp {
+            geom: (p.c_in, p.c_out),
             weights: p.weights,
             layer: I8Dot::folded(p.bias, p.epilogue),
         })
@@ -416,8 +391,8 @@ impl<'a> LinearI8<'a> {
     /// The validated parameters.
     pub fn parts(&self) -> LinearI8Parts<'a> {
         LinearI8Parts {
-            c_in: self.c_in,
-            c_out: self.c_out,
+            c_in: self.c_in(),
+            c_out: self.c_out(),
             weights: self.weights,
             bias: self.layer.bias,
             epilogue: self.layer.epilogue,

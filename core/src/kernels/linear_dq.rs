@@ -9,26 +9,14 @@
 //! then one quantisation.
 
 use crate::kernels::dot::DqLayer;
-use crate::kernels::dq::DqIo;
-use crate::kernels::linear::{Linear, LinearF32};
+use crate::kernels::linear::Linear;
+#[cfg(doc)]
+use crate::kernels::linear::LinearF32;
 
 /// A prepared float linear layer of an int8 model: the float layer (its
-/// weights borrowed from the model) and its int8 interface.
+/// weights borrowed from the model) and its int8 interface, made by
+/// [`LinearF32::keep_float`](crate::kernels::dot::DotOp::keep_float).
 pub type LinearDq<'a> = Linear<'a, DqLayer<'a>>;
-
-impl<'a> LinearDq<'a> {
-    /// The float layer `f32` reading and writing int8 at `io`.
-    pub fn new(f32: LinearF32<'a>, io: DqIo) -> Self {
-        f32.with_layer(DqLayer {
-            f32: *f32.layer(),
-            io,
-        })
-    }
-    /// The int8 interface.
-    pub fn io(&self) -> DqIo {
-        self.layer().io
-    }
-}
 
 /// `out = quantize(act(deq(x) W^T + b [+ deq(residual)]))` for `rows` rows
 /// of int8 `x` (`rows x c_in`); `residual` and `out` are `rows x c_out`.
