@@ -32,7 +32,9 @@ use fourd_core::kernels::conv2d::{
 };
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
-use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8, Upsample2xShape};
+use fourd_core::kernels::upsample::{
+    upsample2x_add, Upsample2xAddF32, Upsample2xAddI8, Upsample2xShape,
+};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;
@@ -359,8 +361,8 @@ proptest! {
         let k = Upsample2xAddI8::prepare(pc, pl, po).unwrap();
         let mut oq = vec![0i8; fine];
         let mut of = vec![0f32; fine];
-        k.run(&Sequential(1), &s, &cq, &lq, &mut oq).unwrap();
-        upsample2x_add_f32(&Sequential(1), &s, &cf, &lf, &mut of).unwrap();
+        upsample2x_add(&Sequential(1), &k, &s, &cq, &lq, &mut oq).unwrap();
+        upsample2x_add(&Sequential(1), &Upsample2xAddF32, &s, &cf, &lf, &mut of).unwrap();
         for y in 0..h {
             for x in 0..w {
                 for ch in 0..c {
@@ -490,12 +492,12 @@ fn pool_and_upsample_partition_invariant() {
     .unwrap();
     let uq = |n: usize| {
         let mut o = vec![0i8; fine];
-        k.run(&Sequential(n), &u, &cq, &lq, &mut o).unwrap();
+        upsample2x_add(&Sequential(n), &k, &u, &cq, &lq, &mut o).unwrap();
         o
     };
     let uf = |n: usize| {
         let mut o = vec![0f32; fine];
-        upsample2x_add_f32(&Sequential(n), &u, &cf, &lf, &mut o).unwrap();
+        upsample2x_add(&Sequential(n), &Upsample2xAddF32, &u, &cf, &lf, &mut o).unwrap();
         bits(&o)
     };
     for n in PARTS {
@@ -903,7 +905,14 @@ fn upsample_errors() {
     assert_eq!((fine, coarse), (30, 12));
     let lat = vec![0f32; fine];
     let mut out = vec![0f32; fine];
-    let r = upsample2x_add_f32(&Sequential(1), &s, &[0f32; 4], &lat, &mut out);
+    let r = upsample2x_add(
+        &Sequential(1),
+        &Upsample2xAddF32,
+        &s,
+        &[0f32; 4],
+        &lat,
+        &mut out,
+    );
     assert_eq!(
         r,
         Err(Error::ShapeMismatch {
@@ -913,14 +922,29 @@ fn upsample_errors() {
         })
     );
     let cq = vec![0f32; coarse];
-    let r = upsample2x_add_f32(&Sequential(1), &s, &cq, &lat[1..], &mut out);
+    let r = upsample2x_add(
+        &Sequential(1),
+        &Upsample2xAddF32,
+        &s,
+        &cq,
+        &lat[1..],
+        &mut out,
+    );
     assert_err!(r, ShapeMismatch, "upsample2x_add.lateral");
-    let r = upsample2x_add_f32(&Sequential(1), &s, &cq, &lat, &mut out[..3]);
+    let r = upsample2x_add(
+        &Sequential(1),
+        &Upsample2xAddF32,
+        &s,
+        &cq,
+        &lat,
+        &mut out[..3],
+    );
     assert_err!(r, ShapeMismatch, "upsample2x_add.output");
     let k = Upsample2xAddI8::prepare(p(0.1, 0), p(0.1, 0), p(0.1, 0)).unwrap();
     let mut oq = vec![0i8; fine];
-    let r = k.run(
+    let r = upsample2x_add(
         &Sequential(1),
+        &k,
         &s,
         &vec![0i8; coarse + 1],
         &vec![0i8; fine],
@@ -1003,8 +1027,8 @@ fn empty_inputs() {
     ] {
         let (fine, coarse) = s.lens().unwrap();
         assert_eq!((fine, coarse), (0, 0));
-        k.run(&Sequential(3), &s, &[], &[], &mut []).unwrap();
-        upsample2x_add_f32(&Sequential(3), &s, &[], &[], &mut []).unwrap();
+        upsample2x_add(&Sequential(3), &k, &s, &[], &[], &mut []).unwrap();
+        upsample2x_add(&Sequential(3), &Upsample2xAddF32, &s, &[], &[], &mut []).unwrap();
     }
 }
 
@@ -1078,7 +1102,15 @@ fn nan_propagates_to_covering_outputs_only() {
     let mut coarse = vec![1.0f32; 9];
     coarse[4] = f32::NAN;
     let mut out = vec![0f32; 25];
-    upsample2x_add_f32(&Sequential(2), &u, &coarse, &[0.0; 25], &mut out).unwrap();
+    upsample2x_add(
+        &Sequential(2),
+        &Upsample2xAddF32,
+        &u,
+        &coarse,
+        &[0.0; 25],
+        &mut out,
+    )
+    .unwrap();
     for y in 0..5 {
         for x in 0..5 {
             assert_eq!(

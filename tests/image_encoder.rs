@@ -29,7 +29,7 @@ use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
-use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8};
+use fourd_core::kernels::upsample::{upsample2x_add, Upsample2xAddF32, Upsample2xAddI8};
 use fourd_core::Error;
 use fourd_testkit::calib::{
     layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,
@@ -173,7 +173,15 @@ fn hand_f32(g: &ImageGraph, p: &F32Params, img: &[f32]) -> HashMap<String, Vec<f
         if c.name == "image.i4" {
             for u in &g.upsamples {
                 let mut out = vec![0.0; u.shape.h * u.shape.w * u.shape.c];
-                upsample2x_add_f32(&ex, &u.shape, &t[u.coarse], &t[u.lateral], &mut out).unwrap();
+                upsample2x_add(
+                    &ex,
+                    &Upsample2xAddF32,
+                    &u.shape,
+                    &t[u.coarse],
+                    &t[u.lateral],
+                    &mut out,
+                )
+                .unwrap();
                 t.insert(u.name.to_string(), out);
             }
         }

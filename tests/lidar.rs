@@ -39,7 +39,7 @@ use fourd_core::graph::lidar::{
 use fourd_core::graph::load::Load;
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::bilinear::MapGeometry;
-use fourd_core::kernels::concat::{concat_f32, concat_i8, ConcatI8};
+use fourd_core::kernels::concat::{concat, ConcatF32, ConcatI8, ConcatPolicy};
 use fourd_core::model::{
     DType, Model, Precision, TensorData, TensorProblem, TensorSource, TensorWant,
 };
@@ -1398,10 +1398,10 @@ proptest! {
         let p = ConcatI8::prepare(pa, pb, po).unwrap();
         let c = ca + cb;
         let mut out = vec![0i8; rows * c];
-        concat_i8(&Sequential(1), &p, rows, &a, ca, &b, cb, &mut out).unwrap();
+        concat(&Sequential(1), &p, rows, &a, ca, &b, cb, &mut out).unwrap();
         for parts in [2, 3, 7] {
             let mut o2 = vec![0i8; rows * c];
-            concat_i8(&Sequential(parts), &p, rows, &a, ca, &b, cb, &mut o2).unwrap();
+            concat(&Sequential(parts), &p, rows, &a, ca, &b, cb, &mut o2).unwrap();
             prop_assert_eq!(&o2, &out);
         }
         for r in 0..rows {
@@ -1429,7 +1429,7 @@ proptest! {
         let c = ca + cb;
         for parts in [1, 2, 3, 7] {
             let mut out = vec![0f32; rows * c];
-            concat_f32(&Sequential(parts), rows, &a, ca, &b, cb, &mut out).unwrap();
+            concat(&Sequential(parts), &ConcatF32, rows, &a, ca, &b, cb, &mut out).unwrap();
             for r in 0..rows {
                 for j in 0..c {
                     let want = if j < ca { a[r * ca + j] } else { b[r * cb + j - ca] };
@@ -1449,7 +1449,7 @@ fn concat_shapes_and_params() {
         assert_eq!(c.map_a(q), q);
     }
     let mut out = vec![0i8; 6];
-    let e = concat_i8(&Sequential(1), &c, 2, &[1, 2, 3], 2, &[1, 2], 1, &mut out);
+    let e = concat(&Sequential(1), &c, 2, &[1, 2, 3], 2, &[1, 2], 1, &mut out);
     assert!(matches!(
         e,
         Err(Error::ShapeMismatch {
@@ -1457,7 +1457,7 @@ fn concat_shapes_and_params() {
             ..
         })
     ));
-    let e = concat_i8(&Sequential(1), &c, 2, &[1, 2, 3, 4], 2, &[1], 1, &mut out);
+    let e = concat(&Sequential(1), &c, 2, &[1, 2, 3, 4], 2, &[1], 1, &mut out);
     assert!(matches!(
         e,
         Err(Error::ShapeMismatch {
@@ -1465,7 +1465,16 @@ fn concat_shapes_and_params() {
             ..
         })
     ));
-    let e = concat_f32(&Sequential(1), 2, &[0.0; 4], 2, &[0.0; 2], 1, &mut [0.0; 5]);
+    let e = concat(
+        &Sequential(1),
+        &ConcatF32,
+        2,
+        &[0.0; 4],
+        2,
+        &[0.0; 2],
+        1,
+        &mut [0.0; 5],
+    );
     assert!(matches!(
         e,
         Err(Error::ShapeMismatch {
@@ -1473,7 +1482,7 @@ fn concat_shapes_and_params() {
             ..
         })
     ));
-    concat_f32(&Sequential(3), 0, &[], 4, &[], 2, &mut []).unwrap();
+    concat(&Sequential(3), &ConcatF32, 0, &[], 4, &[], 2, &mut []).unwrap();
     let bad = QuantParams {
         scale: f32::NAN,
         zero_point: 0,

@@ -4,7 +4,7 @@
 use fourd_core::exec::Sequential;
 use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::softmax::{
-    exp_q31, reciprocal, softmax_f32, softmax_i8, softmax_row_f32, softmax_row_i32, softmax_row_i8,
+    exp_q31, reciprocal, softmax, softmax_row_f32, softmax_row_i32, softmax_row_i8, SoftmaxF32,
     SoftmaxParams, SOFTMAX_OUTPUT,
 };
 use fourd_core::Error;
@@ -180,7 +180,7 @@ proptest! {
         let params = SoftmaxParams::for_i8(qp).unwrap();
         let x: Vec<i8> = (0..rows).flat_map(|_| logits_i8(&mut rng, cols)).collect();
         let mut out = vec![0i8; rows * cols];
-        softmax_i8(&Sequential(1), &params, &x, rows, cols, &mut out).unwrap();
+        softmax(&Sequential(1), &params, &x, rows, cols, &mut out).unwrap();
         for r in 0..rows {
             let real: Vec<f64> = x[r * cols..(r + 1) * cols]
                 .iter()
@@ -253,7 +253,7 @@ proptest! {
         let amp = rng.uniform(0.01, 20.0);
         let x = rng.vec_f32(rows * cols, -amp, amp);
         let mut out = vec![0f32; rows * cols];
-        softmax_f32(&Sequential(1), &x, rows, cols, &mut out).unwrap();
+        softmax(&Sequential(1), &SoftmaxF32, &x, rows, cols, &mut out).unwrap();
         let u = 2f64.powi(-24);
         let v = 2f64.powi(-53);
         let gamma = cols as f64 * v / (1.0 - cols as f64 * v);
@@ -297,13 +297,13 @@ fn partition_invariance() {
     let xf = rng.vec_f32(rows * cols, -6.0, 6.0);
     let mut ref8 = vec![0i8; rows * cols];
     let mut reff = vec![0f32; rows * cols];
-    softmax_i8(&Sequential(1), &params, &x8, rows, cols, &mut ref8).unwrap();
-    softmax_f32(&Sequential(1), &xf, rows, cols, &mut reff).unwrap();
+    softmax(&Sequential(1), &params, &x8, rows, cols, &mut ref8).unwrap();
+    softmax(&Sequential(1), &SoftmaxF32, &xf, rows, cols, &mut reff).unwrap();
     for n in [2, 3, 7] {
         let mut o8 = vec![0i8; rows * cols];
         let mut of = vec![0f32; rows * cols];
-        softmax_i8(&Sequential(n), &params, &x8, rows, cols, &mut o8).unwrap();
-        softmax_f32(&Sequential(n), &xf, rows, cols, &mut of).unwrap();
+        softmax(&Sequential(n), &params, &x8, rows, cols, &mut o8).unwrap();
+        softmax(&Sequential(n), &SoftmaxF32, &xf, rows, cols, &mut of).unwrap();
         assert_eq!(o8, ref8, "int8, {n} parts");
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&of), bits(&reff), "f32, {n} parts");
@@ -316,7 +316,7 @@ fn bad_input() {
     let ex = Sequential(2);
     let mut out = vec![0i8; 6];
     assert_eq!(
-        softmax_i8(&ex, &params, &[0; 5], 2, 3, &mut out),
+        softmax(&ex, &params, &[0; 5], 2, 3, &mut out),
         Err(Error::ShapeMismatch {
             what: "softmax.x",
             expected: 6,
@@ -324,7 +324,7 @@ fn bad_input() {
         })
     );
     assert_eq!(
-        softmax_i8(&ex, &params, &[0; 6], 2, 3, &mut out[..4]),
+        softmax(&ex, &params, &[0; 6], 2, 3, &mut out[..4]),
         Err(Error::ShapeMismatch {
             what: "softmax.out",
             expected: 6,
@@ -333,7 +333,7 @@ fn bad_input() {
     );
     let mut outf = vec![0f32; 6];
     assert_eq!(
-        softmax_f32(&ex, &[0.0; 7], 2, 3, &mut outf),
+        softmax(&ex, &SoftmaxF32, &[0.0; 7], 2, 3, &mut outf),
         Err(Error::ShapeMismatch {
             what: "softmax.x",
             expected: 6,
@@ -341,7 +341,7 @@ fn bad_input() {
         })
     );
     assert_eq!(
-        softmax_f32(&ex, &[0.0; 6], 3, 2, &mut outf[..5]),
+        softmax(&ex, &SoftmaxF32, &[0.0; 6], 3, 2, &mut outf[..5]),
         Err(Error::ShapeMismatch {
             what: "softmax.out",
             expected: 6,
@@ -398,8 +398,8 @@ fn empty_inputs() {
     for (rows, cols) in [(0, 0), (0, 5), (4, 0)] {
         let mut o8: Vec<i8> = vec![];
         let mut of: Vec<f32> = vec![];
-        softmax_i8(&Sequential(3), &params, &[], rows, cols, &mut o8).unwrap();
-        softmax_f32(&Sequential(3), &[], rows, cols, &mut of).unwrap();
+        softmax(&Sequential(3), &params, &[], rows, cols, &mut o8).unwrap();
+        softmax(&Sequential(3), &SoftmaxF32, &[], rows, cols, &mut of).unwrap();
     }
     softmax_row_i8(&params, &[], &mut []).unwrap();
     softmax_row_i32(&params, &mut [], &mut []).unwrap();
@@ -434,7 +434,7 @@ fn nan_and_infinities_f32() {
     ];
     let rows = x.len() / cols;
     let mut out = vec![0f32; x.len()];
-    softmax_f32(&Sequential(2), &x, rows, cols, &mut out).unwrap();
+    softmax(&Sequential(2), &SoftmaxF32, &x, rows, cols, &mut out).unwrap();
     assert!(out[0..4].iter().all(|v| v.is_nan()));
     let s: f32 = out[4..8].iter().sum();
     assert!((s - 1.0).abs() < 1e-6 && out[4..8].iter().all(|v| v.is_finite()));

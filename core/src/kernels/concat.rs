@@ -85,21 +85,31 @@ where
     Ok(())
 }
 
-/// f32 concat: `out[r] = [a[r], b[r]]`. `a` is `rows x ca`, `b` `rows x
-/// cb`, `out` `rows x (ca + cb)` (`ShapeMismatch` naming `concat.a`,
-/// `concat.b` or `concat.out` otherwise). Empty shapes return Ok.
-pub fn concat_f32<E: Executor>(
-    exec: &E,
-    rows: usize,
-    a: &[f32],
-    ca: usize,
-    b: &[f32],
-    cb: usize,
-    out: &mut [f32],
-) -> Result<()> {
-    // Exact copies (NaN bits included).
-    let copy = |x: f32| x;
-    concat_run(exec, rows, (a, ca, copy), (b, cb, copy), out)
+/// What one precision does to each element of the two inputs on its way
+/// into the output.
+pub trait ConcatPolicy: Sync {
+    /// The element type of the inputs and the output.
+    type T: Copy + Send + Sync;
+    /// Element `x` of `a` in the output.
+    fn map_a(&self, x: Self::T) -> Self::T;
+    /// Element `x` of `b` in the output.
+    fn map_b(&self, x: Self::T) -> Self::T;
+}
+
+/// f32 concat: exact copies (NaN bits included).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConcatF32;
+
+impl ConcatPolicy for ConcatF32 {
+    type T = f32;
+    #[inline(always)]
+    fn map_a(&self, x: f32) -> f32 {
+        x
+    }
+    #[inline(always)]
+    fn map_b(&self, x: f32) -> f32 {
+        x
+    }
 }
 
 /// Prepared int8 concat: the requantisation of each input into the output
@@ -131,33 +141,37 @@ impl ConcatI8 {
             zp_out: out.zero_point,
         })
     }
+}
 
-    /// Element `q` of `a` in the output parameters (integer only).
+/// Each input requantised into the output parameters (integer only).
+impl ConcatPolicy for ConcatI8 {
+    type T = i8;
     #[inline(always)]
-    pub fn map_a(&self, q: i8) -> i8 {
+    fn map_a(&self, q: i8) -> i8 {
         // q - zp_a in [-255, 255] (Q8.0).
         requantize_i8(q as i32 - self.zp_a, self.rq_a, self.zp_out)
     }
-
-    /// Element `q` of `b` in the output parameters (integer only).
     #[inline(always)]
-    pub fn map_b(&self, q: i8) -> i8 {
+    fn map_b(&self, q: i8) -> i8 {
         requantize_i8(q as i32 - self.zp_b, self.rq_b, self.zp_out)
     }
 }
 
-/// int8 concat: `out[r] = [map_a(a[r]), map_b(b[r])]` elementwise (see
-/// [`ConcatI8`]). Shapes and errors as [`concat_f32`].
+/// Concat of any precision: `out[r] = [map_a(a[r]), map_b(b[r])]`
+/// elementwise ([`ConcatF32`]: exact copies; [`ConcatI8`]: each input
+/// requantised into the output parameters). `a` is `rows x ca`, `b` `rows
+/// x cb`, `out` `rows x (ca + cb)` (`ShapeMismatch` naming `concat.a`,
+/// `concat.b` or `concat.out` otherwise). Empty shapes return Ok.
 #[allow(clippy::too_many_arguments)]
-pub fn concat_i8<E: Executor>(
+pub fn concat<E: Executor, P: ConcatPolicy>(
     exec: &E,
-    p: &ConcatI8,
+    p: &P,
     rows: usize,
-    a: &[i8],
+    a: &[P::T],
     ca: usize,
-    b: &[i8],
+    b: &[P::T],
     cb: usize,
-    out: &mut [i8],
+    out: &mut [P::T],
 ) -> Result<()> {
     let (fa, fb) = (|x| p.map_a(x), |x| p.map_b(x));
     concat_run(exec, rows, (a, ca, fa), (b, cb, fb), out)

@@ -379,25 +379,6 @@ where
     });
 }
 
-/// Row softmax of `rows x cols` int8 logits into int8 probabilities at
-/// [`SOFTMAX_OUTPUT`], output rows split into parts through `exec` (no
-/// scratch). Empty inputs (rows or cols 0) are Ok.
-pub fn softmax_i8<E: Executor>(
-    exec: &E,
-    params: &SoftmaxParams,
-    x: &[i8],
-    rows: usize,
-    cols: usize,
-    out: &mut [i8],
-) -> Result<()> {
-    let n = check_rows(["softmax.x", "softmax.out"], rows, cols, x.len(), out.len())?;
-    check_row_len("softmax.cols", cols)?;
-    if n != 0 {
-        map_rows(exec, rows, cols, x, out, |xr, o| row_i8(params, xr, o));
-    }
-    Ok(())
-}
-
 /// In-place f32 softmax of one row: subtract the row max, [`fmath::exp`]
 /// (f32 values), sum them in f64 in index order, then each value is
 /// `(e_j as f64 / sum) as f32` (one rounding). NaN: see the module docs (a
@@ -424,22 +405,66 @@ pub fn softmax_row_f32(row: &mut [f32]) {
     }
 }
 
-/// Row softmax of `rows x cols` f32 values, output rows split into parts
-/// through `exec`. Each output row is computed by [`softmax_row_f32`] from a
-/// copy of its input row. Empty inputs are Ok. NaN: see the module docs.
-pub fn softmax_f32<E: Executor>(
+/// One precision's softmax of one row (lengths checked by [`softmax`]).
+pub trait SoftmaxPolicy: Sync {
+    /// A logit.
+    type In: Sync;
+    /// A probability.
+    type Out: Send;
+    /// `CapacityExceeded` naming `what` when a row of `cols` is too long.
+    fn check_cols(&self, what: &'static str, cols: usize) -> Result<()>;
+    /// The softmax of row `x` into `out` (same length).
+    fn row(&self, x: &[Self::In], out: &mut [Self::Out]);
+}
+
+/// f32: [`softmax_row_f32`] on a copy of each input row (NaN: see the
+/// module docs); any row length.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SoftmaxF32;
+
+impl SoftmaxPolicy for SoftmaxF32 {
+    type In = f32;
+    type Out = f32;
+    fn check_cols(&self, _what: &'static str, _cols: usize) -> Result<()> {
+        Ok(())
+    }
+    fn row(&self, x: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(x);
+        softmax_row_f32(out);
+    }
+}
+
+/// int8 logits into int8 probabilities at [`SOFTMAX_OUTPUT`]; rows shorter
+/// than `SOFTMAX_MAX_ROW`.
+impl SoftmaxPolicy for SoftmaxParams {
+    type In = i8;
+    type Out = i8;
+    fn check_cols(&self, what: &'static str, cols: usize) -> Result<()> {
+        check_row_len(what, cols)
+    }
+    fn row(&self, x: &[i8], out: &mut [i8]) {
+        row_i8(self, x, out);
+    }
+}
+
+/// Row softmax of `rows x cols` logits in any precision ([`SoftmaxF32`],
+/// or int8 with [`SoftmaxParams`]), output rows split into parts through
+/// `exec` (no scratch). Empty inputs (rows or cols 0) are Ok.
+///
+/// Errors: `ShapeMismatch` (`"softmax.x"`, `"softmax.out"`), then for int8
+/// `CapacityExceeded` (`"softmax.cols"`) for a row too long.
+pub fn softmax<E: Executor, P: SoftmaxPolicy>(
     exec: &E,
-    x: &[f32],
+    p: &P,
+    x: &[P::In],
     rows: usize,
     cols: usize,
-    out: &mut [f32],
+    out: &mut [P::Out],
 ) -> Result<()> {
     let n = check_rows(["softmax.x", "softmax.out"], rows, cols, x.len(), out.len())?;
+    p.check_cols("softmax.cols", cols)?;
     if n != 0 {
-        map_rows(exec, rows, cols, x, out, |xr, o| {
-            o.copy_from_slice(xr);
-            softmax_row_f32(o);
-        });
+        map_rows(exec, rows, cols, x, out, |xr, o| p.row(xr, o));
     }
     Ok(())
 }

@@ -119,17 +119,39 @@ where
     Ok(())
 }
 
-/// f32: `out = lateral + upsample2x(coarse)` (see module docs; NaN
-/// propagates). Errors: `ShapeMismatch` for `"upsample2x_add.coarse"`,
-/// `".lateral"`, `".output"`; `CapacityExceeded` on size overflow.
-pub fn upsample2x_add_f32<E: Executor>(
+/// What one precision does with a lateral element and its coarse source.
+pub trait UpsampleAddPolicy: Sync {
+    /// The element type of the maps.
+    type T: Copy + Send + Sync;
+    /// `lateral + coarse` in this precision.
+    fn add(&self, lateral: Self::T, coarse: Self::T) -> Self::T;
+}
+
+/// f32: `lateral + coarse` (NaN propagates).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Upsample2xAddF32;
+
+impl UpsampleAddPolicy for Upsample2xAddF32 {
+    type T = f32;
+    #[inline(always)]
+    fn add(&self, l: f32, s: f32) -> f32 {
+        l + s
+    }
+}
+
+/// `out = lateral + upsample2x(coarse)` in any precision (see module
+/// docs): [`Upsample2xAddF32`] or a prepared [`Upsample2xAddI8`].
+/// Errors: `ShapeMismatch` for `"upsample2x_add.coarse"`, `".lateral"`,
+/// `".output"`; `CapacityExceeded` on size overflow.
+pub fn upsample2x_add<E: Executor, P: UpsampleAddPolicy>(
     exec: &E,
+    p: &P,
     shape: &Upsample2xShape,
-    coarse: &[f32],
-    lateral: &[f32],
-    out: &mut [f32],
+    coarse: &[P::T],
+    lateral: &[P::T],
+    out: &mut [P::T],
 ) -> Result<()> {
-    upsample_run(exec, shape, coarse, lateral, out, |l: f32, s: f32| l + s)
+    upsample_run(exec, shape, coarse, lateral, out, |l, s| p.add(l, s))
 }
 
 /// A prepared int8 upsample-add (integer-only hot path).
@@ -150,20 +172,14 @@ impl Upsample2xAddI8 {
             out_zp: output.zero_point,
         })
     }
+}
 
-    /// `out = lateral + upsample2x(coarse)` in int8. Errors as
-    /// [`upsample2x_add_f32`].
-    pub fn run<E: Executor>(
-        &self,
-        exec: &E,
-        shape: &Upsample2xShape,
-        coarse: &[i8],
-        lateral: &[i8],
-        out: &mut [i8],
-    ) -> Result<()> {
-        // Both terms Q19.12 output LSBs, |t| <= 2^30 + 1.
-        upsample_run(exec, shape, coarse, lateral, out, |l: i8, s: i8| {
-            add2_i8(self.lateral.apply(l), self.coarse.apply(s), self.out_zp)
-        })
+/// Both terms Q19.12 output LSBs, `|t| <= 2^30 + 1`, summed and rounded
+/// once ([`add2_i8`]).
+impl UpsampleAddPolicy for Upsample2xAddI8 {
+    type T = i8;
+    #[inline(always)]
+    fn add(&self, l: i8, s: i8) -> i8 {
+        add2_i8(self.lateral.apply(l), self.coarse.apply(s), self.out_zp)
     }
 }

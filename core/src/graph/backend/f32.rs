@@ -15,7 +15,7 @@ use crate::kernels::attention::{
     attention, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
 };
 use crate::kernels::bilinear::bilinear_sample_f32;
-use crate::kernels::concat::concat_f32;
+use crate::kernels::concat::{concat, ConcatF32};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32};
 use crate::kernels::layer_norm::{layer_norm_f32, LayerNormF32};
 use crate::kernels::linear::{linear, LinearF32};
@@ -27,7 +27,7 @@ use crate::kernels::posenc::{posenc_f32, PosEnc};
 use crate::kernels::scatter_mean::scatter_mean_f32;
 use crate::kernels::sparse::conv::{sparse_conv_f32, sparse_conv_f32_scratch_bytes, SparseConvF32};
 use crate::kernels::trilinear::trilinear_f32;
-use crate::kernels::upsample::upsample2x_add_f32;
+use crate::kernels::upsample::{upsample2x_add, Upsample2xAddF32};
 
 /// The f32 upsample-add has no parameters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -165,7 +165,7 @@ impl Numerics for F32Backend {
         x: UpsampleIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        upsample2x_add_f32(exec, x.shape, x.coarse, x.lateral, out)
+        upsample2x_add(exec, &Upsample2xAddF32, x.shape, x.coarse, x.lateral, out)
     }
     fn linear<E: Executor>(
         exec: &E,
@@ -251,7 +251,7 @@ impl Numerics for F32Backend {
         x: ConcatIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        concat_f32(exec, x.rows, x.a, x.ca, x.b, x.cb, out)
+        concat(exec, &ConcatF32, x.rows, x.a, x.ca, x.b, x.cb, out)
     }
     fn posenc<E: Executor>(
         exec: &E,

@@ -18,7 +18,7 @@ use crate::kernels::attention::{
 };
 use crate::kernels::attention_dq::AttentionDq;
 use crate::kernels::bilinear::{bilinear_sample_i8, BilinearQ8};
-use crate::kernels::concat::{concat_i8, ConcatI8};
+use crate::kernels::concat::{concat, ConcatI8};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dI8};
 use crate::kernels::conv2d_dq::Conv2dDq;
 use crate::kernels::epilogue::{ActI8, EpilogueI8};
@@ -34,7 +34,7 @@ use crate::kernels::scatter_mean::{scatter_mean_i8, ScatterMeanI8};
 use crate::kernels::sparse::conv::{sparse_conv_i8, sparse_conv_i8_scratch_bytes, SparseConvI8};
 use crate::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
 use crate::kernels::trilinear::{trilinear_i8, TrilinearI8};
-use crate::kernels::upsample::Upsample2xAddI8;
+use crate::kernels::upsample::{upsample2x_add, Upsample2xAddI8};
 
 /// How a layer of an int8 model computes: the int8 kernel, or the float
 /// layer kept in f32 by mixed precision ([`crate::kernels::dq`]: int8 in
@@ -407,7 +407,7 @@ impl Numerics for I8Backend {
         x: UpsampleIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        layer.kernel.run(exec, x.shape, x.coarse, x.lateral, out)
+        upsample2x_add(exec, &layer.kernel, x.shape, x.coarse, x.lateral, out)
     }
     fn linear<E: Executor>(
         exec: &E,
@@ -528,7 +528,7 @@ impl Numerics for I8Backend {
         x: ConcatIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        concat_i8(exec, &layer.kernel, x.rows, x.a, x.ca, x.b, x.cb, out)
+        concat(exec, &layer.kernel, x.rows, x.a, x.ca, x.b, x.cb, out)
     }
     fn posenc<E: Executor>(
         exec: &E,
