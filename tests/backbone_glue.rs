@@ -5,7 +5,7 @@
 
 use fourd_core::arena::Arena;
 use fourd_core::exec::{Sequential, SingleThread};
-use fourd_core::kernels::scatter_mean::{scatter_mean_f32, VoxelPoints};
+use fourd_core::kernels::scatter_mean::{scatter_mean, ScatterMeanF32, VoxelPoints};
 use fourd_core::kernels::sparse::hash::{hash_bytes, CoordHash};
 use fourd_core::kernels::sparse::voxelize::{downsample2, voxelize, VoxelGrid};
 use fourd_core::kernels::trilinear::{
@@ -42,7 +42,15 @@ fn kitti_voxelise_p2v_v2p_through_the_arena_hash() {
     let lists = VoxelPoints::build(&point_voxel, v, &mut scratch).unwrap();
     let mut voxel_xyz = vec![0f32; v * 3];
     let xyz: Vec<f32> = scan.iter().flat_map(|p| [p[0], p[1], p[2]]).collect();
-    scatter_mean_f32(&SingleThread, &lists, &xyz, 3, &mut voxel_xyz).unwrap();
+    scatter_mean(
+        &SingleThread,
+        &ScatterMeanF32,
+        &lists,
+        &xyz,
+        3,
+        &mut voxel_xyz,
+    )
+    .unwrap();
 
     // Every voxel's mean lies inside its cell.
     for (c, m) in coords.iter().zip(voxel_xyz.chunks_exact(3)) {

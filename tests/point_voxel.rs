@@ -16,7 +16,7 @@ use fourd_core::arena::Arena;
 use fourd_core::exec::{Executor, Sequential, SingleThread};
 use fourd_core::fixedpoint::{requantize_i8, QuantParams, Requant};
 use fourd_core::kernels::scatter_mean::{
-    scatter_mean_f32, scatter_mean_i8, scatter_mean_scratch_bytes, scatter_mean_scratch_len,
+    scatter_mean, scatter_mean_scratch_bytes, scatter_mean_scratch_len, ScatterMeanF32,
     ScatterMeanI8, VoxelPoints, MAX_POINTS_PER_VOXEL_I8, NOT_VOXELISED,
 };
 use fourd_core::kernels::trilinear::{
@@ -98,7 +98,7 @@ fn run_p2v_i8(
     let mut scratch = vec![0u32; scatter_mean_scratch_len(idx.len(), v)];
     let map = VoxelPoints::build(idx, v, &mut scratch).unwrap();
     let mut out = vec![0i8; v * c];
-    scatter_mean_i8(exec, prm, &map, feats, c, &mut out).unwrap();
+    scatter_mean(exec, prm, &map, feats, c, &mut out).unwrap();
     out
 }
 
@@ -106,7 +106,7 @@ fn run_p2v_f32(exec: &impl Executor, idx: &[u32], v: usize, feats: &[f32], c: us
     let mut scratch = vec![0u32; scatter_mean_scratch_len(idx.len(), v)];
     let map = VoxelPoints::build(idx, v, &mut scratch).unwrap();
     let mut out = vec![0f32; v * c];
-    scatter_mean_f32(exec, &map, feats, c, &mut out).unwrap();
+    scatter_mean(exec, &ScatterMeanF32, &map, feats, c, &mut out).unwrap();
     out
 }
 
@@ -280,7 +280,7 @@ fn p2v_i8_points_per_voxel_limit() {
         let map = VoxelPoints::build(&idx, 1, &mut scratch).unwrap();
         assert_eq!(map.max_count(), n);
         let mut out = [0i8; 1];
-        scatter_mean_i8(&SingleThread, &prm, &map, &feats, 1, &mut out).unwrap();
+        scatter_mean(&SingleThread, &prm, &map, &feats, 1, &mut out).unwrap();
         assert_eq!(out, [127]);
     }
     // One more point in the voxel: rejected before any work, for any C.
@@ -288,7 +288,7 @@ fn p2v_i8_points_per_voxel_limit() {
     let map = VoxelPoints::build(&idx, 1, &mut scratch).unwrap();
     for c in [0usize, 1] {
         let mut out = vec![0i8; c];
-        let err = scatter_mean_i8(
+        let err = scatter_mean(
             &SingleThread,
             &prm,
             &map,
@@ -308,7 +308,7 @@ fn p2v_i8_points_per_voxel_limit() {
     // f32 has no such limit.
     let ff = vec![1.0f32; n + 1];
     let mut out = [0f32; 1];
-    scatter_mean_f32(&SingleThread, &map, &ff, 1, &mut out).unwrap();
+    scatter_mean(&SingleThread, &ScatterMeanF32, &map, &ff, 1, &mut out).unwrap();
     assert_eq!(out, [1.0]);
 }
 
@@ -360,7 +360,7 @@ fn p2v_bad_inputs() {
     // Wrong feature / output lengths.
     let mut out = vec![0f32; 8];
     assert_eq!(
-        scatter_mean_f32(&SingleThread, &map, &[0.0; 9], 2, &mut out),
+        scatter_mean(&SingleThread, &ScatterMeanF32, &map, &[0.0; 9], 2, &mut out),
         Err(Error::ShapeMismatch {
             what: "scatter_mean.features",
             expected: 10,
@@ -369,7 +369,14 @@ fn p2v_bad_inputs() {
     );
     let mut out7 = vec![0f32; 7];
     assert_eq!(
-        scatter_mean_f32(&SingleThread, &map, &[0.0; 10], 2, &mut out7),
+        scatter_mean(
+            &SingleThread,
+            &ScatterMeanF32,
+            &map,
+            &[0.0; 10],
+            2,
+            &mut out7
+        ),
         Err(Error::ShapeMismatch {
             what: "scatter_mean.out",
             expected: 8,
@@ -379,7 +386,7 @@ fn p2v_bad_inputs() {
     let prm = ScatterMeanI8::new(qparams(0.1, 0), qparams(0.1, 0)).unwrap();
     let mut oi = vec![0i8; 8];
     assert!(matches!(
-        scatter_mean_i8(&SingleThread, &prm, &map, &[0; 11], 2, &mut oi),
+        scatter_mean(&SingleThread, &prm, &map, &[0; 11], 2, &mut oi),
         Err(Error::ShapeMismatch {
             what: "scatter_mean.features",
             ..
@@ -1276,7 +1283,7 @@ fn kitti_p2v_then_v2p_reproduces_linear_field() {
         let mut scratch = vec![0u32; scatter_mean_scratch_len(n, v)];
         let map = VoxelPoints::build(&idx, v, &mut scratch).unwrap();
         let mut vf = vec![0f32; v * 4];
-        scatter_mean_f32(&Sequential(2), &map, &feats, 4, &mut vf).unwrap();
+        scatter_mean(&Sequential(2), &ScatterMeanF32, &map, &feats, 4, &mut vf).unwrap();
         let table = table_f32(&Sequential(2), &flat, 4, s, &grid);
         assert_eq!(
             table

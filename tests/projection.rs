@@ -5,7 +5,7 @@
 use fourd_core::exec::{Sequential, SingleThread};
 use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::bilinear::{
-    bilinear_sample_f32, bilinear_sample_i8, q15_weights, taps, BilinearQ8, MapGeometry, Q15_ONE,
+    bilinear_sample, q15_weights, taps, BilinearF32, BilinearQ8, MapGeometry, Q15_ONE,
 };
 use fourd_core::kernels::projection::{project_points, PinholeCamera, Projected};
 use fourd_core::Error;
@@ -606,7 +606,7 @@ proptest! {
         let params = BilinearQ8::new(pin, pout).unwrap();
         let pos = positions(&g, &mut rng, 40);
         let mut out = vec![0i8; pos.len() * g.channels];
-        bilinear_sample_i8(&Sequential(2), &params, &map, &g, &pos, &mut out).unwrap();
+        bilinear_sample(&Sequential(2), &params, &map, &g, &pos, &mut out).unwrap();
         let deq: Vec<f64> = map.iter().map(|&q| s_in as f64 * (q as i32 - zp_in) as f64).collect();
         let r = s_in as f64 / s_out as f64;
         let rq_err = (params.rq.to_real() - r / Q15_ONE as f64).abs();
@@ -635,7 +635,7 @@ proptest! {
         let map = rng.vec_f32(g.height * g.width * g.channels, -50.0, 50.0);
         let pos = positions(&g, &mut rng, 40);
         let mut out = vec![f32::NAN; pos.len() * g.channels];
-        bilinear_sample_f32(&Sequential(3), &map, &g, &pos, &mut out).unwrap();
+        bilinear_sample(&Sequential(3), &BilinearF32, &map, &g, &pos, &mut out).unwrap();
         let map64: Vec<f64> = map.iter().map(|&x| x as f64).collect();
         let u = 2f64.powi(-24);
         let gamma4 = 4.0 * u / (1.0 - 4.0 * u);
@@ -701,13 +701,13 @@ fn bilinear_partition_invariant_on_projected_points() {
     let n = pos.len() * g.channels;
     let mut want_f = vec![0f32; n];
     let mut want_q = vec![0i8; n];
-    bilinear_sample_f32(&Sequential(1), &mapf, &g, &pos, &mut want_f).unwrap();
-    bilinear_sample_i8(&Sequential(1), &params, &mapq, &g, &pos, &mut want_q).unwrap();
+    bilinear_sample(&Sequential(1), &BilinearF32, &mapf, &g, &pos, &mut want_f).unwrap();
+    bilinear_sample(&Sequential(1), &params, &mapq, &g, &pos, &mut want_q).unwrap();
     for parts in [2, 3, 7] {
         let mut f = vec![f32::NAN; n];
         let mut q = vec![0i8; n];
-        bilinear_sample_f32(&Sequential(parts), &mapf, &g, &pos, &mut f).unwrap();
-        bilinear_sample_i8(&Sequential(parts), &params, &mapq, &g, &pos, &mut q).unwrap();
+        bilinear_sample(&Sequential(parts), &BilinearF32, &mapf, &g, &pos, &mut f).unwrap();
+        bilinear_sample(&Sequential(parts), &params, &mapq, &g, &pos, &mut q).unwrap();
         let bits = |v: &[f32]| -> Vec<u32> { v.iter().map(|x| x.to_bits()).collect() };
         assert_eq!(bits(&f), bits(&want_f), "f32, {parts} parts");
         assert_eq!(q, want_q, "int8, {parts} parts");
@@ -748,7 +748,7 @@ fn bilinear_hand_computed_and_bad_input() {
         [1.0, f32::INFINITY],
     ];
     let mut out = vec![f32::NAN; pos.len() * 2];
-    bilinear_sample_f32(&SingleThread, &map, &g, &pos, &mut out).unwrap();
+    bilinear_sample(&SingleThread, &BilinearF32, &map, &g, &pos, &mut out).unwrap();
     let want = [
         1.0, -1.0, 6.5, -6.5, 7.5, -7.5, 6.75, -6.75, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
     ];
@@ -756,7 +756,15 @@ fn bilinear_hand_computed_and_bad_input() {
     // NaN features propagate (to the samples that touch them).
     let mut nan_map = map.clone();
     nan_map[2] = f32::NAN; // pixel (0, 1), channel 0
-    bilinear_sample_f32(&SingleThread, &nan_map, &g, &pos[..2], &mut out[..4]).unwrap();
+    bilinear_sample(
+        &SingleThread,
+        &BilinearF32,
+        &nan_map,
+        &g,
+        &pos[..2],
+        &mut out[..4],
+    )
+    .unwrap();
     assert!(out[0].is_nan() && out[2].is_nan() && out[1] == -1.0);
 
     // int8: same geometry, identity-like params; NaN / outside -> zp_out.
@@ -767,7 +775,7 @@ fn bilinear_hand_computed_and_bad_input() {
     .unwrap();
     let mapq: Vec<i8> = map.iter().map(|&x| (x as i32 + 4) as i8).collect();
     let mut outq = vec![0i8; pos.len() * 2];
-    bilinear_sample_i8(&Sequential(3), &p, &mapq, &g, &pos, &mut outq).unwrap();
+    bilinear_sample(&Sequential(3), &p, &mapq, &g, &pos, &mut outq).unwrap();
     // Map reals are x / 2, outputs x_sample - 7 with x_sample rounded half
     // up: 1 -> -6, -1 -> -8, 6.5 -> 0, -6.5 -> -13, 7.5 -> 1, -7.5 -> -14,
     // 6.75 -> 0, -6.75 -> -14, zero samples -> -7.
@@ -797,7 +805,7 @@ fn bilinear_hand_computed_and_bad_input() {
         .map(|_| [rng.uniform(4.0, 28.0), rng.uniform(4.0, 28.0)])
         .collect();
     let mut cout = vec![0i8; 4000];
-    bilinear_sample_i8(&SingleThread, &pc, &cmap, &cg, &cpos, &mut cout).unwrap();
+    bilinear_sample(&SingleThread, &pc, &cmap, &cg, &cpos, &mut cout).unwrap();
     for (i, pair) in cout.chunks_exact(2).enumerate() {
         assert_eq!(pair, [1, 0], "position {:?}", cpos[i]);
     }
@@ -805,7 +813,14 @@ fn bilinear_hand_computed_and_bad_input() {
     // Bad input.
     let mut o2 = vec![0f32; 2];
     assert_eq!(
-        bilinear_sample_f32(&SingleThread, &map[..11], &g, &pos[..1], &mut o2),
+        bilinear_sample(
+            &SingleThread,
+            &BilinearF32,
+            &map[..11],
+            &g,
+            &pos[..1],
+            &mut o2
+        ),
         Err(Error::ShapeMismatch {
             what: "bilinear.map",
             expected: 12,
@@ -813,7 +828,7 @@ fn bilinear_hand_computed_and_bad_input() {
         })
     );
     assert_eq!(
-        bilinear_sample_f32(&SingleThread, &map, &g, &pos[..2], &mut o2),
+        bilinear_sample(&SingleThread, &BilinearF32, &map, &g, &pos[..2], &mut o2),
         Err(Error::ShapeMismatch {
             what: "bilinear.out",
             expected: 4,
@@ -823,11 +838,11 @@ fn bilinear_hand_computed_and_bad_input() {
     for stride in [0, 3, 2048] {
         let bad = MapGeometry { stride, ..g };
         assert!(
-            bilinear_sample_f32(&SingleThread, &map, &bad, &pos[..1], &mut o2)
+            bilinear_sample(&SingleThread, &BilinearF32, &map, &bad, &pos[..1], &mut o2)
                 .is_err_and(invalid("bilinear.stride"))
         );
         assert!(
-            bilinear_sample_i8(&SingleThread, &p, &mapq, &bad, &pos[..1], &mut outq[..2])
+            bilinear_sample(&SingleThread, &p, &mapq, &bad, &pos[..1], &mut outq[..2])
                 .is_err_and(invalid("bilinear.stride"))
         );
     }
@@ -837,8 +852,10 @@ fn bilinear_hand_computed_and_bad_input() {
         channels: 0,
         stride: 1,
     };
-    assert!(bilinear_sample_f32(&SingleThread, &[], &huge, &[], &mut [])
-        .is_err_and(invalid("bilinear.map")));
+    assert!(
+        bilinear_sample(&SingleThread, &BilinearF32, &[], &huge, &[], &mut [])
+            .is_err_and(invalid("bilinear.map"))
+    );
     assert!(BilinearQ8::new(
         QuantParams {
             scale: 0.0,
@@ -849,12 +866,12 @@ fn bilinear_hand_computed_and_bad_input() {
     .is_err());
     // Empty: no positions, zero channels, zero-size map (all samples 0).
     assert_eq!(
-        bilinear_sample_f32(&Sequential(7), &map, &g, &[], &mut []),
+        bilinear_sample(&Sequential(7), &BilinearF32, &map, &g, &[], &mut []),
         Ok(())
     );
     let c0 = MapGeometry { channels: 0, ..g };
     assert_eq!(
-        bilinear_sample_i8(&Sequential(7), &p, &[], &c0, &pos, &mut []),
+        bilinear_sample(&Sequential(7), &p, &[], &c0, &pos, &mut []),
         Ok(())
     );
     let empty_map = MapGeometry {
@@ -864,6 +881,6 @@ fn bilinear_hand_computed_and_bad_input() {
         stride: 4,
     };
     let mut oz = vec![1i8; 4];
-    bilinear_sample_i8(&SingleThread, &p, &[], &empty_map, &pos[..2], &mut oz).unwrap();
+    bilinear_sample(&SingleThread, &p, &[], &empty_map, &pos[..2], &mut oz).unwrap();
     assert_eq!(oz, [-7; 4]);
 }

@@ -223,7 +223,7 @@ fn check_shapes(geom: &MapGeometry, map_len: usize, n: usize, out_len: usize) ->
 /// The element policy of the one sampling loop: the weight a corner gets
 /// and how a channel accumulates `W_k x feature` over the in-map corners
 /// (in corner order, from zero) and finishes.
-trait SamplePolicy: Sync {
+pub trait SamplePolicy: Sync {
     /// Map and output element.
     type T: Copy + Send + Sync;
     /// Corner weight.
@@ -242,10 +242,16 @@ trait SamplePolicy: Sync {
     fn finish(&self, acc: Self::Acc) -> Self::T;
 }
 
-/// f32: `acc + w_k x f_k` (multiply, then add), output the sum.
-struct SampleF32;
+/// f32 bilinear sampling: per channel the in-map corners are accumulated
+/// in the fixed order y0x0, y0x1, y1x0, y1x1 as `acc = 0; acc += w_k * f_k`
+/// (f32 multiply then add), the output is the sum. Error vs the exact
+/// value with exact weights: at most `(2^-23 + gamma_4) * sum_k |f_k|`,
+/// `gamma_4 = 4 u / (1 - 4 u)`, `u = 2^-24` (weight error + four rounded
+/// operations).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BilinearF32;
 
-impl SamplePolicy for SampleF32 {
+impl SamplePolicy for BilinearF32 {
     type T = f32;
     type W = f32;
     type Acc = f32;
@@ -265,6 +271,13 @@ impl SamplePolicy for SampleF32 {
     }
 }
 
+/// int8 bilinear sampling: per sample the f32 weights are quantised to
+/// Q0.15 by [`q15_weights`] (sum exactly 2^15; out-of-map corners then get
+/// weight 0, no renormalisation). Per channel the accumulator
+/// `acc = sum_k W_k (q_k - zp_in)` is an i32 in units of `s_in * 2^-15`
+/// (Q8.15 in input LSBs); `|acc| <= 2^15 * 255 < 2^23`, far below 2^31.
+/// The output is `requantize_i8(acc, s_in / s_out / 2^15, zp_out)`: one
+/// rounding, half up. An all-zero sample (see module doc) gives `zp_out`.
 impl SamplePolicy for BilinearQ8 {
     type T = i8;
     type W = i32;
@@ -289,9 +302,15 @@ impl SamplePolicy for BilinearQ8 {
     }
 }
 
-/// The one sampling loop: output rows split through `exec`; each channel
-/// sums the in-map corners in the order y0x0, y0x1, y1x0, y1x1.
-fn sample<P: SamplePolicy>(
+/// Bilinear sampling in any precision ([`BilinearF32`], [`BilinearQ8`]):
+/// `out[i][c]` is the map sampled at `positions[i]` (`[u, v]` in image
+/// pixels), `out.len() == positions.len() * C`. The one sampling loop:
+/// output rows split through `exec`; each channel sums the in-map corners
+/// in the order y0x0, y0x1, y1x0, y1x1.
+///
+/// Errors: the [`MapGeometry::check`] errors; `ShapeMismatch("bilinear.map")`
+/// when `map.len() != H * W * C`; `ShapeMismatch("bilinear.out")`.
+pub fn bilinear_sample<P: SamplePolicy>(
     exec: &impl Executor,
     policy: &P,
     map: &[P::T],
@@ -338,49 +357,6 @@ fn sample<P: SamplePolicy>(
     Ok(())
 }
 
-/// f32 bilinear sampling: `out[i][c]` is the map sampled at `positions[i]`
-/// (`[u, v]` in image pixels), `out.len() == positions.len() * C`.
-///
-/// Per channel the in-map corners are accumulated in the fixed order y0x0,
-/// y0x1, y1x0, y1x1 as `acc = 0; acc += w_k * f_k` (f32 multiply then add).
-/// Error vs the exact value with exact weights: at most
-/// `(2^-23 + gamma_4) * sum_k |f_k|`, `gamma_4 = 4 u / (1 - 4 u)`, `u = 2^-24`
-/// (weight error + four rounded operations).
-///
-/// Errors: the [`MapGeometry::check`] errors; `ShapeMismatch("bilinear.map")`
-/// when `map.len() != H * W * C`; `ShapeMismatch("bilinear.out")`.
-pub fn bilinear_sample_f32(
-    exec: &impl Executor,
-    map: &[f32],
-    geom: &MapGeometry,
-    positions: &[[f32; 2]],
-    out: &mut [f32],
-) -> Result<()> {
-    sample(exec, &SampleF32, map, geom, positions, out)
-}
-
-/// int8 bilinear sampling with the semantics of [`bilinear_sample_f32`].
-///
-/// Per sample the f32 weights are quantised to Q0.15 by [`q15_weights`]
-/// (sum exactly 2^15; out-of-map corners then get weight 0, no
-/// renormalisation). Per channel the accumulator
-/// `acc = sum_k W_k (q_k - zp_in)` is an i32 in units of `s_in * 2^-15`
-/// (Q8.15 in input LSBs); `|acc| <= 2^15 * 255 < 2^23`, far below 2^31.
-/// The output is `requantize_i8(acc, s_in / s_out / 2^15, zp_out)`: one
-/// rounding, half up. An all-zero sample (see module doc) gives `zp_out`.
-///
-/// Errors as [`bilinear_sample_f32`].
-pub fn bilinear_sample_i8(
-    exec: &impl Executor,
-    params: &BilinearQ8,
-    map: &[i8],
-    geom: &MapGeometry,
-    positions: &[[f32; 2]],
-    out: &mut [i8],
-) -> Result<()> {
-    sample(exec, params, map, geom, positions, out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -412,7 +388,7 @@ mod tests {
         };
         let mut out = [0.0f32; 3];
         let pos = [[1.5, 0.5], [1.0, 1.0], [0.25, 0.5]];
-        bilinear_sample_f32(&SingleThread, &map, &g, &pos, &mut out).unwrap();
+        bilinear_sample(&SingleThread, &BilinearF32, &map, &g, &pos, &mut out).unwrap();
         // Centre; middle of all four; (0.25, 0.5): x = -0.25, only x0+1 = 0
         // inside with weight 0.75 (no renormalisation).
         assert_eq!(out, [2.0, 2.5, 0.75]);

@@ -193,7 +193,7 @@ impl<'a> VoxelPoints<'a> {
 /// The element policy of the one scatter-mean loop: how a voxel channel
 /// accumulates its points' values (in ascending point order) and turns the
 /// sum into the mean. `count == 0` is an empty voxel (real 0).
-trait MeanPolicy: Sync {
+pub trait MeanPolicy: Sync {
     /// Feature and output element.
     type T: Copy + Send + Sync;
     /// Accumulator of one voxel channel.
@@ -210,10 +210,14 @@ trait MeanPolicy: Sync {
     }
 }
 
-/// f32: sum in f32, divided by the count as f32; an empty voxel is `0.0`.
-struct MeanF32;
+/// f32 scatter-mean: `out[v][c] = (sum over v's points p, ascending, of
+/// features[p][c]) / count(v)`, summed in f32, divided by the count as
+/// f32; empty voxels get `0.0`. NaN/inf propagate into their voxel (see
+/// the module doc).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ScatterMeanF32;
 
-impl MeanPolicy for MeanF32 {
+impl MeanPolicy for ScatterMeanF32 {
     type T = f32;
     type Acc = f32;
     const ZERO: f32 = 0.0;
@@ -251,9 +255,17 @@ impl MeanPolicy for ScatterMeanI8 {
     }
 }
 
-/// The one loop: output voxel rows split through `exec`, each voxel
-/// channel summing its own points in point order (partition invariant).
-fn scatter_mean<P: MeanPolicy>(
+/// Scatter-mean in any precision ([`ScatterMeanF32`], [`ScatterMeanI8`]:
+/// int8 with its arithmetic, empty voxels get `zp_out`, real 0). The one
+/// loop: output voxel rows split through `exec`, each voxel channel summing
+/// its own points in point order (partition invariant).
+///
+/// Shapes: `features` is `map.n_points() x channels`, `out` is
+/// `map.n_voxels() x channels` (`ShapeMismatch` otherwise). int8:
+/// `CapacityExceeded` (`"scatter_mean.points_per_voxel"`) when a voxel
+/// holds more than [`MAX_POINTS_PER_VOXEL_I8`] points (checked for any
+/// `channels`).
+pub fn scatter_mean<P: MeanPolicy>(
     exec: &impl Executor,
     policy: &P,
     map: &VoxelPoints<'_>,
@@ -287,22 +299,6 @@ fn scatter_mean<P: MeanPolicy>(
         },
     );
     Ok(())
-}
-
-/// f32 scatter-mean: `out[v][c] = (sum over v's points p, ascending, of
-/// features[p][c]) / count(v)`, summed in f32; empty voxels get `0.0`.
-/// NaN/inf propagate into their voxel (see the module doc).
-///
-/// Shapes: `features` is `map.n_points() x channels`, `out` is
-/// `map.n_voxels() x channels` (`ShapeMismatch` otherwise).
-pub fn scatter_mean_f32(
-    exec: &impl Executor,
-    map: &VoxelPoints<'_>,
-    features: &[f32],
-    channels: usize,
-    out: &mut [f32],
-) -> Result<()> {
-    scatter_mean(exec, &MeanF32, map, features, channels, out)
 }
 
 /// Prepared parameters of the int8 scatter-mean (one-time float math).
@@ -378,21 +374,6 @@ impl ScatterMeanI8 {
     }
 }
 
-/// int8 scatter-mean with the arithmetic of [`ScatterMeanI8`]; empty voxels
-/// get `zp_out` (real 0). Shapes as [`scatter_mean_f32`]; `CapacityExceeded`
-/// (`"scatter_mean.points_per_voxel"`) when a voxel holds more than
-/// [`MAX_POINTS_PER_VOXEL_I8`] points (checked for any `channels`).
-pub fn scatter_mean_i8(
-    exec: &impl Executor,
-    params: &ScatterMeanI8,
-    map: &VoxelPoints<'_>,
-    features: &[i8],
-    channels: usize,
-    out: &mut [i8],
-) -> Result<()> {
-    scatter_mean(exec, params, map, features, channels, out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -419,7 +400,7 @@ mod tests {
         assert_eq!(m.max_count(), 2);
         let f = [1.0f32, 9.0, 2.0, 3.0, 4.0, 5.0];
         let mut out = [7.0f32; 4];
-        scatter_mean_f32(&SingleThread, &m, &f, 1, &mut out).unwrap();
+        scatter_mean(&SingleThread, &ScatterMeanF32, &m, &f, 1, &mut out).unwrap();
         assert_eq!(out, [3.0, 5.0, 2.0, 0.0]);
     }
 }

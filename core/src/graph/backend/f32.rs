@@ -14,7 +14,7 @@ use crate::kernels::add::add_f32;
 use crate::kernels::attention::{
     attention, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
 };
-use crate::kernels::bilinear::bilinear_sample_f32;
+use crate::kernels::bilinear::{bilinear_sample, BilinearF32};
 use crate::kernels::concat::{concat, ConcatF32};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32};
 use crate::kernels::layer_norm::{layer_norm_f32, LayerNormF32};
@@ -24,7 +24,7 @@ use crate::kernels::panoptic::{
 };
 use crate::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_f32, PosEnc};
-use crate::kernels::scatter_mean::scatter_mean_f32;
+use crate::kernels::scatter_mean::{scatter_mean, ScatterMeanF32};
 use crate::kernels::sparse::conv::{sparse_conv_f32, sparse_conv_f32_scratch_bytes, SparseConvF32};
 use crate::kernels::trilinear::trilinear_f32;
 use crate::kernels::upsample::{upsample2x_add, Upsample2xAddF32};
@@ -218,7 +218,7 @@ impl Numerics for F32Backend {
         x: ScatterMeanIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        scatter_mean_f32(exec, x.map, x.x, x.channels, out)
+        scatter_mean(exec, &ScatterMeanF32, x.map, x.x, x.channels, out)
     }
     fn sparse_conv<E: Executor>(
         exec: &E,
@@ -243,7 +243,7 @@ impl Numerics for F32Backend {
         x: SampleIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        bilinear_sample_f32(exec, x.map, x.geom, x.positions, out)
+        bilinear_sample(exec, &BilinearF32, x.map, x.geom, x.positions, out)
     }
     fn concat<E: Executor>(
         exec: &E,

@@ -17,7 +17,7 @@ use crate::kernels::attention::{
     AttentionQuant,
 };
 use crate::kernels::attention_dq::AttentionDq;
-use crate::kernels::bilinear::{bilinear_sample_i8, BilinearQ8};
+use crate::kernels::bilinear::{bilinear_sample, BilinearQ8};
 use crate::kernels::concat::{concat, ConcatI8};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dI8};
 use crate::kernels::conv2d_dq::Conv2dDq;
@@ -30,7 +30,7 @@ use crate::kernels::panoptic::{
 };
 use crate::kernels::pool::{max_pool2d_i8, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_i8, PosEnc};
-use crate::kernels::scatter_mean::{scatter_mean_i8, ScatterMeanI8};
+use crate::kernels::scatter_mean::{scatter_mean, ScatterMeanI8};
 use crate::kernels::sparse::conv::{sparse_conv_i8, sparse_conv_i8_scratch_bytes, SparseConvI8};
 use crate::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
 use crate::kernels::trilinear::{trilinear_i8, TrilinearI8};
@@ -490,7 +490,7 @@ impl Numerics for I8Backend {
         x: ScatterMeanIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        scatter_mean_i8(exec, &layer.kernel, x.map, x.x, x.channels, out)
+        scatter_mean(exec, &layer.kernel, x.map, x.x, x.channels, out)
     }
     fn sparse_conv<E: Executor>(
         exec: &E,
@@ -520,7 +520,7 @@ impl Numerics for I8Backend {
         x: SampleIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        bilinear_sample_i8(exec, &layer.kernel, x.map, x.geom, x.positions, out)
+        bilinear_sample(exec, &layer.kernel, x.map, x.geom, x.positions, out)
     }
     fn concat<E: Executor>(
         exec: &E,
