@@ -305,10 +305,6 @@ pub trait AttentionPolicy: Sync {
     /// What the softmax leaves for the output stage (int8: the exp sum of
     /// the deferred normalisation).
     type Norm: Copy;
-    /// Most keys of one call.
-    const MAX_KEYS: usize;
-    /// Whether the layer was prepared with mask parameters (`None`: either).
-    fn mask_prepared(&self) -> Option<bool>;
     /// The logit of query head slice `q` against key head slice `ke`, with
     /// the mask logit `m` of the pair if the call has a mask.
     fn logit(&self, q: &[Self::In], ke: &[Self::In], m: Option<Self::In>) -> Self::Logit;
@@ -324,12 +320,16 @@ pub trait AttentionPolicy: Sync {
     fn empty(&self) -> Self::Out;
 }
 
-/// Shape of an attention layer: `d_model`, heads and the head dimension.
+/// Shape of an attention layer: `d_model`, heads and the head dimension,
+/// and what a call must match: whether the layer was prepared with mask
+/// parameters (`None`: either) and the most keys of one call.
 #[derive(Clone, Copy, Debug)]
 pub struct Heads {
     pub(crate) d_model: usize,
     pub(crate) heads: usize,
     pub(crate) head_dim: usize,
+    pub(crate) mask_prepared: Option<bool>,
+    pub(crate) max_keys: usize,
 }
 
 /// A prepared attention layer of any precision ([`AttentionConfig`] in
@@ -382,8 +382,8 @@ pub(crate) fn run_attention<P: AttentionPolicy, E: Executor>(
     arena: &mut Arena<'_>,
 ) -> Result<()> {
     let dm = shape.d_model;
-    check_inputs(dm, x, out.len(), p.mask_prepared())?;
-    check_capacity("attention.keys", P::MAX_KEYS, x.nk)?;
+    check_inputs(dm, x, out.len(), shape.mask_prepared)?;
+    check_capacity("attention.keys", shape.max_keys, x.nk)?;
     if x.tq == 0 || dm == 0 {
         return Ok(());
     }
@@ -441,10 +441,6 @@ impl AttentionPolicy for AttentionI8 {
     type PvAcc = i64;
     /// The u64 exp sum of the row.
     type Norm = u64;
-    const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
-    fn mask_prepared(&self) -> Option<bool> {
-        Some(self.mask_rq.is_some())
-    }
     #[inline(always)]
     fn logit(&self, q: &[i8], ke: &[i8], m: Option<i8>) -> i32 {
         // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
@@ -494,6 +490,8 @@ impl AttentionLayer for AttentionI8 {
             d_model: self.d_model,
             heads: self.heads,
             head_dim: self.head_dim,
+            mask_prepared: Some(self.mask_rq.is_some()),
+            max_keys: ATTENTION_MAX_KEYS,
         };
         Ok((*self, shape))
     }
@@ -523,10 +521,6 @@ pub trait FloatIo: Sync {
     type In: Copy + Sync;
     /// An output element.
     type Out: Copy + Send;
-    /// Most keys of one call.
-    const MAX_KEYS: usize;
-    /// Whether the layer was prepared with mask parameters (`None`: either).
-    fn mask_prepared(&self) -> Option<bool>;
     /// A Q element's value.
     fn q(&self, x: Self::In) -> f32;
     /// A K+E element's value.
@@ -546,10 +540,6 @@ pub struct F32Io;
 impl FloatIo for F32Io {
     type In = f32;
     type Out = f32;
-    const MAX_KEYS: usize = usize::MAX;
-    fn mask_prepared(&self) -> Option<bool> {
-        None
-    }
     #[inline(always)]
     fn q(&self, x: f32) -> f32 {
         x
@@ -600,10 +590,6 @@ impl<X: FloatIo> AttentionPolicy for FloatAttention<X> {
     type Logit = f32;
     type PvAcc = f64;
     type Norm = ();
-    const MAX_KEYS: usize = X::MAX_KEYS;
-    fn mask_prepared(&self) -> Option<bool> {
-        self.io.mask_prepared()
-    }
     #[inline(always)]
     fn logit(&self, q: &[X::In], ke: &[X::In], m: Option<X::In>) -> f32 {
         let mut dot = 0.0f32;
@@ -645,6 +631,8 @@ impl AttentionLayer for AttentionConfig {
             d_model: self.d_model,
             heads: self.heads,
             head_dim: d,
+            mask_prepared: None,
+            max_keys: usize::MAX,
         };
         Ok((FloatAttention::new(self.alpha, d, F32Io), shape))
     }

@@ -87,10 +87,6 @@ pub struct DqAttentionIo {
 impl FloatIo for DqAttentionIo {
     type In = i8;
     type Out = i8;
-    const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
-    fn mask_prepared(&self) -> Option<bool> {
-        Some(self.m.is_some())
-    }
     #[inline(always)]
     fn q(&self, x: i8) -> f32 {
         lookup(&self.q, x)
@@ -123,6 +119,8 @@ impl AttentionLayer for AttentionDq {
             d_model: cfg.d_model,
             heads: cfg.heads,
             head_dim: self.head_dim,
+            mask_prepared: Some(qp.mask.is_some()),
+            max_keys: ATTENTION_MAX_KEYS,
         };
         let io = DqAttentionIo {
             q: dequant_table(qp.q),
