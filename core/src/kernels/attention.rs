@@ -124,6 +124,18 @@ impl AttentionConfig {
         }
         Ok(self.d_model / self.heads)
     }
+
+    /// The layer's [`Heads`] ([`AttentionConfig::head_dim`] checked) with
+    /// what a call must match.
+    pub(crate) fn shape(&self, mask_prepared: Option<bool>, max_keys: usize) -> Result<Heads> {
+        Ok(Heads {
+            d_model: self.d_model,
+            heads: self.heads,
+            head_dim: self.head_dim()?,
+            mask_prepared,
+            max_keys,
+        })
+    }
 }
 
 /// The tensors of one call (row-major). `q`: `tq x D`; `ke` (K+E) and `v`:
@@ -163,9 +175,7 @@ pub struct AttentionQuant {
 /// Prepared int8 attention: zero points and every multiplier, derived once.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AttentionI8 {
-    d_model: usize,
-    heads: usize,
-    head_dim: usize,
+    shape: Heads,
     zq: i32,
     zke: i32,
     zv: i32,
@@ -192,7 +202,8 @@ impl AttentionI8 {
     /// (`heads`, `d_model % heads`), `d > 33025`, invalid quant params,
     /// non-finite alpha or a multiplier out of Requant's range.
     pub fn new(cfg: &AttentionConfig, quant: &AttentionQuant) -> Result<Self> {
-        let d = cfg.head_dim()?;
+        let shape = cfg.shape(Some(quant.mask.is_some()), ATTENTION_MAX_KEYS)?;
+        let d = shape.head_dim;
         check_capacity("attention.head_dim", ATTENTION_MAX_HEAD_DIM, d)?;
         let q = checked_params(quant.q)?;
         let ke = checked_params(quant.ke)?;
@@ -220,9 +231,7 @@ impl AttentionI8 {
         let softmax = SoftmaxParams::for_i32(logit_scale)?;
         let out_rq = Requant::from_real(v.scale as f64 / (65536.0 * out.scale as f64))?;
         Ok(AttentionI8 {
-            d_model: cfg.d_model,
-            heads: cfg.heads,
-            head_dim: d,
+            shape,
             zq: q.zero_point,
             zke: ke.zero_point,
             zv: v.zero_point,
@@ -244,7 +253,7 @@ impl AttentionI8 {
 
     /// Head dimension `d`.
     pub fn head_dim(&self) -> usize {
-        self.head_dim
+        self.shape.head_dim
     }
 }
 
@@ -323,7 +332,7 @@ pub trait AttentionPolicy: Sync {
 /// Shape of an attention layer: `d_model`, heads and the head dimension,
 /// and what a call must match: whether the layer was prepared with mask
 /// parameters (`None`: either) and the most keys of one call.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Heads {
     pub(crate) d_model: usize,
     pub(crate) heads: usize,
@@ -486,14 +495,7 @@ impl AttentionPolicy for AttentionI8 {
 impl AttentionLayer for AttentionI8 {
     type Policy = AttentionI8;
     fn policy(&self) -> Result<(AttentionI8, Heads)> {
-        let shape = Heads {
-            d_model: self.d_model,
-            heads: self.heads,
-            head_dim: self.head_dim,
-            mask_prepared: Some(self.mask_rq.is_some()),
-            max_keys: ATTENTION_MAX_KEYS,
-        };
-        Ok((*self, shape))
+        Ok((*self, self.shape))
     }
 }
 
@@ -626,14 +628,8 @@ impl<X: FloatIo> AttentionPolicy for FloatAttention<X> {
 impl AttentionLayer for AttentionConfig {
     type Policy = FloatAttention<F32Io>;
     fn policy(&self) -> Result<(FloatAttention<F32Io>, Heads)> {
-        let d = self.head_dim()?;
-        let shape = Heads {
-            d_model: self.d_model,
-            heads: self.heads,
-            head_dim: d,
-            mask_prepared: None,
-            max_keys: usize::MAX,
-        };
-        Ok((FloatAttention::new(self.alpha, d, F32Io), shape))
+        let shape = self.shape(None, usize::MAX)?;
+        let p = FloatAttention::new(self.alpha, shape.head_dim, F32Io);
+        Ok((p, shape))
     }
 }

@@ -39,14 +39,14 @@ const _: () = assert!(attention_dq_scratch_bytes(1000, 3) == attention_scratch_b
 pub struct AttentionDq {
     config: AttentionConfig,
     quant: AttentionQuant,
-    head_dim: usize,
+    shape: Heads,
 }
 
 impl AttentionDq {
     /// Checks the configuration ([`AttentionConfig::head_dim`]) and every
     /// quantisation parameter set.
     pub fn new(config: AttentionConfig, quant: AttentionQuant) -> Result<Self> {
-        let head_dim = config.head_dim()?;
+        let shape = config.shape(Some(quant.mask.is_some()), ATTENTION_MAX_KEYS)?;
         for (what, p) in [
             ("attention_dq.q", quant.q),
             ("attention_dq.ke", quant.ke),
@@ -61,7 +61,7 @@ impl AttentionDq {
         Ok(AttentionDq {
             config,
             quant,
-            head_dim,
+            shape,
         })
     }
     /// `d_model`, heads, alpha.
@@ -114,14 +114,7 @@ impl FloatIo for DqAttentionIo {
 impl AttentionLayer for AttentionDq {
     type Policy = FloatAttention<DqAttentionIo>;
     fn policy(&self) -> Result<(FloatAttention<DqAttentionIo>, Heads)> {
-        let (cfg, qp) = (self.config, self.quant);
-        let shape = Heads {
-            d_model: cfg.d_model,
-            heads: cfg.heads,
-            head_dim: self.head_dim,
-            mask_prepared: Some(qp.mask.is_some()),
-            max_keys: ATTENTION_MAX_KEYS,
-        };
+        let qp = self.quant;
         let io = DqAttentionIo {
             q: dequant_table(qp.q),
             ke: dequant_table(qp.ke),
@@ -129,7 +122,8 @@ impl AttentionLayer for AttentionDq {
             m: qp.mask.map(dequant_table),
             out: qp.out,
         };
-        Ok((FloatAttention::new(cfg.alpha, self.head_dim, io), shape))
+        let p = FloatAttention::new(self.config.alpha, self.shape.head_dim, io);
+        Ok((p, self.shape))
     }
 }
 
