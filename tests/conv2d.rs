@@ -30,9 +30,11 @@ use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::conv2d::{
     conv2d_i8_prepare_plan, conv_out_dim, Conv2dF32, Conv2dI8, Conv2dI8Config, Conv2dShape,
 };
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::pool::{max_pool2d_f32, max_pool2d_i8, MaxPool2dShape};
-use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8, Upsample2xShape};
+use fourd_core::kernels::upsample::{
+    upsample2x_add, Upsample2xAddF32, Upsample2xAddI8, Upsample2xShape,
+};
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
 use proptest::prelude::*;
@@ -205,13 +207,15 @@ fn i8_case(s: Conv2dShape, seed: u64, with_res: bool) -> I8Case {
 fn run_i8(c: &I8Case, act: ActI8, parts: usize) -> Vec<i8> {
     let cfg = Conv2dI8Config {
         shape: c.shape,
-        weights: &c.w,
-        weight_scales: &c.ws,
-        bias: Some(&c.b),
-        input: c.input,
-        output: c.output,
-        residual: c.residual,
-        act,
+        layer: I8LayerConfig {
+            weights: &c.w,
+            weight_scales: &c.ws,
+            bias: Some(&c.b),
+            input: c.input,
+            output: c.output,
+            residual: c.residual,
+            act,
+        },
     };
     let mut rq = vec![Requant::ZERO; c.shape.c_out];
     let conv = Conv2dI8::prepare(&cfg, &mut rq).unwrap();
@@ -357,8 +361,8 @@ proptest! {
         let k = Upsample2xAddI8::prepare(pc, pl, po).unwrap();
         let mut oq = vec![0i8; fine];
         let mut of = vec![0f32; fine];
-        k.run(&Sequential(1), &s, &cq, &lq, &mut oq).unwrap();
-        upsample2x_add_f32(&Sequential(1), &s, &cf, &lf, &mut of).unwrap();
+        upsample2x_add(&Sequential(1), &k, &s, &cq, &lq, &mut oq).unwrap();
+        upsample2x_add(&Sequential(1), &Upsample2xAddF32, &s, &cf, &lf, &mut of).unwrap();
         for y in 0..h {
             for x in 0..w {
                 for ch in 0..c {
@@ -488,12 +492,12 @@ fn pool_and_upsample_partition_invariant() {
     .unwrap();
     let uq = |n: usize| {
         let mut o = vec![0i8; fine];
-        k.run(&Sequential(n), &u, &cq, &lq, &mut o).unwrap();
+        upsample2x_add(&Sequential(n), &k, &u, &cq, &lq, &mut o).unwrap();
         o
     };
     let uf = |n: usize| {
         let mut o = vec![0f32; fine];
-        upsample2x_add_f32(&Sequential(n), &u, &cf, &lf, &mut o).unwrap();
+        upsample2x_add(&Sequential(n), &Upsample2xAddF32, &u, &cf, &lf, &mut o).unwrap();
         bits(&o)
     };
     for n in PARTS {
@@ -549,13 +553,15 @@ fn cfg<'s>(
 ) -> Conv2dI8Config<'s> {
     Conv2dI8Config {
         shape,
-        weights: &[],
-        weight_scales: ws,
-        bias: None,
-        input: p(0.05, zp_in),
-        output: p(0.1, 0),
-        residual,
-        act: ActI8::identity(),
+        layer: I8LayerConfig {
+            weights: &[],
+            weight_scales: ws,
+            bias: None,
+            input: p(0.05, zp_in),
+            output: p(0.1, 0),
+            residual,
+            act: ActI8::identity(),
+        },
     }
 }
 
@@ -567,8 +573,11 @@ fn prepare_wb<'s>(
     requant: &'s mut [Requant],
 ) -> Result<Conv2dI8<'s>, Error> {
     let c = Conv2dI8Config {
-        weights,
-        bias,
+        layer: I8LayerConfig {
+            weights,
+            bias,
+            ..c.layer
+        },
         ..*c
     };
     Conv2dI8::prepare(&c, requant)
@@ -720,11 +729,11 @@ fn conv2d_i8_prepare_errors() {
     .unwrap_err();
     assert!(matches!(e, Error::NonFinite { index: 1, .. }), "{e:?}");
     let mut bad = c;
-    bad.output.scale = 0.0;
+    bad.layer.output.scale = 0.0;
     let e = prepare_wb(&bad, &w, None, &mut rq).unwrap_err();
     assert_err!(e, InvalidParameter, "conv2d.output");
     let mut bad = c;
-    bad.input.zero_point = 200;
+    bad.layer.input.zero_point = 200;
     assert!(matches!(
         prepare_wb(&bad, &w, None, &mut rq),
         Err(Error::OutOfRange { .. })
@@ -738,7 +747,13 @@ fn conv2d_i8_prepare_errors() {
     );
     // prepare_in carves exactly that plan (from an aligned start); one byte
     // less is too small.
-    let c = Conv2dI8Config { weights: &w, ..c };
+    let c = Conv2dI8Config {
+        layer: I8LayerConfig {
+            weights: &w,
+            ..c.layer
+        },
+        ..c
+    };
     let n = conv2d_i8_prepare_plan(ArenaPlan::new(), 3).bytes();
     let mut buf = ArenaBuffer::<64>::new();
     let conv = Conv2dI8::prepare_in(&c, &mut Arena::new(&mut buf.as_mut_bytes()[..n])).unwrap();
@@ -890,7 +905,14 @@ fn upsample_errors() {
     assert_eq!((fine, coarse), (30, 12));
     let lat = vec![0f32; fine];
     let mut out = vec![0f32; fine];
-    let r = upsample2x_add_f32(&Sequential(1), &s, &[0f32; 4], &lat, &mut out);
+    let r = upsample2x_add(
+        &Sequential(1),
+        &Upsample2xAddF32,
+        &s,
+        &[0f32; 4],
+        &lat,
+        &mut out,
+    );
     assert_eq!(
         r,
         Err(Error::ShapeMismatch {
@@ -900,14 +922,29 @@ fn upsample_errors() {
         })
     );
     let cq = vec![0f32; coarse];
-    let r = upsample2x_add_f32(&Sequential(1), &s, &cq, &lat[1..], &mut out);
+    let r = upsample2x_add(
+        &Sequential(1),
+        &Upsample2xAddF32,
+        &s,
+        &cq,
+        &lat[1..],
+        &mut out,
+    );
     assert_err!(r, ShapeMismatch, "upsample2x_add.lateral");
-    let r = upsample2x_add_f32(&Sequential(1), &s, &cq, &lat, &mut out[..3]);
+    let r = upsample2x_add(
+        &Sequential(1),
+        &Upsample2xAddF32,
+        &s,
+        &cq,
+        &lat,
+        &mut out[..3],
+    );
     assert_err!(r, ShapeMismatch, "upsample2x_add.output");
     let k = Upsample2xAddI8::prepare(p(0.1, 0), p(0.1, 0), p(0.1, 0)).unwrap();
     let mut oq = vec![0i8; fine];
-    let r = k.run(
+    let r = upsample2x_add(
         &Sequential(1),
+        &k,
         &s,
         &vec![0i8; coarse + 1],
         &vec![0i8; fine],
@@ -990,8 +1027,8 @@ fn empty_inputs() {
     ] {
         let (fine, coarse) = s.lens().unwrap();
         assert_eq!((fine, coarse), (0, 0));
-        k.run(&Sequential(3), &s, &[], &[], &mut []).unwrap();
-        upsample2x_add_f32(&Sequential(3), &s, &[], &[], &mut []).unwrap();
+        upsample2x_add(&Sequential(3), &k, &s, &[], &[], &mut []).unwrap();
+        upsample2x_add(&Sequential(3), &Upsample2xAddF32, &s, &[], &[], &mut []).unwrap();
     }
 }
 
@@ -1065,7 +1102,15 @@ fn nan_propagates_to_covering_outputs_only() {
     let mut coarse = vec![1.0f32; 9];
     coarse[4] = f32::NAN;
     let mut out = vec![0f32; 25];
-    upsample2x_add_f32(&Sequential(2), &u, &coarse, &[0.0; 25], &mut out).unwrap();
+    upsample2x_add(
+        &Sequential(2),
+        &Upsample2xAddF32,
+        &u,
+        &coarse,
+        &[0.0; 25],
+        &mut out,
+    )
+    .unwrap();
     for y in 0..5 {
         for x in 0..5 {
             assert_eq!(

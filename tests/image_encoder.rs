@@ -27,9 +27,9 @@ use fourd_core::graph::image::{
 };
 use fourd_core::graph::Ctx;
 use fourd_core::kernels::conv2d::{Conv2dF32, Conv2dI8, Conv2dI8Config};
-use fourd_core::kernels::epilogue::ActI8;
+use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
-use fourd_core::kernels::upsample::{upsample2x_add_f32, Upsample2xAddI8};
+use fourd_core::kernels::upsample::{upsample2x_add, Upsample2xAddF32, Upsample2xAddI8};
 use fourd_core::Error;
 use fourd_testkit::calib::{
     layer_sqnr_db, quantise_bias, quantise_weights_per_channel, Ranges, Record,
@@ -173,7 +173,15 @@ fn hand_f32(g: &ImageGraph, p: &F32Params, img: &[f32]) -> HashMap<String, Vec<f
         if c.name == "image.i4" {
             for u in &g.upsamples {
                 let mut out = vec![0.0; u.shape.h * u.shape.w * u.shape.c];
-                upsample2x_add_f32(&ex, &u.shape, &t[u.coarse], &t[u.lateral], &mut out).unwrap();
+                upsample2x_add(
+                    &ex,
+                    &Upsample2xAddF32,
+                    &u.shape,
+                    &t[u.coarse],
+                    &t[u.lateral],
+                    &mut out,
+                )
+                .unwrap();
                 t.insert(u.name.to_string(), out);
             }
         }
@@ -233,13 +241,15 @@ fn i8_weights<'m>(g: &ImageGraph, q: &'m I8Params, arena: &mut Arena<'m>) -> Ima
         };
         let cfg = Conv2dI8Config {
             shape: c.shape,
-            weights: &q.w[i],
-            weight_scales: &q.s[i],
-            bias: Some(&q.b[i]),
-            input: q.ranges.params(c.input),
-            output,
-            residual: c.residual.map(|r| q.ranges.params(r)),
-            act,
+            layer: I8LayerConfig {
+                weights: &q.w[i],
+                weight_scales: &q.s[i],
+                bias: Some(&q.b[i]),
+                input: q.ranges.params(c.input),
+                output,
+                residual: c.residual.map(|r| q.ranges.params(r)),
+                act,
+            },
         };
         let kernel = Conv2dI8::prepare_in(&cfg, arena).unwrap();
         assert!(wv.convs.push(Conv2dI8Layer::int8(kernel, output)).is_ok());

@@ -124,6 +124,18 @@ impl AttentionConfig {
         }
         Ok(self.d_model / self.heads)
     }
+
+    /// The layer's [`Heads`] ([`AttentionConfig::head_dim`] checked) with
+    /// what a call must match.
+    pub(crate) fn shape(&self, mask_prepared: Option<bool>, max_keys: usize) -> Result<Heads> {
+        Ok(Heads {
+            d_model: self.d_model,
+            heads: self.heads,
+            head_dim: self.head_dim()?,
+            mask_prepared,
+            max_keys,
+        })
+    }
 }
 
 /// The tensors of one call (row-major). `q`: `tq x D`; `ke` (K+E) and `v`:
@@ -163,9 +175,7 @@ pub struct AttentionQuant {
 /// Prepared int8 attention: zero points and every multiplier, derived once.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AttentionI8 {
-    d_model: usize,
-    heads: usize,
-    head_dim: usize,
+    shape: Heads,
     zq: i32,
     zke: i32,
     zv: i32,
@@ -192,7 +202,8 @@ impl AttentionI8 {
     /// (`heads`, `d_model % heads`), `d > 33025`, invalid quant params,
     /// non-finite alpha or a multiplier out of Requant's range.
     pub fn new(cfg: &AttentionConfig, quant: &AttentionQuant) -> Result<Self> {
-        let d = cfg.head_dim()?;
+        let shape = cfg.shape(Some(quant.mask.is_some()), ATTENTION_MAX_KEYS)?;
+        let d = shape.head_dim;
         check_capacity("attention.head_dim", ATTENTION_MAX_HEAD_DIM, d)?;
         let q = checked_params(quant.q)?;
         let ke = checked_params(quant.ke)?;
@@ -220,9 +231,7 @@ impl AttentionI8 {
         let softmax = SoftmaxParams::for_i32(logit_scale)?;
         let out_rq = Requant::from_real(v.scale as f64 / (65536.0 * out.scale as f64))?;
         Ok(AttentionI8 {
-            d_model: cfg.d_model,
-            heads: cfg.heads,
-            head_dim: d,
+            shape,
             zq: q.zero_point,
             zke: ke.zero_point,
             zv: v.zero_point,
@@ -244,7 +253,7 @@ impl AttentionI8 {
 
     /// Head dimension `d`.
     pub fn head_dim(&self) -> usize {
-        self.head_dim
+        self.shape.head_dim
     }
 }
 
@@ -290,8 +299,9 @@ pub(crate) fn check_inputs<T>(
 /// and its output. The skeleton ([`run_attention`]) owns the loops and the
 /// order: per query row, per head, logits of every key in index order,
 /// the softmax, then the output columns in blocks of [`PV_BLOCK`] with the
-/// keys summed in index order.
-pub(crate) trait AttentionPolicy: Sync {
+/// keys summed in index order. Each prepared layer builds its policy per
+/// call ([`AttentionLayer`]).
+pub trait AttentionPolicy: Sync {
     /// An element of Q, K+E, V and M.
     type In: Copy + Sync;
     /// An output element.
@@ -304,10 +314,6 @@ pub(crate) trait AttentionPolicy: Sync {
     /// What the softmax leaves for the output stage (int8: the exp sum of
     /// the deferred normalisation).
     type Norm: Copy;
-    /// Most keys of one call.
-    const MAX_KEYS: usize;
-    /// Whether the layer was prepared with mask parameters (`None`: either).
-    fn mask_prepared(&self) -> Option<bool>;
     /// The logit of query head slice `q` against key head slice `ke`, with
     /// the mask logit `m` of the pair if the call has a mask.
     fn logit(&self, q: &[Self::In], ke: &[Self::In], m: Option<Self::In>) -> Self::Logit;
@@ -323,13 +329,55 @@ pub(crate) trait AttentionPolicy: Sync {
     fn empty(&self) -> Self::Out;
 }
 
-/// Shape of an attention layer: `d_model`, heads and the head dimension.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Heads {
+/// Shape of an attention layer: `d_model`, heads and the head dimension,
+/// and what a call must match: whether the layer was prepared with mask
+/// parameters (`None`: either) and the most keys of one call.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Heads {
     pub(crate) d_model: usize,
     pub(crate) heads: usize,
     pub(crate) head_dim: usize,
+    pub(crate) mask_prepared: Option<bool>,
+    pub(crate) max_keys: usize,
 }
+
+/// A prepared attention layer of any precision ([`AttentionConfig`] in
+/// f32, [`AttentionI8`], [`AttentionDq`](super::attention_dq::AttentionDq)):
+/// what [`attention`] needs to run it.
+pub trait AttentionLayer {
+    /// The policy of one call.
+    type Policy: AttentionPolicy;
+    /// The policy of one call and the layer's shape (checked).
+    fn policy(&self) -> Result<(Self::Policy, Heads)>;
+}
+
+/// Multi-head attention of any precision (see the module docs; f32 NaN
+/// propagates as documented there). `out` is `tq x D` (int8: at the
+/// layer's output parameters); scratch ([`attention_scratch_bytes`] for
+/// int8, [`attention_f32_scratch_bytes`] for f32 and a float layer of an
+/// int8 model) comes from a frame of `arena`, released on return.
+///
+/// Errors: f32: `InvalidParameter` / `ShapeMismatch` for bad heads or
+/// `d_model % heads != 0`, `NonFinite` for a non-finite alpha; then
+/// `ShapeMismatch` for any wrong length, `InvalidParameter` when the
+/// mask's presence differs from a prepared int8 layer, `CapacityExceeded`
+/// for int8 `nk > ATTENTION_MAX_KEYS`, `ArenaTooSmall` when the scratch
+/// does not fit.
+pub fn attention<E: Executor, L: AttentionLayer>(
+    exec: &E,
+    layer: &L,
+    x: &AttentionInputs<'_, <L::Policy as AttentionPolicy>::In>,
+    out: &mut [<L::Policy as AttentionPolicy>::Out],
+    arena: &mut Arena<'_>,
+) -> Result<()> {
+    let (p, shape) = layer.policy()?;
+    run_attention(exec, &p, shape, x, out, arena)
+}
+
+/// [`attention`] of an f32 layer ([`AttentionConfig`]).
+pub use self::attention as attention_f32;
+/// [`attention`] of an int8 layer ([`AttentionI8`]).
+pub use self::attention as attention_i8;
 
 /// The attention skeleton (see [`AttentionPolicy`] and the module docs):
 /// checks lengths, then splits the query rows into parts, each with a
@@ -343,8 +391,8 @@ pub(crate) fn run_attention<P: AttentionPolicy, E: Executor>(
     arena: &mut Arena<'_>,
 ) -> Result<()> {
     let dm = shape.d_model;
-    check_inputs(dm, x, out.len(), p.mask_prepared())?;
-    check_capacity("attention.keys", P::MAX_KEYS, x.nk)?;
+    check_inputs(dm, x, out.len(), shape.mask_prepared)?;
+    check_capacity("attention.keys", shape.max_keys, x.nk)?;
     if x.tq == 0 || dm == 0 {
         return Ok(());
     }
@@ -402,10 +450,6 @@ impl AttentionPolicy for AttentionI8 {
     type PvAcc = i64;
     /// The u64 exp sum of the row.
     type Norm = u64;
-    const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
-    fn mask_prepared(&self) -> Option<bool> {
-        Some(self.mask_rq.is_some())
-    }
     #[inline(always)]
     fn logit(&self, q: &[i8], ke: &[i8], m: Option<i8>) -> i32 {
         // |acc| <= d * 255 * 255 < 2^31 (d <= 33025).
@@ -447,26 +491,12 @@ impl AttentionPolicy for AttentionI8 {
     }
 }
 
-/// int8 attention (see the module docs). `out` is `tq x D` int8 at
-/// `quant.out`; scratch ([`attention_scratch_bytes`]) comes from a frame of
-/// `arena`, released on return.
-///
-/// Errors: `ShapeMismatch` for any wrong length, `InvalidParameter` when the
-/// mask's presence differs from the prepared layer, `CapacityExceeded` for
-/// `nk > ATTENTION_MAX_KEYS`, `ArenaTooSmall` when the scratch does not fit.
-pub fn attention_i8<E: Executor>(
-    exec: &E,
-    params: &AttentionI8,
-    x: &AttentionInputs<'_, i8>,
-    out: &mut [i8],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    let shape = Heads {
-        d_model: params.d_model,
-        heads: params.heads,
-        head_dim: params.head_dim,
-    };
-    run_attention(exec, params, shape, x, out, arena)
+/// The prepared int8 layer is its own policy.
+impl AttentionLayer for AttentionI8 {
+    type Policy = AttentionI8;
+    fn policy(&self) -> Result<(AttentionI8, Heads)> {
+        Ok((*self, self.shape))
+    }
 }
 
 /// `round(acc * 2^16 / sum)` (ties up, exact i128 arithmetic): the
@@ -488,15 +518,11 @@ fn normalise_q16(acc: i64, sum: u64) -> i32 {
 /// tensors as they are ([`F32Io`]), or int8 tensors dequantised and the
 /// output quantised once (the float layer of an int8 model,
 /// `attention_dq`).
-pub(crate) trait FloatIo: Sync {
+pub trait FloatIo: Sync {
     /// An element of Q, K+E, V and M.
     type In: Copy + Sync;
     /// An output element.
     type Out: Copy + Send;
-    /// Most keys of one call.
-    const MAX_KEYS: usize;
-    /// Whether the layer was prepared with mask parameters (`None`: either).
-    fn mask_prepared(&self) -> Option<bool>;
     /// A Q element's value.
     fn q(&self, x: Self::In) -> f32;
     /// A K+E element's value.
@@ -511,15 +537,11 @@ pub(crate) trait FloatIo: Sync {
 
 /// f32 tensors in and out.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct F32Io;
+pub struct F32Io;
 
 impl FloatIo for F32Io {
     type In = f32;
     type Out = f32;
-    const MAX_KEYS: usize = usize::MAX;
-    fn mask_prepared(&self) -> Option<bool> {
-        None
-    }
     #[inline(always)]
     fn q(&self, x: f32) -> f32 {
         x
@@ -547,7 +569,7 @@ impl FloatIo for F32Io {
 /// products exact in f64 (24 + 24 bits), summed in f64 in index order and
 /// rounded once to f32.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct FloatAttention<X> {
+pub struct FloatAttention<X> {
     pub(crate) alpha: f32,
     pub(crate) inv_sqrt_d: f32,
     pub(crate) io: X,
@@ -570,10 +592,6 @@ impl<X: FloatIo> AttentionPolicy for FloatAttention<X> {
     type Logit = f32;
     type PvAcc = f64;
     type Norm = ();
-    const MAX_KEYS: usize = X::MAX_KEYS;
-    fn mask_prepared(&self) -> Option<bool> {
-        self.io.mask_prepared()
-    }
     #[inline(always)]
     fn logit(&self, q: &[X::In], ke: &[X::In], m: Option<X::In>) -> f32 {
         let mut dot = 0.0f32;
@@ -606,25 +624,12 @@ impl<X: FloatIo> AttentionPolicy for FloatAttention<X> {
     }
 }
 
-/// f32 attention (see the module docs; NaN propagates as documented there).
-/// Scratch ([`attention_f32_scratch_bytes`]) comes from a frame of `arena`.
-///
-/// Errors: `InvalidParameter` / `ShapeMismatch` for bad heads or
-/// `d_model % heads != 0`, `NonFinite` for a non-finite alpha,
-/// `ShapeMismatch` for any wrong length, `ArenaTooSmall`.
-pub fn attention_f32<E: Executor>(
-    exec: &E,
-    cfg: &AttentionConfig,
-    x: &AttentionInputs<'_, f32>,
-    out: &mut [f32],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    let d = cfg.head_dim()?;
-    let shape = Heads {
-        d_model: cfg.d_model,
-        heads: cfg.heads,
-        head_dim: d,
-    };
-    let p = FloatAttention::new(cfg.alpha, d, F32Io);
-    run_attention(exec, &p, shape, x, out, arena)
+/// An f32 layer: its configuration.
+impl AttentionLayer for AttentionConfig {
+    type Policy = FloatAttention<F32Io>;
+    fn policy(&self) -> Result<(FloatAttention<F32Io>, Heads)> {
+        let shape = self.shape(None, usize::MAX)?;
+        let p = FloatAttention::new(self.alpha, shape.head_dim, F32Io);
+        Ok((p, shape))
+    }
 }

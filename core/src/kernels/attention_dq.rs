@@ -15,13 +15,13 @@
 //! [`attention_scratch_bytes`]),
 //! so a kept attention fits the all-int8 arena plan.
 
-use crate::arena::Arena;
 use crate::error::Result;
-use crate::exec::Executor;
 use crate::fixedpoint::QuantParams;
+#[cfg(doc)]
+use crate::kernels::attention::attention;
 use crate::kernels::attention::{
-    attention_f32_scratch_bytes, attention_scratch_bytes, run_attention, AttentionConfig,
-    AttentionInputs, AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
+    attention_f32_scratch_bytes, attention_scratch_bytes, AttentionConfig, AttentionLayer,
+    AttentionQuant, FloatAttention, FloatIo, Heads, ATTENTION_MAX_KEYS,
 };
 use crate::kernels::dq::{dequant_table, lookup};
 use crate::kernels::epilogue::check_quant_params;
@@ -39,14 +39,14 @@ const _: () = assert!(attention_dq_scratch_bytes(1000, 3) == attention_scratch_b
 pub struct AttentionDq {
     config: AttentionConfig,
     quant: AttentionQuant,
-    head_dim: usize,
+    shape: Heads,
 }
 
 impl AttentionDq {
     /// Checks the configuration ([`AttentionConfig::head_dim`]) and every
     /// quantisation parameter set.
     pub fn new(config: AttentionConfig, quant: AttentionQuant) -> Result<Self> {
-        let head_dim = config.head_dim()?;
+        let shape = config.shape(Some(quant.mask.is_some()), ATTENTION_MAX_KEYS)?;
         for (what, p) in [
             ("attention_dq.q", quant.q),
             ("attention_dq.ke", quant.ke),
@@ -61,7 +61,7 @@ impl AttentionDq {
         Ok(AttentionDq {
             config,
             quant,
-            head_dim,
+            shape,
         })
     }
     /// `d_model`, heads, alpha.
@@ -76,7 +76,7 @@ impl AttentionDq {
 
 /// The int8 interface of the float policy: each input dequantised through
 /// its table as it is read, the output quantised once.
-struct DqIo {
+pub struct DqAttentionIo {
     q: [f32; 256],
     ke: [f32; 256],
     v: [f32; 256],
@@ -84,13 +84,9 @@ struct DqIo {
     out: QuantParams,
 }
 
-impl FloatIo for DqIo {
+impl FloatIo for DqAttentionIo {
     type In = i8;
     type Out = i8;
-    const MAX_KEYS: usize = ATTENTION_MAX_KEYS;
-    fn mask_prepared(&self) -> Option<bool> {
-        Some(self.m.is_some())
-    }
     #[inline(always)]
     fn q(&self, x: i8) -> f32 {
         lookup(&self.q, x)
@@ -113,30 +109,25 @@ impl FloatIo for DqIo {
     }
 }
 
-/// Float attention on int8 tensors (see the module docs); scratch
-/// ([`attention_dq_scratch_bytes`]) from a frame of `arena`.
-///
-/// Errors: as [`attention_i8`](super::attention::attention_i8).
-pub fn attention_dq<E: Executor>(
-    exec: &E,
-    l: &AttentionDq,
-    x: &AttentionInputs<'_, i8>,
-    out: &mut [i8],
-    arena: &mut Arena<'_>,
-) -> Result<()> {
-    let (cfg, qp) = (l.config, l.quant);
-    let shape = Heads {
-        d_model: cfg.d_model,
-        heads: cfg.heads,
-        head_dim: l.head_dim,
-    };
-    let io = DqIo {
-        q: dequant_table(qp.q),
-        ke: dequant_table(qp.ke),
-        v: dequant_table(qp.v),
-        m: qp.mask.map(dequant_table),
-        out: qp.out,
-    };
-    let p = FloatAttention::new(cfg.alpha, l.head_dim, io);
-    run_attention(exec, &p, shape, x, out, arena)
+/// A float layer of an int8 model: the f32 policy over its int8
+/// interface (the dequantisation tables built per call).
+impl AttentionLayer for AttentionDq {
+    type Policy = FloatAttention<DqAttentionIo>;
+    fn policy(&self) -> Result<(FloatAttention<DqAttentionIo>, Heads)> {
+        let qp = self.quant;
+        let io = DqAttentionIo {
+            q: dequant_table(qp.q),
+            ke: dequant_table(qp.ke),
+            v: dequant_table(qp.v),
+            m: qp.mask.map(dequant_table),
+            out: qp.out,
+        };
+        let p = FloatAttention::new(self.config.alpha, self.shape.head_dim, io);
+        Ok((p, self.shape))
+    }
 }
+
+/// Float attention on int8 tensors (see the module docs): [`attention`]
+/// of an [`AttentionDq`]; scratch ([`attention_dq_scratch_bytes`]) from a
+/// frame of `arena`. Errors: as [`attention`] of an int8 layer.
+pub use crate::kernels::attention::attention as attention_dq;

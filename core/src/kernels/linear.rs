@@ -55,14 +55,20 @@
 //! accumulated in f32 in channel order `c = 0, 1, ...`, then bias, then
 //! residual, then [`Activation::eval`]. NaN in any input propagates to the
 //! outputs it reaches (ReLU of NaN is NaN); `inf * 0` gives NaN.
+//!
+//! [`ActI8`]: crate::kernels::epilogue::ActI8
+//! [`ActI8::identity`]: crate::kernels::epilogue::ActI8::identity
+//! [`ActI8::relu`]: crate::kernels::epilogue::ActI8::relu
+//! [`ActI8::Lut`]: crate::kernels::epilogue::ActI8::Lut
+//! [`ActI8::for_activation`]: crate::kernels::epilogue::ActI8::for_activation
 
 use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
-use crate::fixedpoint::{Activation, QuantParams, Requant};
-use crate::kernels::dot::{DotPolicy, F32Dot, I8Dot};
+use crate::fixedpoint::{Activation, Requant};
+use crate::kernels::dot::{DotLayer, DotOp, DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
-use crate::kernels::epilogue::{prepare_i8_layer, ActI8, EpilogueI8};
+use crate::kernels::epilogue::{prepare_i8_layer, EpilogueI8, I8LayerConfig};
 
 /// Largest magnitude of an int8 activation (`-128`).
 const X_ABS_MAX: i64 = 128;
@@ -84,17 +90,32 @@ pub(crate) fn row_mut<T>(s: &mut [T], r: usize, len: usize) -> &mut [T] {
 }
 
 // ---------------------------------------------------------------------------
-// f32
+// the layer
 // ---------------------------------------------------------------------------
 
-/// A validated f32 fully connected layer (a view of its weights).
-#[derive(Clone, Copy, Debug)]
-pub struct LinearF32<'a> {
-    c_in: usize,
-    c_out: usize,
-    weights: &'a [f32],
-    bias: Option<&'a [f32]>,
-    act: Activation,
+/// A validated fully connected layer in any precision: its `(c_in,
+/// c_out)`, a view of its weights (`[c_out][c_in]`) and what the layer
+/// keeps of its precision ([`DotLayer`]). [`LinearF32`], [`LinearI8`] and
+/// [`LinearDq`](crate::kernels::linear_dq::LinearDq) are its precisions;
+/// [`linear`] runs any of them.
+pub type Linear<'a, L> = DotOp<'a, (usize, usize), L>;
+
+/// A validated f32 fully connected layer.
+pub type LinearF32<'a> = Linear<'a, F32Dot<'a>>;
+
+impl<'a, L: DotLayer> Linear<'a, L> {
+    /// Input channels.
+    pub fn c_in(&self) -> usize {
+        self.geom.0
+    }
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.geom.1
+    }
+    /// The weights, `[c_out][c_in]`.
+    pub fn weights(&self) -> &'a [<L::Dot as DotPolicy>::Weight] {
+        self.weights
+    }
 }
 
 impl<'a> LinearF32<'a> {
@@ -116,41 +137,20 @@ impl<'a> LinearF32<'a> {
         if let Some(b) = bias {
             check_len("linear.bias", c_out, b.len())?;
         }
-        Ok(LinearF32 {
-            c_in,
-            c_out,
+        Ok(DotOp {
+            geom: (c_in, c_out),
             weights,
-            bias,
-            act,
+            layer: F32Dot { bias, act },
         })
     }
 
-    /// Input channels.
-    pub fn c_in(&self) -> usize {
-        self.c_in
-    }
-    /// Output channels.
-    pub fn c_out(&self) -> usize {
-        self.c_out
-    }
     /// The activation.
     pub fn act(&self) -> Activation {
-        self.act
-    }
-    /// The weights, `[c_out][c_in]`.
-    pub fn weights(&self) -> &'a [f32] {
-        self.weights
+        self.layer.act
     }
     /// The bias, `[c_out]`, if any.
     pub fn bias(&self) -> Option<&'a [f32]> {
-        self.bias
-    }
-    /// The element policy of this layer's math.
-    pub(crate) fn policy(&self) -> F32Dot<'a> {
-        F32Dot {
-            bias: self.bias,
-            act: self.act,
-        }
+        self.layer.bias
     }
 }
 
@@ -208,21 +208,36 @@ pub(crate) fn linear_run<P: DotPolicy, E: Executor>(
     Ok(())
 }
 
-/// `y = act(x W^T + b [+ residual])` in f32 for `rows` rows, split by output
-/// rows through `exec`. `x` is `rows x c_in`, `residual` and `out` are
-/// `rows x c_out`.
-pub fn linear_f32<E: Executor>(
+/// `y = act(x W^T + b [+ residual])` for `rows` rows in the layer's
+/// precision, split by output rows through `exec`. `x` is `rows x c_in`,
+/// `residual` and `out` are `rows x c_out`. An f32 layer takes a residual
+/// or not; an int8 layer (and a float layer of an int8 model) requires one
+/// exactly when it was prepared with residual parameters.
+///
+/// Errors: `InvalidParameter` (`"linear.residual"`) for a residual whose
+/// presence differs from the prepared parameters, then `ShapeMismatch` for
+/// any wrong length.
+pub fn linear<E: Executor, L: DotLayer>(
     exec: &E,
-    layer: &LinearF32<'_>,
+    layer: &Linear<'_, L>,
     rows: usize,
-    x: &[f32],
-    residual: Option<&[f32]>,
-    out: &mut [f32],
+    x: &[<L::Dot as DotPolicy>::In],
+    residual: Option<&[<L::Dot as DotPolicy>::In]>,
+    out: &mut [<L::Dot as DotPolicy>::Out],
 ) -> Result<()> {
-    let pol = layer.policy();
-    let (c_in, c_out, w) = (layer.c_in, layer.c_out, layer.weights);
-    linear_run(exec, &pol, c_in, c_out, w, rows, x, residual, out)
+    let l = layer;
+    l.layer
+        .check_residual("linear.residual", residual.is_some())?;
+    // int8: acc i32 at s_in * s_w[o]; `LinearI8::new` bounds it below 2^31.
+    let pol = l.layer.policy();
+    let (c_in, c_out) = l.geom;
+    linear_run(exec, &pol, c_in, c_out, l.weights, rows, x, residual, out)
 }
+
+/// [`linear`] under the name the f32 tests call.
+pub use self::linear as linear_f32;
+/// [`linear`] under the name the int8 tests call.
+pub use self::linear as linear_i8;
 
 // ---------------------------------------------------------------------------
 // int8
@@ -248,36 +263,19 @@ pub struct LinearI8Parts<'a> {
 
 /// A validated int8 fully connected layer: a plain view of slices, the hot
 /// path uses integers only. See the module docs for the pipeline and bounds.
-#[derive(Clone, Copy, Debug)]
-pub struct LinearI8<'a> {
-    p: LinearI8Parts<'a>,
-}
+/// Its policy is [`I8Dot::folded`]: the bias holds the input zero point.
+pub type LinearI8<'a> = Linear<'a, I8Dot<'a>>;
 
-/// Float description of an int8 layer, for [`LinearI8::prepare`]. The
-/// fields mean what the same fields of `Conv2dI8Config` and
-/// `SparseConvI8Config` mean.
+/// Float description of an int8 layer, for [`LinearI8::prepare`]: its
+/// shape and the [`I8LayerConfig`] every int8 dot-product layer carries.
 #[derive(Clone, Copy, Debug)]
 pub struct LinearI8Config<'a> {
     /// Input channels.
     pub c_in: usize,
     /// Output channels.
     pub c_out: usize,
-    /// `[c_out][c_in]`, symmetric int8 in `[-127, 127]`.
-    pub weights: &'a [i8],
-    /// Per output channel weight scales `s_w[o]` (finite, `> 0`).
-    pub weight_scales: &'a [f32],
-    /// Optional bias, i32 at `s_in * s_w[o]` (unfolded).
-    pub bias: Option<&'a [i32]>,
-    /// Input parameters `(s_in, zp_in)`.
-    pub input: QuantParams,
-    /// Output parameters (with [`ActI8::Lut`]: the pre-activation params,
-    /// i.e. the LUT's input params; with a clamp such as
-    /// [`ActI8::relu`]`(zp_out)` the clamp is in this domain).
-    pub output: QuantParams,
-    /// Parameters of the residual tensor, when the layer adds one.
-    pub residual: Option<QuantParams>,
-    /// Activation.
-    pub act: ActI8<'a>,
+    /// Weights `[c_out][c_in]` and their quantisation.
+    pub layer: I8LayerConfig<'a>,
 }
 
 /// Appends the storage [`LinearI8::prepare_in`] carves (one [`Requant`] per
@@ -319,7 +317,11 @@ impl<'a> LinearI8<'a> {
                 max: headroom,
             });
         }
-        Ok(LinearI8 { p })
+        Ok(DotOp {
+            geom: (p.c_in, p.c_out),
+            weights: p.weights,
+            layer: I8Dot::folded(p.bias, p.epilogue),
+        })
     }
 
     /// Derives the int8 parameters from float scales into caller storage,
@@ -346,12 +348,12 @@ impl<'a> LinearI8<'a> {
         let (c_in, c_out) = (cfg.c_in, cfg.c_out);
         check_len("linear.folded_bias", c_out, folded_bias.len())?;
         let n_w = checked_mul("linear.weights", c_out, c_in)?;
-        let epilogue = prepare_i8_layer!("linear", cfg, n_w, c_out, requant)?;
-        let zp_in = cfg.input.zero_point as i64;
+        let epilogue = prepare_i8_layer!("linear", cfg.layer, n_w, c_out, requant)?;
+        let zp_in = cfg.layer.input.zero_point as i64;
         for o in 0..c_out {
-            let w = row(cfg.weights, o, c_in);
+            let w = row(cfg.layer.weights, o, c_in);
             let wsum: i64 = w.iter().map(|&v| v as i64).sum();
-            let b = cfg.bias.and_then(|b| b.get(o)).copied().unwrap_or(0) as i64;
+            let b = cfg.layer.bias.and_then(|b| b.get(o)).copied().unwrap_or(0) as i64;
             // |b| < 2^31, |zp_in * wsum| <= 128 * 127 * c_in: exact in i64.
             let folded = b - zp_in * wsum;
             let folded = i32::try_from(folded).map_err(|_| Error::OutOfRange {
@@ -368,7 +370,7 @@ impl<'a> LinearI8<'a> {
         LinearI8::new(LinearI8Parts {
             c_in,
             c_out,
-            weights: cfg.weights,
+            weights: cfg.layer.weights,
             bias: folded_bias,
             epilogue,
         })
@@ -382,42 +384,18 @@ impl<'a> LinearI8<'a> {
         Self::prepare(cfg, requant, folded_bias)
     }
 
-    /// Input channels.
-    pub fn c_in(&self) -> usize {
-        self.p.c_in
-    }
-    /// Output channels.
-    pub fn c_out(&self) -> usize {
-        self.p.c_out
-    }
     /// Whether the layer adds a residual (then every call must pass one).
     pub fn has_residual(&self) -> bool {
-        self.p.epilogue.has_residual()
+        self.layer.epilogue.has_residual()
     }
     /// The validated parameters.
-    pub fn parts(&self) -> &LinearI8Parts<'a> {
-        &self.p
+    pub fn parts(&self) -> LinearI8Parts<'a> {
+        LinearI8Parts {
+            c_in: self.c_in(),
+            c_out: self.c_out(),
+            weights: self.weights,
+            bias: self.layer.bias,
+            epilogue: self.layer.epilogue,
+        }
     }
-}
-
-/// `y = act(x W^T + b [+ residual])` in int8 for `rows` rows, split by
-/// output rows through `exec`. `x` is `rows x c_in`, `residual` (required
-/// exactly when the layer was prepared with residual parameters) and `out`
-/// are `rows x c_out`.
-pub fn linear_i8<E: Executor>(
-    exec: &E,
-    layer: &LinearI8<'_>,
-    rows: usize,
-    x: &[i8],
-    residual: Option<&[i8]>,
-    out: &mut [i8],
-) -> Result<()> {
-    let p = &layer.p;
-    p.epilogue
-        .check_residual("linear.residual", residual.is_some())?;
-    // acc: i32 at s_in * s_w[o]; `LinearI8::new` bounds it below 2^31.
-    let pol = I8Dot::folded(p.bias, p.epilogue);
-    linear_run(
-        exec, &pol, p.c_in, p.c_out, p.weights, rows, x, residual, out,
-    )
 }

@@ -12,22 +12,22 @@ use crate::exec::Executor;
 use crate::fixedpoint::Activation;
 use crate::kernels::add::add_f32;
 use crate::kernels::attention::{
-    attention_f32, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
+    attention, attention_f32_scratch_bytes, AttentionConfig, AttentionInputs,
 };
-use crate::kernels::bilinear::bilinear_sample_f32;
-use crate::kernels::concat::concat_f32;
+use crate::kernels::bilinear::{bilinear_sample, BilinearF32};
+use crate::kernels::concat::{concat, ConcatF32};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dF32};
 use crate::kernels::layer_norm::{layer_norm_f32, LayerNormF32};
-use crate::kernels::linear::{linear_f32, LinearF32};
+use crate::kernels::linear::{linear, LinearF32};
 use crate::kernels::panoptic::{
     panoptic_points_f32, panoptic_queries_f32, PanopticPoints, PanopticPointsIn,
 };
 use crate::kernels::pool::{max_pool2d_f32, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_f32, PosEnc};
-use crate::kernels::scatter_mean::scatter_mean_f32;
+use crate::kernels::scatter_mean::{scatter_mean, ScatterMeanF32};
 use crate::kernels::sparse::conv::{sparse_conv_f32, sparse_conv_f32_scratch_bytes, SparseConvF32};
 use crate::kernels::trilinear::trilinear_f32;
-use crate::kernels::upsample::upsample2x_add_f32;
+use crate::kernels::upsample::{upsample2x_add, Upsample2xAddF32};
 
 /// The f32 upsample-add has no parameters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -165,7 +165,7 @@ impl Numerics for F32Backend {
         x: UpsampleIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        upsample2x_add_f32(exec, x.shape, x.coarse, x.lateral, out)
+        upsample2x_add(exec, &Upsample2xAddF32, x.shape, x.coarse, x.lateral, out)
     }
     fn linear<E: Executor>(
         exec: &E,
@@ -173,7 +173,7 @@ impl Numerics for F32Backend {
         x: LinearIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        linear_f32(exec, layer, x.rows, x.x, x.residual, out)
+        linear(exec, layer, x.rows, x.x, x.residual, out)
     }
     fn add<E: Executor>(
         exec: &E,
@@ -198,9 +198,9 @@ impl Numerics for F32Backend {
         out: &mut [f32],
         arena: &mut Arena<'_>,
     ) -> Result<()> {
-        attention_f32(exec, layer, x, out, arena)
+        attention(exec, layer, x, out, arena)
     }
-    /// `linear_f32` with `q` as the `[T][D]` weights: each logit is the dot
+    /// [`linear`] with `q` as the `[T][D]` weights: each logit is the dot
     /// product in channel order `c = 0, 1, ...` (NaN propagates).
     fn mask_logits<E: Executor>(
         exec: &E,
@@ -210,7 +210,7 @@ impl Numerics for F32Backend {
         _arena: &mut Arena<'_>,
     ) -> Result<()> {
         let lin = LinearF32::new(layer.d, layer.t, x.q, None, Activation::Identity)?;
-        linear_f32(exec, &lin, x.n, x.z, None, out)
+        linear(exec, &lin, x.n, x.z, None, out)
     }
     fn scatter_mean<E: Executor>(
         exec: &E,
@@ -218,7 +218,7 @@ impl Numerics for F32Backend {
         x: ScatterMeanIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        scatter_mean_f32(exec, x.map, x.x, x.channels, out)
+        scatter_mean(exec, &ScatterMeanF32, x.map, x.x, x.channels, out)
     }
     fn sparse_conv<E: Executor>(
         exec: &E,
@@ -243,7 +243,7 @@ impl Numerics for F32Backend {
         x: SampleIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        bilinear_sample_f32(exec, x.map, x.geom, x.positions, out)
+        bilinear_sample(exec, &BilinearF32, x.map, x.geom, x.positions, out)
     }
     fn concat<E: Executor>(
         exec: &E,
@@ -251,7 +251,7 @@ impl Numerics for F32Backend {
         x: ConcatIn<'_, f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        concat_f32(exec, x.rows, x.a, x.ca, x.b, x.cb, out)
+        concat(exec, &ConcatF32, x.rows, x.a, x.ca, x.b, x.cb, out)
     }
     fn posenc<E: Executor>(
         exec: &E,

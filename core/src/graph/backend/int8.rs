@@ -13,28 +13,28 @@ use crate::exec::Executor;
 use crate::fixedpoint::{requantize_i8, QuantParams, Requant};
 use crate::kernels::add::{add_i8, AddI8};
 use crate::kernels::attention::{
-    attention_i8, attention_scratch_bytes, AttentionConfig, AttentionI8, AttentionInputs,
+    attention, attention_scratch_bytes, AttentionConfig, AttentionI8, AttentionInputs,
     AttentionQuant,
 };
-use crate::kernels::attention_dq::{attention_dq, AttentionDq};
-use crate::kernels::bilinear::{bilinear_sample_i8, BilinearQ8};
-use crate::kernels::concat::{concat_i8, ConcatI8};
+use crate::kernels::attention_dq::AttentionDq;
+use crate::kernels::bilinear::{bilinear_sample, BilinearQ8};
+use crate::kernels::concat::{concat, ConcatI8};
 use crate::kernels::conv2d::{Conv2dDims, Conv2dI8};
 use crate::kernels::conv2d_dq::Conv2dDq;
 use crate::kernels::epilogue::{ActI8, EpilogueI8};
 use crate::kernels::layer_norm::{layer_norm_i8, LayerNormI8};
-use crate::kernels::linear::{check_quant_params, linear_i8, LinearI8, LinearI8Parts};
-use crate::kernels::linear_dq::{linear_dq, LinearDq};
+use crate::kernels::linear::{check_quant_params, linear, LinearI8, LinearI8Parts};
+use crate::kernels::linear_dq::LinearDq;
 use crate::kernels::panoptic::{
     panoptic_points_i8, panoptic_queries_i8, PanopticI8, PanopticPoints, PanopticPointsIn,
 };
 use crate::kernels::pool::{max_pool2d_i8, MaxPool2dShape};
 use crate::kernels::posenc::{posenc_i8, PosEnc};
-use crate::kernels::scatter_mean::{scatter_mean_i8, ScatterMeanI8};
+use crate::kernels::scatter_mean::{scatter_mean, ScatterMeanI8};
 use crate::kernels::sparse::conv::{sparse_conv_i8, sparse_conv_i8_scratch_bytes, SparseConvI8};
 use crate::kernels::sparse::conv_dq::{sparse_conv_dq, SparseConvDq};
 use crate::kernels::trilinear::{trilinear_i8, TrilinearI8};
-use crate::kernels::upsample::Upsample2xAddI8;
+use crate::kernels::upsample::{upsample2x_add, Upsample2xAddI8};
 
 /// How a layer of an int8 model computes: the int8 kernel, or the float
 /// layer kept in f32 by mixed precision ([`crate::kernels::dq`]: int8 in
@@ -101,7 +101,7 @@ impl<'m> Conv2dI8Layer<'m> {
     pub fn dims(&self) -> Conv2dDims {
         match &self.kernel {
             I8Kernel::Int8(k) => k.dims(),
-            I8Kernel::Float(f) => f.layer.dims(),
+            I8Kernel::Float(f) => f.dims(),
         }
     }
 }
@@ -118,7 +118,7 @@ impl<'m> LinearI8Layer<'m> {
     pub fn dims(&self) -> (usize, usize) {
         match &self.kernel {
             I8Kernel::Int8(k) => (k.c_in(), k.c_out()),
-            I8Kernel::Float(f) => (f.layer.c_in(), f.layer.c_out()),
+            I8Kernel::Float(f) => (f.c_in(), f.c_out()),
         }
     }
 }
@@ -407,7 +407,7 @@ impl Numerics for I8Backend {
         x: UpsampleIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        layer.kernel.run(exec, x.shape, x.coarse, x.lateral, out)
+        upsample2x_add(exec, &layer.kernel, x.shape, x.coarse, x.lateral, out)
     }
     fn linear<E: Executor>(
         exec: &E,
@@ -416,8 +416,8 @@ impl Numerics for I8Backend {
         out: &mut [i8],
     ) -> Result<()> {
         match &layer.kernel {
-            I8Kernel::Int8(k) => linear_i8(exec, k, x.rows, x.x, x.residual, out),
-            I8Kernel::Float(f) => linear_dq(exec, f, x.rows, x.x, x.residual, out),
+            I8Kernel::Int8(k) => linear(exec, k, x.rows, x.x, x.residual, out),
+            I8Kernel::Float(f) => linear(exec, f, x.rows, x.x, x.residual, out),
         }
     }
     fn add<E: Executor>(
@@ -444,8 +444,8 @@ impl Numerics for I8Backend {
         arena: &mut Arena<'_>,
     ) -> Result<()> {
         match &layer.kernel {
-            I8Kernel::Int8(k) => attention_i8(exec, k, x, out, arena),
-            I8Kernel::Float(f) => attention_dq(exec, f, x, out, arena),
+            I8Kernel::Int8(k) => attention(exec, k, x, out, arena),
+            I8Kernel::Float(f) => attention(exec, f, x, out, arena),
         }
     }
     fn mask_logits<E: Executor>(
@@ -481,7 +481,7 @@ impl Numerics for I8Backend {
             bias,
             epilogue: layer.epilogue,
         })?;
-        linear_i8(exec, &lin, n, z, None, out)
+        linear(exec, &lin, n, z, None, out)
     }
 
     fn scatter_mean<E: Executor>(
@@ -490,7 +490,7 @@ impl Numerics for I8Backend {
         x: ScatterMeanIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        scatter_mean_i8(exec, &layer.kernel, x.map, x.x, x.channels, out)
+        scatter_mean(exec, &layer.kernel, x.map, x.x, x.channels, out)
     }
     fn sparse_conv<E: Executor>(
         exec: &E,
@@ -520,7 +520,7 @@ impl Numerics for I8Backend {
         x: SampleIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        bilinear_sample_i8(exec, &layer.kernel, x.map, x.geom, x.positions, out)
+        bilinear_sample(exec, &layer.kernel, x.map, x.geom, x.positions, out)
     }
     fn concat<E: Executor>(
         exec: &E,
@@ -528,7 +528,7 @@ impl Numerics for I8Backend {
         x: ConcatIn<'_, i8>,
         out: &mut [i8],
     ) -> Result<()> {
-        concat_i8(exec, &layer.kernel, x.rows, x.a, x.ca, x.b, x.cb, out)
+        concat(exec, &layer.kernel, x.rows, x.a, x.ca, x.b, x.cb, out)
     }
     fn posenc<E: Executor>(
         exec: &E,
