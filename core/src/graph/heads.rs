@@ -64,7 +64,7 @@
 //! scatter-mean result before the transpose): [`mask_pool_scratch_bytes`].
 //! [`class_logits`] needs no scratch.
 //!
-//! f32 NaN: propagates (as in `linear_f32` / `scatter_mean_f32`): a NaN in
+//! f32 NaN: propagates (as in the f32 linear and scatter-mean): a NaN in
 //! point `i`'s features makes row `i` of the mask logits NaN and, pooled,
 //! the column of `i`'s voxel; a NaN in a query makes that query's column /
 //! row NaN.

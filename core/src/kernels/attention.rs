@@ -296,9 +296,9 @@ pub(crate) fn check_inputs<T>(
 
 /// What one precision does inside attention: the logit of a query / key
 /// pair, the softmax of a logit row (in place), and the P.V accumulation
-/// and its output. The skeleton ([`run_attention`]) owns the loops and the
+/// and its output. The skeleton (`run_attention`, behind [`attention`]) owns the loops and the
 /// order: per query row, per head, logits of every key in index order,
-/// the softmax, then the output columns in blocks of [`PV_BLOCK`] with the
+/// the softmax, then the output columns in blocks of `PV_BLOCK` with the
 /// keys summed in index order. Each prepared layer builds its policy per
 /// call ([`AttentionLayer`]).
 pub trait AttentionPolicy: Sync {

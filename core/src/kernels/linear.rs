@@ -39,7 +39,7 @@
 //!    LUT. [`ActI8::Lut`] maps through a [`Lut256`](crate::fixedpoint::Lut256)
 //!    from the pre-activation to the output parameters (adds the LUT's own
 //!    1/2 LSB output rounding and the activation's Lipschitz constant times
-//!    the pre-activation error); [`LinearI8Config::output`] then holds the
+//!    the pre-activation error); [`I8LayerConfig::output`](crate::kernels::epilogue::I8LayerConfig::output) then holds the
 //!    pre-activation parameters. The layer never builds a LUT: a model blob
 //!    stores it, and a caller starting from an [`Activation`] uses
 //!    [`ActI8::for_activation`].

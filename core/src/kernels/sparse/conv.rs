@@ -346,10 +346,13 @@ fn run_gathered<P: GatherPolicy>(
                     }
                 }
             }
-            for b in 0..acc.len() {
-                let (j, co) = (b / c_out, b % c_out);
-                let y = p.finish(co, acc[b], call.residual_at(b0 + j, co));
-                P::store(acc, out, b, (b0 - r0) * c_out + b, y);
+            // Row by row (no division per element), `b` ascending as before.
+            for j in 0..b1 - b0 {
+                for co in 0..c_out {
+                    let b = j * c_out + co;
+                    let y = p.finish(co, acc[b], call.residual_at(b0 + j, co));
+                    P::store(acc, out, b, (b0 - r0) * c_out + b, y);
+                }
             }
             b0 = b1;
         }
