@@ -160,6 +160,21 @@ impl<'a, W> Weights<'a, W> {
         let at = r * self.c_in;
         self.data.get(at..at + self.c_in).unwrap_or(&[])
     }
+
+    /// `W[k][co]` for `co = 0, 1, ..., c_out - 1`: [`Weights::row`] with the
+    /// layout resolved once per offset (the GEMM's inner loop walks them).
+    #[inline(always)]
+    fn rows(&self, k: usize) -> impl Iterator<Item = &'a [W]> {
+        let (start, stride) = match self.layout {
+            WeightLayout::OffsetMajor => (k * self.c_out * self.c_in, self.c_in),
+            WeightLayout::ChannelMajor => (k * self.c_in, self.volume * self.c_in),
+        };
+        let (data, c_in) = (self.data, self.c_in);
+        (0..self.c_out).map(move |co| {
+            let at = start + co * stride;
+            data.get(at..at + c_in).unwrap_or(&[])
+        })
+    }
 }
 
 /// One call of a sparse convolution in precision `P`: the policy, the
@@ -341,8 +356,8 @@ fn run_gathered<P: GatherPolicy>(
                 for (t, &lo) in local[..cnt].iter().enumerate() {
                     let x = &tile[t * c_in..(t + 1) * c_in];
                     let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
-                    for (co, av) in a.iter_mut().enumerate() {
-                        *av = p.add(*av, p.tile_dot(x, w.row(k, co)));
+                    for (av, wr) in a.iter_mut().zip(w.rows(k)) {
+                        *av = p.add(*av, p.tile_dot(x, wr));
                     }
                 }
             }
