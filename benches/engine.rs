@@ -7,7 +7,7 @@
 //! - `clip_paper_nuscenes_6cam_maps/{f32,int8}`: the `paper` config on the
 //!   same scan with six cameras' precomputed I4 / I8 maps (deterministic
 //!   pseudo-random maps: only their sizes matter for time);
-//!   `.../{f32,int8}_2threads`: the same on two std threads (`StdThreads`);
+//!   `.../{f32,int8}_2threads`: the same on two std threads (`fourd_threads::ThreadPool`);
 //! - `image_encoder_embedded_1cam/{f32,int8}`: the camera network alone on
 //!   one 428 x 240 image.
 //!
@@ -134,7 +134,7 @@ fn engine_case<B: NetBackend>(
     engine_case_threads::<B>(c, group, label, cfg, tensors, clip, macs, 1)
 }
 
-/// [`engine_case`] on `threads` std threads (`StdThreads`).
+/// [`engine_case`] on a `fourd_threads::ThreadPool` of `threads` threads.
 #[allow(clippy::too_many_arguments)]
 fn engine_case_threads<B: NetBackend>(
     c: &mut Criterion,
@@ -156,7 +156,7 @@ fn engine_case_threads<B: NetBackend>(
     println!("{group}/{label}: arena {bytes} bytes, {macs} MAC per clip");
     let mut buf = vec![0u8; bytes + 64];
     let mut engine = Engine::<B>::with_parts(&model, &mut buf, threads).unwrap();
-    let exec = fourd_harness::threads::StdThreads(threads);
+    let exec = fourd_threads::ThreadPool::new(threads).unwrap();
     let mut g = c.benchmark_group(group);
     g.throughput(Throughput::Elements(macs));
     g.sample_size(10);

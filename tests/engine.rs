@@ -456,27 +456,45 @@ fn arena_bytes_is_a_pure_function_of_the_config() {
     let _ = <I8Backend as Numerics>::confidence_real(65535);
 }
 
+/// One engine run over `clips` on a persistent `ThreadPool` of `threads`
+/// (one pool for all the steps, as the harness builds it).
+fn run_pool<B: fourd_core::engine::NetBackend>(
+    cfg: &Config,
+    tensors: &TensorMap,
+    clips: &[Clip<'_>],
+    threads: usize,
+) -> Vec<Out> {
+    let model = Model::new(*cfg, B::PRECISION, tensors).unwrap();
+    let mut buf = buffer::<B>(cfg, threads);
+    let mut engine = Engine::<B>::with_parts(&model, &mut buf, threads).unwrap();
+    let exec = fourd_threads::ThreadPool::new(threads).unwrap();
+    clips
+        .iter()
+        .map(|c| own(&engine.step(c, &exec).unwrap()))
+        .collect()
+}
+
 #[test]
-fn std_threads_give_identical_outputs() {
-    use fourd_harness::threads::StdThreads;
+fn thread_pool_gives_identical_outputs() {
     let (cfg, seq) = tiny_setup();
     let clips = tk::lidar_clips(&seq);
     let m = tk::models(&cfg, 9, &clips);
-    let mut outs = Vec::new();
-    for threads in [1usize, 2, 3] {
-        let model = Model::new(cfg, Precision::Int8, &m.int8).unwrap();
-        let mut buf = buffer::<I8Backend>(&cfg, threads);
-        let mut engine = Engine::<I8Backend>::with_parts(&model, &mut buf, threads).unwrap();
-        let exec = StdThreads(threads);
-        let run: Vec<Out> = clips
-            .iter()
-            .map(|c| own(&engine.step(c, &exec).unwrap()))
-            .collect();
-        outs.push(run);
-    }
-    assert_eq!(outs[0], outs[1], "int8, 1 vs 2 threads");
-    assert_eq!(outs[0], outs[2], "int8, 1 vs 3 threads");
-    // And the same as the single-threaded Sequential reference.
+    // int8: 1, 2, 3 threads and the single-threaded Sequential reference.
+    let i8s: Vec<Vec<Out>> = [1usize, 2, 3]
+        .iter()
+        .map(|&t| run_pool::<I8Backend>(&cfg, &m.int8, &clips, t))
+        .collect();
+    assert_eq!(i8s[0], i8s[1], "int8, 1 vs 2 threads");
+    assert_eq!(i8s[0], i8s[2], "int8, 1 vs 3 threads");
     let (seq_out, _) = run::<I8Backend>(&cfg, &m.int8, &clips, 1);
-    assert_eq!(outs[0], seq_out);
+    assert_eq!(i8s[0], seq_out, "int8, pool vs Sequential(1)");
+    // f32: the same (every output row is computed in a fixed order).
+    let f32s: Vec<Vec<Out>> = [1usize, 2, 3]
+        .iter()
+        .map(|&t| run_pool::<F32Backend>(&cfg, &m.float, &clips, t))
+        .collect();
+    assert_eq!(f32s[0], f32s[1], "f32, 1 vs 2 threads");
+    assert_eq!(f32s[0], f32s[2], "f32, 1 vs 3 threads");
+    let (seq_f, _) = run::<F32Backend>(&cfg, &m.float, &clips, 1);
+    assert_eq!(f32s[0], seq_f, "f32, pool vs Sequential(1)");
 }

@@ -92,7 +92,7 @@ use crate::eval::sources::{read_semantickitti, simulate_sequence};
 use crate::eval::{calibrated_int8, seeded_config, Sequence};
 use crate::metrics::MetricsReport;
 use crate::options::class_set_name;
-use crate::threads::StdThreads;
+use fourd_threads::ThreadPool;
 
 /// The parity bound: largest difference of a layer's f32 mean or RMS from
 /// PyTorch's, relative to PyTorch's RMS. Derived in
@@ -492,7 +492,8 @@ fn run_engine<B: NetBackend, O: Observer>(
     let model = Model::new(*cfg, B::PRECISION, map).map_err(|e| e.to_string())?;
     let mut buf = fourd_quant::engine_models::arena_buffer(Engine::<B>::arena_bytes(cfg));
     let mut engine = Engine::<B>::new(&model, &mut buf).map_err(|e| e.to_string())?;
-    let exec = StdThreads(threads.clamp(1, fourd_core::engine::DEFAULT_PARTS));
+    let exec = ThreadPool::new(threads.clamp(1, fourd_core::engine::DEFAULT_PARTS))
+        .map_err(|e| e.to_string())?;
     clips
         .iter()
         .map(|c| {

@@ -13,7 +13,8 @@
 //!   reference traces for the PyTorch implementation ([`trace`]), pictures
 //!   ([`render`]);
 //! - leaves: option names ([`options`]), a config as JSON
-//!   ([`mod@config_json`]), the std-thread executor ([`threads`]).
+//!   ([`mod@config_json`]). The std-thread executor is the
+//!   `fourd-threads` crate (`fourd_threads::ThreadPool`).
 
 pub use fourd_core as core;
 
@@ -35,5 +36,4 @@ pub mod models;
 pub mod options;
 pub mod render;
 pub mod sim;
-pub mod threads;
 pub mod trace;

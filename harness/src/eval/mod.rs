@@ -18,7 +18,7 @@
 //!   `k` is the engine's output for scan `k`'s points (the step's outputs
 //!   list them first, in input order);
 //! - latency: each engine runs all clips on its own, one after the other,
-//!   with `StdThreads(threads)` and no observer, `Instant` around each
+//!   on a `fourd_threads::ThreadPool` of `threads` and no observer, `Instant` around each
 //!   `step` (the lockstep run interleaves the two engines, so its step
 //!   times say nothing);
 //! - per-layer error: [`crate::compare::lockstep_tensors`] (same clips,
@@ -55,7 +55,7 @@ pub use sources::Sequence;
 
 use crate::clips::{camera_inputs, CalibData};
 use crate::options::bar;
-use crate::threads::StdThreads;
+use fourd_threads::ThreadPool;
 
 /// [`run_pipeline`] on `seq`, with the times of the two stages before it
 /// (reading or simulating the data, the models) first in the report's
@@ -129,7 +129,8 @@ pub fn calibrated_int8(
     let clips = data.clips(&cams);
     let pb = bar(0, "calibrating int8 (f32 engine over the frames)", progress);
     // The calibration engine is planned for DEFAULT_PARTS executor parts.
-    let exec = StdThreads(threads.clamp(1, fourd_core::engine::DEFAULT_PARTS));
+    let exec = ThreadPool::new(threads.clamp(1, fourd_core::engine::DEFAULT_PARTS))
+        .map_err(|e| e.to_string())?;
     let (ranges, _warnings) = fourd_quant::calibrate_engine_with(cfg, float, &clips, &exec, method)
         .map_err(|e| format!("calibrating on {}: {e}", seq.source))?;
     let (int8, fallback) =

@@ -17,7 +17,7 @@ use crate::clips::{camera_inputs, CalibData};
 use crate::compare::{lockstep_tensors_with, sqnr_from, LayerStat, Out};
 use crate::metrics::{classes, Evaluator, MetricsReport};
 use crate::options::{association_name, bar, check_threads};
-use crate::threads::StdThreads;
+use fourd_threads::ThreadPool;
 
 /// A comparison's report and the per-frame predictions (packed labels of
 /// the current scan's points, in the file encoding of the config's class
@@ -61,7 +61,7 @@ pub fn to_labels(set: ClassSet, class: &[u16], track: &[u32]) -> Result<Vec<u32>
 }
 
 /// Runs the engine `B` over `clips` one after the other with
-/// `StdThreads(threads)`, timing each step; returns the outputs and the
+/// a `ThreadPool` of `threads` (started before the first step), timing each step; returns the outputs and the
 /// milliseconds per clip.
 fn timed<B: NetBackend>(
     cfg: &Config,
@@ -82,7 +82,7 @@ fn timed<B: NetBackend>(
         fourd_quant::engine_models::arena_buffer(Engine::<B>::arena_bytes_for(cfg, threads));
     let mut engine = Engine::<B>::with_parts(&model, &mut buf, threads).map_err(fail)?;
     engine.set_association(association);
-    let exec = StdThreads(threads);
+    let exec = ThreadPool::new(threads).map_err(|e| e.to_string())?;
     let pb = bar(clips.len(), &format!("{what} engine (timed)"), show);
     let (mut outs, mut ms) = (Vec::new(), Vec::new());
     for (k, clip) in clips.iter().enumerate() {

@@ -64,7 +64,7 @@ pub struct EvalReport {
     /// Tracklet association of both engines: "tam" or "iou" (see
     /// [`crate::options::association_name`]).
     pub association: &'static str,
-    /// Threads of the timed runs (`StdThreads`) and executor parts.
+    /// Threads of the timed runs (`fourd_threads::ThreadPool`) and executor parts.
     pub threads: usize,
     /// Notes: thinning, missing ground truth, ...
     pub notes: Vec<String>,
@@ -204,7 +204,7 @@ impl EvalReport {
                 "int8": latency_json(&self.latency_int8_ms),
                 "how": format!(
                     "Engine::step wall time per clip (std::time::Instant), separate runs of \
-                     each engine one after the other, StdThreads({}), no observer",
+                     each engine one after the other, a persistent pool of {} threads, no observer",
                     self.threads
                 ),
             },
@@ -305,7 +305,7 @@ impl EvalReport {
             );
         }
         s += &format!(
-            "\nlatency per clip (mean, StdThreads({})): f32 {:.1} ms, int8 {:.1} ms\n",
+            "\nlatency per clip (mean, {} threads): f32 {:.1} ms, int8 {:.1} ms\n",
             self.threads,
             mean(&self.latency_float_ms),
             mean(&self.latency_int8_ms)

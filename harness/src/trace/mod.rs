@@ -67,7 +67,7 @@ use serde::Serialize;
 use crate::clips::{camera_inputs, CalibData};
 use crate::config_json::config_json;
 use crate::eval::Sequence;
-use crate::threads::StdThreads;
+use fourd_threads::ThreadPool;
 
 pub mod inputs;
 
@@ -251,7 +251,7 @@ pub fn record_trace(inputs: &TraceInputs, inputs_only: bool) -> Result<Trace, St
     let model = Model::new(cfg, Precision::F32, &inputs.model).map_err(|e| e.to_string())?;
     let mut buf = fourd_quant::engine_models::arena_buffer(Engine::<F32Backend>::arena_bytes(&cfg));
     let mut engine = Engine::<F32Backend>::new(&model, &mut buf).map_err(|e| e.to_string())?;
-    let exec = StdThreads(DEFAULT_PARTS);
+    let exec = ThreadPool::new(DEFAULT_PARTS).map_err(|e| e.to_string())?;
     let mut trace = Trace::default();
     let (mut n_cams, mut points, mut dropped) = (Vec::new(), Vec::new(), Vec::new());
     for (i, clip) in clips.iter().enumerate() {
