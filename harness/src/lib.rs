@@ -12,6 +12,8 @@
 //!   devkit metrics ([`metrics`]), the golden results ([`golden`]),
 //!   reference traces for the PyTorch implementation ([`trace`]), pictures
 //!   ([`render`]);
+//! - speed: `fourd bench`, whole-clip latency and profile, the standard
+//!   kernel shapes ([`bench`]);
 //! - leaves: option names ([`options`]), a config as JSON
 //!   ([`mod@config_json`]). The std-thread executor is the
 //!   `fourd-threads` crate (`fourd_threads::ThreadPool`).
@@ -20,6 +22,7 @@ pub use fourd_core as core;
 
 pub use config_json::config_json;
 
+pub mod bench;
 pub mod calibrate;
 pub mod clips;
 pub mod cmd;

@@ -17,6 +17,7 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::FirmwareExpect(args) => cmd::firmware_expect::run(&args),
         Command::Sim(args) => cmd::sim::run(&args),
         Command::Trace(args) => cmd::trace::run(&args),
+        Command::Bench(args) => cmd::bench::run(&args),
     }
 }
 

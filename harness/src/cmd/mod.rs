@@ -6,6 +6,7 @@
 //!
 //! Library modules never import `cmd`; `cmd` sits on top of them.
 
+pub mod bench;
 pub mod calibrate;
 pub mod config;
 pub mod demo;
@@ -65,6 +66,10 @@ pub enum Command {
     /// source, with inputs and outputs, as safetensors (the reference
     /// trace for train/fourd_torch; train/CONTRACT.md).
     Trace(trace::TraceArgs),
+    /// Latency (p50 / p90 / max), GMAC/s, a per-layer and per-op profile
+    /// and the arena of one whole clip; with --kernels, the standard kernel
+    /// shapes on 1 and 2 threads.
+    Bench(bench::BenchArgs),
 }
 
 /// Parses one subcommand's arguments `A` (`argv` without the program and
