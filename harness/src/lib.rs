@@ -13,7 +13,7 @@
 //!   reference traces for the PyTorch implementation ([`trace`]), pictures
 //!   ([`render`]);
 //! - speed: `fourd bench`, whole-clip latency and profile, the standard
-//!   kernel shapes ([`bench`]);
+//!   kernel shapes ([`mod@bench`]);
 //! - leaves: option names ([`options`]), a config as JSON
 //!   ([`mod@config_json`]). The std-thread executor is the
 //!   `fourd-threads` crate (`fourd_threads::ThreadPool`).

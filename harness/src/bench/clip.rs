@@ -16,7 +16,7 @@
 //! observer), then the profiled runs through the observer hook
 //! ([`super::profile`]).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use fourd_core::config::Config;
@@ -224,41 +224,18 @@ fn read_models(o: &ClipOptions) -> Result<Models, String> {
     }
 }
 
-/// The folder `--data DIR` names: (nuScenes?, folder).
-fn resolve_data(dir: &Path) -> Result<(bool, PathBuf), String> {
-    if !dir.exists() {
-        return Err(format!("--data {}: no such file or folder", dir.display()));
-    }
-    if dir.join("calib.json").is_file() {
-        return Ok((true, dir.to_path_buf()));
-    }
-    if dir.join("velodyne").is_dir() {
-        return Ok((false, dir.to_path_buf()));
-    }
-    if dir.join("nuscenes").join("calib.json").is_file() {
-        return Ok((true, dir.join("nuscenes")));
-    }
-    Err(format!(
-        "--data {}: neither a nuScenes sample folder (calib.json, samples/), a SemanticKITTI \
-         sequence folder (velodyne/) nor the shared data folder (nuscenes/)",
-        dir.display()
-    ))
+/// The clip's source, resolved (and checked) before any model is built.
+enum Folder {
+    Sim(u64),
+    NuScenes(PathBuf),
+    Kitti(PathBuf),
 }
 
-/// The sequence the clip comes from (thinned to the config).
-fn read_clip_sequence(o: &ClipOptions, cfg: &Config) -> Result<Sequence, String> {
-    let cams = o.cameras.unwrap_or(1);
-    max_cameras(cfg, Some(cams))?;
-    let (w, h) = cfg.capacities.max_image;
-    let image = (w as u32, h as u32);
-    let folder = match &o.source {
-        ClipSource::Sim(seed) => {
-            let mut seq = simulate_sequence(*seed, 2, cams, image)
-                .map_err(|e| format!("--sim {seed}: {e}"))?;
-            seq.thin_to(cfg.capacities.max_points);
-            return Ok(seq);
-        }
-        ClipSource::Data(dir) => resolve_data(dir)?,
+/// The folder `--data DIR` names (or the default one).
+fn resolve_source(source: &ClipSource) -> Result<Folder, String> {
+    let dir = match source {
+        ClipSource::Sim(seed) => return Ok(Folder::Sim(*seed)),
+        ClipSource::Data(dir) => dir,
         ClipSource::Default => {
             let dir = super::default_data_dir().join("nuscenes");
             if !dir.join("calib.json").is_file() {
@@ -268,18 +245,50 @@ fn read_clip_sequence(o: &ClipOptions, cfg: &Config) -> Result<Sequence, String>
                     dir.display()
                 ));
             }
-            (true, dir)
+            return Ok(Folder::NuScenes(dir));
         }
     };
+    if !dir.exists() {
+        return Err(format!("--data {}: no such file or folder", dir.display()));
+    }
+    if dir.join("calib.json").is_file() {
+        return Ok(Folder::NuScenes(dir.clone()));
+    }
+    if dir.join("velodyne").is_dir() {
+        return Ok(Folder::Kitti(dir.clone()));
+    }
+    if dir.join("nuscenes").join("calib.json").is_file() {
+        return Ok(Folder::NuScenes(dir.join("nuscenes")));
+    }
+    Err(format!(
+        "--data {}: neither a nuScenes sample folder (calib.json, samples/), a SemanticKITTI \
+         sequence folder (velodyne/) nor the shared data folder (nuscenes/)",
+        dir.display()
+    ))
+}
+
+/// The sequence the clip comes from (thinned to the config).
+fn read_clip_sequence(
+    folder: &Folder,
+    cameras: Option<usize>,
+    cfg: &Config,
+) -> Result<Sequence, String> {
+    let cams = cameras.unwrap_or(1);
+    max_cameras(cfg, Some(cams))?;
+    let (w, h) = cfg.capacities.max_image;
+    let image = (w as u32, h as u32);
     let mut seq = match folder {
-        (true, dir) => read_nuscenes(&dir, image, cams)?,
-        (false, dir) => {
+        Folder::Sim(seed) => {
+            simulate_sequence(*seed, 2, cams, image).map_err(|e| format!("--sim {seed}: {e}"))?
+        }
+        Folder::NuScenes(dir) => read_nuscenes(dir, image, cams)?,
+        Folder::Kitti(dir) => {
             let what = DriveRead {
                 frames: None,
                 image: Some(image),
                 max_cameras: cams,
             };
-            let mut seq = read_semantickitti_with(&dir, what)?;
+            let mut seq = read_semantickitti_with(dir, what)?;
             // The last two scans: scan t with scan t-1.
             let keep = seq.scans.len().saturating_sub(2);
             seq.scans.drain(..keep);
@@ -372,10 +381,11 @@ pub fn bench_clip(o: &ClipOptions, show: bool) -> Result<ClipBench, String> {
     }
     let exec = bench_pool(o.threads)?;
     let t_setup = Instant::now();
+    let folder = resolve_source(&o.source)?;
     let m = read_models(o)?;
     let cfg = m.cfg;
     let mut notes = m.notes;
-    let seq = read_clip_sequence(o, &cfg)?;
+    let seq = read_clip_sequence(&folder, o.cameras, &cfg)?;
     seq.validate()?;
     notes.extend(seq.notes.iter().cloned());
     let data = CalibData {

@@ -255,9 +255,12 @@ fn kitti_scan_path(data: Option<&Path>) -> Result<PathBuf, String> {
     })
 }
 
-fn sparse_cases(t: &mut Timer<'_>, rng: &mut Rand) -> Result<SparseInput, String> {
-    let path = kitti_scan_path(t.o.data.as_deref())?;
-    let all = crate::data::read_kitti_bin(&path)?;
+fn sparse_cases(
+    t: &mut Timer<'_>,
+    rng: &mut Rand,
+    path: &Path,
+    all: &[[f32; 4]],
+) -> Result<SparseInput, String> {
     let step = (1.0 / t.o.scale).ceil().max(1.0) as usize;
     let points: Vec<[f32; 4]> = all.iter().step_by(step).copied().collect();
     // Voxelised as the engine does: its point preparation, then its
@@ -462,6 +465,9 @@ pub fn bench_kernels(o: &KernelOptions, show: bool) -> Result<KernelBench, Strin
     if o.threads.is_empty() {
         return Err("no thread counts to run".into());
     }
+    // The scan first: a bad --data fails before anything runs.
+    let path = kitti_scan_path(o.data.as_deref())?;
+    let scan = crate::data::read_kitti_bin(&path)?;
     let pools = o
         .threads
         .iter()
@@ -477,7 +483,7 @@ pub fn bench_kernels(o: &KernelOptions, show: bool) -> Result<KernelBench, Strin
     };
     let mut rng = Rand(SplitMix64::new(14));
     linear_cases(&mut t, &mut rng)?;
-    let sparse_input = sparse_cases(&mut t, &mut rng)?;
+    let sparse_input = sparse_cases(&mut t, &mut rng, &path, &scan)?;
     conv2d_cases(&mut t, &mut rng)?;
     attention_cases(&mut t, &mut rng)?;
     t.pb.finish_and_clear();

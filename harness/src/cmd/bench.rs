@@ -88,7 +88,11 @@ impl BenchArgs {
             (None, None) => ClipSource::Default,
         };
         Ok(ClipOptions {
-            config: self.config.as_deref().map(config_by_name).transpose()?,
+            config: self
+                .config
+                .as_deref()
+                .map(|c| config_by_name(c).map_err(|e| format!("--config: {e}")))
+                .transpose()?,
             model,
             source,
             precision: precision_by_name(&self.precision)?,
