@@ -7,6 +7,7 @@
 use fourd_core::config::Config;
 use fourd_core::engine::Engine;
 use fourd_core::graph::backend::{F32Backend, I8Backend};
+use fourd_core::graph::image::image_encoder_macs;
 use fourd_harness::cmd::bench::{bench_json, parse};
 use fourd_harness::eval::seeded_config;
 use fourd_testkit::data::data_dir;
@@ -140,11 +141,18 @@ fn clip_json_on_the_nuscenes_sample_with_cam_front() {
     assert_eq!(j["cameras"], 1);
     assert_eq!(j["points"][1], 0, "one scan");
     assert!(j["source"].as_str().unwrap().contains("nuscenes"));
-    // The image encoder ran: conv2d layers with MACs.
-    let ops = j["profile"]["ops"].as_array().unwrap();
-    assert!(ops
+    // The image encoder ran, and its layers' MACs are what the graph
+    // counts for one image (every convolution, padded taps).
+    let cfg = Config::tiny();
+    let (w, h) = cfg.capacities.max_image;
+    let image_macs: u64 = j["profile"]["layers"]
+        .as_array()
+        .unwrap()
         .iter()
-        .any(|o| o["op"].as_str().unwrap().starts_with("conv2d") && o["macs"].as_u64() > Some(0)));
+        .filter(|l| l["name"].as_str().unwrap().starts_with("image."))
+        .map(|l| l["macs"].as_u64().unwrap())
+        .sum();
+    assert_eq!(image_macs, image_encoder_macs(&cfg, h, w).unwrap());
 }
 
 #[test]
