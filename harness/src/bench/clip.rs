@@ -5,8 +5,8 @@
 //! seeded model) calibrated on the bench clip itself (min/max ranges; the
 //! ranges do not change the work a step does); the f32 engine from the
 //! float model. The clip is the nuScenes sample (CAM_FRONT as RGB by
-//! default), the last two scans of a SemanticKITTI sequence folder (scan t
-//! with scan t-1), or frame 1 of a simulated drive (with frame 0), thinned
+//! default), the first two scans of a SemanticKITTI sequence folder (scan
+//! 1 with scan 0), or frame 1 of a simulated drive (with frame 0), thinned
 //! evenly to the config's points per scan.
 //!
 //! Every run starts a sequence (`engine.reset()` before the step, not
@@ -152,7 +152,7 @@ fn check_config(asked: Option<&Config>, found: &Config, flag: &str) -> Result<()
     match want.first_difference(found) {
         None => Ok(()),
         Some(field) => Err(format!(
-            "--config {}: the {flag} model is for config {} ({field} differs); drop --config to \
+            "--config {}: the {flag} file is for config {} ({field} differs); drop --config to \
              use the model's",
             want.name, found.name
         )),
@@ -283,18 +283,13 @@ fn read_clip_sequence(
         }
         Folder::NuScenes(dir) => read_nuscenes(dir, image, cams)?,
         Folder::Kitti(dir) => {
+            // The first two scans: the clip is scan 1 with scan 0.
             let what = DriveRead {
-                frames: None,
+                frames: Some(2),
                 image: Some(image),
                 max_cameras: cams,
             };
-            let mut seq = read_semantickitti_with(dir, what)?;
-            // The last two scans: scan t with scan t-1.
-            let keep = seq.scans.len().saturating_sub(2);
-            seq.scans.drain(..keep);
-            seq.cameras.drain(..keep.min(seq.cameras.len()));
-            seq.gt = None;
-            seq
+            read_semantickitti_with(dir, what)?
         }
     };
     seq.thin_to(cfg.capacities.max_points);
@@ -402,7 +397,7 @@ pub fn bench_clip(o: &ClipOptions, show: bool) -> Result<ClipBench, String> {
         "{}; bench clip: {}{}",
         seq.source,
         if clip.previous.is_some() {
-            "the last scan with the one before"
+            "the second scan with the first"
         } else {
             "one scan"
         },

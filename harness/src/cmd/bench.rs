@@ -31,7 +31,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// The clip: a nuScenes sample folder (calib.json), a SemanticKITTI
-    /// sequence folder (its last two scans) or the shared data folder (its
+    /// sequence folder (its first two scans) or the shared data folder (its
     /// nuscenes/); with --kernels, where SemanticKITTI scan 0 is. Default:
     /// $FOURD_DATA or ../shared/data.
     #[arg(long, value_name = "DIR", conflicts_with = "sim")]
