@@ -9,6 +9,8 @@
 
 use core::ops::Range;
 
+use crate::kernels::isa::Isa;
+
 /// Most parts a kernel will split into (bounds per-part scratch and the
 /// fixed-capacity part lists kernels build on the stack).
 pub const MAX_PARTS: usize = 16;
@@ -28,6 +30,15 @@ pub trait Executor {
     fn part_count(&self, rows: usize) -> usize {
         self.parts().clamp(1, MAX_PARTS).min(rows.max(1))
     }
+
+    /// The instruction set kernels run their micro-kernels on (every ISA
+    /// gives identical results). Default: [`Isa::compiled`], the best one
+    /// enabled at compile time (scalar for a baseline build); a std
+    /// executor may detect the CPU's (`fourd_threads::ThreadPool` does),
+    /// [`WithIsa`] overrides it.
+    fn isa(&self) -> Isa {
+        Isa::compiled()
+    }
 }
 
 /// A reference to an executor is one (graph code passes `&E` down).
@@ -37,6 +48,32 @@ impl<E: Executor + ?Sized> Executor for &E {
     }
     fn run<P: Send, F: Fn(&mut P) + Sync>(&self, parts: &mut [P], task: F) {
         (**self).run(parts, task)
+    }
+    fn isa(&self) -> Isa {
+        (**self).isa()
+    }
+}
+
+/// An executor `exec` whose kernels run on `isa` (e.g. the scalar oracle,
+/// or each ISA in turn in the cross-ISA tests); parts and threads are
+/// `exec`'s.
+#[derive(Clone, Copy, Debug)]
+pub struct WithIsa<E> {
+    /// The executor that runs the parts.
+    pub exec: E,
+    /// The instruction set its kernels use.
+    pub isa: Isa,
+}
+
+impl<E: Executor> Executor for WithIsa<E> {
+    fn parts(&self) -> usize {
+        self.exec.parts()
+    }
+    fn run<P: Send, F: Fn(&mut P) + Sync>(&self, parts: &mut [P], task: F) {
+        self.exec.run(parts, task)
+    }
+    fn isa(&self) -> Isa {
+        self.isa
     }
 }
 

@@ -1,6 +1,7 @@
 //! fourd-core: the int8 (and f32 reference) inference core of fourd.
 //!
-//! `#![no_std]` and no `alloc`: every byte of working memory comes from one
+//! `#![no_std]` (unless the `std` feature, off by default, adds runtime
+//! CPU feature detection: [`kernels::isa::Isa::detect`]) and no `alloc`: every byte of working memory comes from one
 //! caller-provided [`arena::Arena`]. Kernels never panic on input; they check
 //! shapes, strides and capacities first and return an [`Error`] naming what
 //! mismatched.
@@ -13,7 +14,8 @@
 //!   (Q0.31 multiplier + shift, single rounding), saturating casts, LUTs.
 //! - [`fmath`]: accurate f32 elementary functions for no_std (exp, sqrt,
 //!   tanh, erf, sin/cos, floor) used by the f32 reference and at load time.
-//! - [`kernels`]: every operation of the network, f32 and int8, one per file.
+//! - [`kernels`]: every operation of the network, f32 and int8, one per file;
+//!   [`kernels::isa`] holds the per-ISA micro-kernels under them.
 //! - [`error`]: the one error type and the details it carries; [`dtype`]:
 //!   the element type of a stored tensor (`error` imports only `dtype`,
 //!   which imports nothing, so every module may use both).
@@ -22,7 +24,7 @@
 //! - [`engine`]: `Engine::new(&model, arena)` / `step(&clip, &exec)`: the
 //!   whole network on one arena, with panoptic inference and tracking.
 //! - [`track`]: TAM's association logic and the memory bank.
-#![no_std]
+#![cfg_attr(not(feature = "std"), no_std)]
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(missing_docs)]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]

@@ -17,13 +17,17 @@
 //! across threads is rayon's scope's business.
 
 use fourd_core::exec::{split_range, Executor, MAX_PARTS};
+use fourd_core::kernels::isa::Isa;
 
 /// Runs a kernel's parts on the calling thread plus `threads - 1` persistent
 /// workers, and asks kernels for `threads` parts (the 2-core budget:
-/// `ThreadPool::new(2)`, one worker).
+/// `ThreadPool::new(2)`, one worker). Kernels run on the CPU's best ISA
+/// ([`Isa::detect`] at [`ThreadPool::new`]; [`ThreadPool::with_isa`]
+/// picks another).
 #[derive(Debug)]
 pub struct ThreadPool {
     threads: usize,
+    isa: Isa,
     /// `None` for one thread: everything runs on the caller.
     workers: Option<rayon_core::ThreadPool>,
 }
@@ -55,7 +59,16 @@ impl ThreadPool {
         } else {
             None
         };
-        Ok(Self { threads, workers })
+        Ok(Self {
+            threads,
+            isa: Isa::detect(),
+            workers,
+        })
+    }
+
+    /// This pool with its kernels on `isa` instead of the detected one.
+    pub fn with_isa(self, isa: Isa) -> Self {
+        Self { isa, ..self }
     }
 
     /// Threads in all (the caller included).
@@ -67,6 +80,10 @@ impl ThreadPool {
 impl Executor for ThreadPool {
     fn parts(&self) -> usize {
         self.threads
+    }
+
+    fn isa(&self) -> Isa {
+        self.isa
     }
 
     fn run<P: Send, F: Fn(&mut P) + Sync>(&self, parts: &mut [P], task: F) {
@@ -153,6 +170,13 @@ mod tests {
             // One worker, started once: every call sees the same thread.
             assert_eq!(*worker.get_or_insert(ids[1].1), ids[1].1);
         }
+    }
+
+    #[test]
+    fn isa_is_detected_and_overridable() {
+        let pool = ThreadPool::new(1).unwrap();
+        assert_eq!(pool.isa(), Isa::detect());
+        assert_eq!(pool.with_isa(Isa::SCALAR).isa(), Isa::SCALAR);
     }
 
     #[test]

@@ -21,13 +21,20 @@
 //!   `quantize(f32 op(dequantize(x)))`.
 //!
 //! [`DotPolicy::dot`] is the inner product of one contiguous run of input
-//! channels against one weight row; it is the micro-kernel an ISA layer
-//! replaces (keeping f32's sequential order, or any order for exact i32).
+//! channels against one weight row. [`DotPolicy::dense`] is the GEMM hook:
+//! every output of a block of dense rows (linear's row part). Its default
+//! is the per-output loop over `dot`; [`I8Dot`] and [`F32Dot`] override it
+//! to run the tiled product of [`crate::kernels::gemm`] on the executor's
+//! SIMD [`Isa`] (f32 keeping the sequential order per output, i32 exact in
+//! any order), with the same bias and finish per output. [`DqDot`] keeps
+//! the per-output loop.
 
 use crate::error::Result;
 use crate::fixedpoint::Activation;
 use crate::kernels::dq::{dequant_table, lookup, DqIo};
 use crate::kernels::epilogue::EpilogueI8;
+use crate::kernels::gemm::{self, dense_ref, Dense};
+use crate::kernels::isa::Isa;
 
 /// What one precision does inside a dot-product op. See the module docs.
 /// `Sync` / `Send` because the skeletons run output parts on the
@@ -63,6 +70,20 @@ pub trait DotPolicy: Sync {
     fn bias(&self, o: usize) -> Option<Self::Acc>;
     /// Output channel `o` from its accumulator and the residual element.
     fn finish(&self, o: usize, acc: Self::Acc, residual: Option<Self::In>) -> Self::Out;
+    /// Every output of the dense rows `d` into `out` (`d.rows x d.n`):
+    /// per output, in this order, [`DotPolicy::dot`] from
+    /// [`DotPolicy::zero`], the bias, [`DotPolicy::finish`]. `isa` is the
+    /// executor's; the default ignores it and runs that loop
+    /// ([`dense_ref`]); a policy may override it with a SIMD product that
+    /// gives the same bits.
+    #[inline]
+    fn dense(&self, isa: Isa, d: &Dense<'_, Self::In, Self::Weight>, out: &mut [Self::Out])
+    where
+        Self: Sized,
+    {
+        let _ = isa;
+        dense_ref(self, d, out)
+    }
 }
 
 /// The f32 reference: `act(acc [+ residual])`.
@@ -94,6 +115,13 @@ impl DotPolicy for F32Dot<'_> {
             None => acc,
         };
         self.act.eval(acc)
+    }
+    /// The tiled product on a SIMD `isa` (depth up to
+    /// [`gemm::F32_MAX_K`]), else the per-output loop; identical bits.
+    fn dense(&self, isa: Isa, d: &Dense<'_, f32, f32>, out: &mut [f32]) {
+        if isa.is_scalar() || !gemm::dense_f32(self, isa, d, out) {
+            dense_ref(self, d, out)
+        }
     }
 }
 
@@ -164,6 +192,15 @@ impl DotPolicy for I8Dot<'_> {
     fn finish(&self, o: usize, acc: i32, residual: Option<i8>) -> i8 {
         let bias = self.bias.get(o).copied().unwrap_or(0);
         self.epilogue.apply(o, acc.saturating_add(bias), residual)
+    }
+    /// The tiled product on a SIMD `isa` (depth up to
+    /// [`gemm::I8_MAX_K`]), `sum w x - zp_in sum w` in wrapping i32 (the
+    /// true value is bounded at load, so it is the exact sum), else the
+    /// per-output loop; identical results.
+    fn dense(&self, isa: Isa, d: &Dense<'_, i8, i8>, out: &mut [i8]) {
+        if isa.is_scalar() || !gemm::dense_i8(self, isa, self.zp_in, d, out) {
+            dense_ref(self, d, out)
+        }
     }
 }
 

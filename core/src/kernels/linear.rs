@@ -69,6 +69,7 @@ use crate::fixedpoint::{Activation, Requant};
 use crate::kernels::dot::{DotLayer, DotOp, DotPolicy, F32Dot, I8Dot};
 pub use crate::kernels::epilogue::check_quant_params;
 use crate::kernels::epilogue::{prepare_i8_layer, EpilogueI8, I8LayerConfig};
+use crate::kernels::gemm::Dense;
 
 /// Largest magnitude of an int8 activation (`-128`).
 const X_ABS_MAX: i64 = 128;
@@ -81,12 +82,6 @@ const W_ABS_MAX: i64 = 127;
 #[inline(always)]
 pub(crate) fn row<T>(s: &[T], r: usize, len: usize) -> &[T] {
     s.get(r * len..(r + 1) * len).unwrap_or(&[])
-}
-
-/// Mutable row `r` of a row-major `rows x len` slice (empty when out of range).
-#[inline(always)]
-pub(crate) fn row_mut<T>(s: &mut [T], r: usize, len: usize) -> &mut [T] {
-    s.get_mut(r * len..(r + 1) * len).unwrap_or(&mut [])
 }
 
 // ---------------------------------------------------------------------------
@@ -177,6 +172,8 @@ fn check_io<T, U>(
 /// here, output rows split through `exec`. Per output, in this order: the
 /// dot product over `c = 0, 1, ...` from [`DotPolicy::zero`], then the
 /// bias, then [`DotPolicy::finish`] (residual, activation / output stage).
+/// Each part's rows go through the policy's GEMM hook
+/// ([`DotPolicy::dense`]) on the executor's [`Executor::isa`].
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn linear_run<P: DotPolicy, E: Executor>(
     exec: &E,
@@ -190,20 +187,19 @@ pub(crate) fn linear_run<P: DotPolicy, E: Executor>(
     out: &mut [P::Out],
 ) -> Result<()> {
     check_io(c_in, c_out, rows, x, residual, out.len())?;
+    let isa = exec.isa();
     let mut no_scratch: [u8; 0] = [];
     for_each_row_part(exec, rows, c_out, out, &mut no_scratch, 0, |p| {
-        for (j, r) in p.rows.clone().enumerate() {
-            let xr = row(x, r, c_in);
-            let rr = residual.map(|s| row(s, r, c_out));
-            let yr = row_mut(p.out, j, c_out);
-            for (o, y) in yr.iter_mut().enumerate() {
-                let mut acc = pol.dot(pol.zero(), xr, row(weights, o, c_in));
-                if let Some(b) = pol.bias(o) {
-                    acc = pol.add(acc, b);
-                }
-                *y = pol.finish(o, acc, rr.and_then(|s| s.get(o).copied()));
-            }
-        }
+        let (r0, m) = (p.rows.start, p.rows.len());
+        let d = Dense {
+            rows: m,
+            k: c_in,
+            n: c_out,
+            x: x.get(r0 * c_in..(r0 + m) * c_in).unwrap_or(&[]),
+            weights,
+            residual: residual.map(|s| s.get(r0 * c_out..(r0 + m) * c_out).unwrap_or(&[])),
+        };
+        pol.dense(isa, &d, p.out);
     });
     Ok(())
 }

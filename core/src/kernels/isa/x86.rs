@@ -1,0 +1,422 @@
+//! x86_64 micro-kernels: AVX2, AVX-VNNI (ymm) and AVX-512 VNNI (zmm), for
+//! the packed panels of `mod.rs`. Each public kernel splits its `m <= 8`
+//! rows into register blocks (a const-generic row count, so the
+//! accumulators are a fixed array the compiler keeps in registers):
+//! - AVX-512: one zmm of 16 channels per row, all 8 rows in one block
+//!   (8 accumulators of the 32 zmm registers);
+//! - AVX-VNNI / AVX2 f32: two ymm per row, blocks of 4 rows (8
+//!   accumulators of the 16 ymm registers, the weights loaded once per
+//!   block and step);
+//! - AVX2 i8: `vpmaddwd` on i16 gives two partial sums per channel, so a
+//!   ymm holds 4 channels: blocks of 4 rows x 8 channels.
+//!
+//! Exactness: i8 partial sums are wrapping i32 additions of exact products
+//! (`vpdpbusd` / `vpmaddwd` do not saturate; `vpmaddubsw` / `vpdpbusds`,
+//! which do, are never used), so any order gives the oracle's sum. VNNI
+//! multiplies u8 x i8: it feeds `x ^ 0x80 = x + 128` and subtracts
+//! `128 * colsum[j]` (wrapping) at the end. f32 lanes are output channels
+//! and each step is `_mm*_add_ps(acc, _mm*_mul_ps(x, w))` in `c` order:
+//! two roundings, as the scalar `acc + x * w` (no FMA).
+//!
+//! Memory: every read is inside the checked lengths: x rows `r < m` at
+//! `r * x_stride + c`, `c < k` (the `k % 4` tail read byte-wise), panel
+//! bytes `< round_up(k, 4) * 16` (i8) or `< k * 16` (f32).
+
+use core::arch::x86_64::*;
+
+use super::{NR, TILE};
+
+/// Calls `$f::<N>(args)` for the row count `$m` among the listed `N`s (the
+/// const-generic register block; other counts do nothing).
+macro_rules! by_rows {
+    ($m:expr => $f:ident $args:tt; $($n:literal)*) => {
+        match $m {
+            $($n => $f::<$n> $args,)*
+            _ => {}
+        }
+    };
+}
+
+/// The VNNI sign flip of four i8 inputs (`x ^ 0x80` in each byte).
+const FLIP: i32 = 0x8080_8080_u32 as i32;
+
+/// Input bytes `x[base + c]`, `c < 4`, as a little-endian u32 (each byte
+/// one element; `len < 4` bytes read, the rest 0).
+///
+/// # Safety
+/// `x[base .. base + len]` is in bounds and `len <= 4`.
+#[inline(always)]
+unsafe fn x4(x: *const i8, base: usize, len: usize) -> i32 {
+    if len == 4 {
+        // SAFETY: the caller guarantees 4 readable bytes at `base`.
+        return unsafe { x.add(base).cast::<i32>().read_unaligned() };
+    }
+    let mut b = [0u8; 4];
+    for (i, v) in b.iter_mut().enumerate().take(len) {
+        // SAFETY: i < len, inside the caller's bounds.
+        *v = unsafe { *x.add(base + i) } as u8;
+    }
+    i32::from_le_bytes(b)
+}
+
+// ---------------------------------------------------------------------------
+// AVX-512 VNNI
+// ---------------------------------------------------------------------------
+
+/// i8 GEMM tile with zmm `vpdpbusd` (16 channels = one zmm per row).
+///
+/// # Safety
+/// The CPU has AVX-512 F/BW/VL/VNNI; `m <= 8`, rows `r < m` of `k` at
+/// `x_stride` lie inside `x`, `data.len() >= round_up(k, 4) * 16`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+pub(super) unsafe fn gemm_i8_avx512(
+    x: &[i8],
+    x_stride: usize,
+    m: usize,
+    k: usize,
+    data: &[i8],
+    colsum: &[i32; NR],
+    acc: &mut [i32; TILE],
+) {
+    // SAFETY (every arm): same contract as this function, M == m.
+    unsafe { by_rows!(m => i8_512(x, x_stride, k, data, colsum, acc); 1 2 3 4 5 6 7 8) }
+}
+
+/// [`gemm_i8_avx512`] for `M` rows.
+///
+/// # Safety
+/// As [`gemm_i8_avx512`] with `m == M`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+unsafe fn i8_512<const M: usize>(
+    x: &[i8],
+    x_stride: usize,
+    k: usize,
+    data: &[i8],
+    colsum: &[i32; NR],
+    acc: &mut [i32; TILE],
+) {
+    let (xp, wp) = (x.as_ptr(), data.as_ptr());
+    let mut t = [_mm512_setzero_si512(); M];
+    let groups = k.div_ceil(4);
+    for g in 0..groups {
+        let len = (k - g * 4).min(4);
+        // SAFETY: g * 64 + 64 <= round_up(k, 4) * 16 <= data.len().
+        let w = unsafe { _mm512_loadu_si512(wp.add(g * 64).cast()) };
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r < m and g * 4 + len <= k: inside row r of x.
+            let xv = unsafe { x4(xp, r * x_stride + g * 4, len) } ^ FLIP;
+            *tr = _mm512_dpbusd_epi32(*tr, _mm512_set1_epi32(xv), w);
+        }
+    }
+    // sum (x + 128) w - 128 sum w = sum x w, all wrapping.
+    // SAFETY: colsum is 16 i32 = 64 bytes.
+    let corr = _mm512_slli_epi32::<7>(unsafe { _mm512_loadu_si512(colsum.as_ptr().cast()) });
+    let ap = acc.as_mut_ptr();
+    for (r, tr) in t.iter().enumerate() {
+        // SAFETY: r < 8, so acc[r * 16 .. r * 16 + 16] is inside the tile.
+        unsafe {
+            let a = _mm512_loadu_si512(ap.add(r * NR).cast());
+            let s = _mm512_add_epi32(a, _mm512_sub_epi32(*tr, corr));
+            _mm512_storeu_si512(ap.add(r * NR).cast(), s);
+        }
+    }
+}
+
+/// f32 GEMM tile with zmm multiply then add (16 channels = one zmm per row).
+///
+/// # Safety
+/// The CPU has AVX-512 F/BW/VL/VNNI; `m <= 8`, rows `r < m` of `k` at
+/// `x_stride` lie inside `x`, `data.len() >= k * 16`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+pub(super) unsafe fn gemm_f32_avx512(
+    x: &[f32],
+    x_stride: usize,
+    m: usize,
+    k: usize,
+    data: &[f32],
+    acc: &mut [f32; TILE],
+) {
+    // SAFETY (every arm): same contract as this function, M == m.
+    unsafe { by_rows!(m => f32_512(x, x_stride, k, data, acc); 1 2 3 4 5 6 7 8) }
+}
+
+/// [`gemm_f32_avx512`] for `M` rows.
+///
+/// # Safety
+/// As [`gemm_f32_avx512`] with `m == M`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+#[inline]
+unsafe fn f32_512<const M: usize>(
+    x: &[f32],
+    x_stride: usize,
+    k: usize,
+    data: &[f32],
+    acc: &mut [f32; TILE],
+) {
+    let (xp, wp, ap) = (x.as_ptr(), data.as_ptr(), acc.as_mut_ptr());
+    let mut t = [_mm512_setzero_ps(); M];
+    for (r, tr) in t.iter_mut().enumerate() {
+        // SAFETY: r < 8: inside the tile.
+        *tr = unsafe { _mm512_loadu_ps(ap.add(r * NR)) };
+    }
+    for c in 0..k {
+        // SAFETY: c * 16 + 16 <= k * 16 <= data.len().
+        let w = unsafe { _mm512_loadu_ps(wp.add(c * NR)) };
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r < m, c < k: inside row r of x.
+            let xv = _mm512_set1_ps(unsafe { *xp.add(r * x_stride + c) });
+            *tr = _mm512_add_ps(*tr, _mm512_mul_ps(xv, w));
+        }
+    }
+    for (r, tr) in t.iter().enumerate() {
+        // SAFETY: r < 8: inside the tile.
+        unsafe { _mm512_storeu_ps(ap.add(r * NR), *tr) };
+    }
+}
+
+// ---------------------------------------------------------------------------
+// AVX-VNNI (ymm)
+// ---------------------------------------------------------------------------
+
+/// i8 GEMM tile with ymm `vpdpbusd` (AVX-VNNI): two ymm per row, blocks of
+/// up to 4 rows.
+///
+/// # Safety
+/// The CPU has AVX2 and AVX-VNNI; lengths as [`gemm_i8_avx512`].
+#[target_feature(enable = "avx2,avxvnni")]
+pub(super) unsafe fn gemm_i8_avxvnni(
+    x: &[i8],
+    x_stride: usize,
+    m: usize,
+    k: usize,
+    data: &[i8],
+    colsum: &[i32; NR],
+    acc: &mut [i32; TILE],
+) {
+    let mut r0 = 0;
+    while r0 < m {
+        let rows = (m - r0).min(4);
+        // SAFETY (every arm): rows r0 .. r0 + M <= m, lengths as this
+        // function's contract.
+        unsafe { by_rows!(rows => i8_vnni256(x, x_stride, r0, k, data, colsum, acc); 1 2 3 4) }
+        r0 += rows;
+    }
+}
+
+/// Rows `r0 .. r0 + M` of [`gemm_i8_avxvnni`].
+///
+/// # Safety
+/// As [`gemm_i8_avxvnni`] with `r0 + M <= m`.
+#[target_feature(enable = "avx2,avxvnni")]
+#[inline]
+unsafe fn i8_vnni256<const M: usize>(
+    x: &[i8],
+    x_stride: usize,
+    r0: usize,
+    k: usize,
+    data: &[i8],
+    colsum: &[i32; NR],
+    acc: &mut [i32; TILE],
+) {
+    let (xp, wp) = (x.as_ptr(), data.as_ptr());
+    let mut t = [[_mm256_setzero_si256(); 2]; M];
+    let groups = k.div_ceil(4);
+    for g in 0..groups {
+        let len = (k - g * 4).min(4);
+        // SAFETY: g * 64 + 64 <= round_up(k, 4) * 16 <= data.len().
+        let (w0, w1) = unsafe {
+            (
+                _mm256_loadu_si256(wp.add(g * 64).cast()),
+                _mm256_loadu_si256(wp.add(g * 64 + 32).cast()),
+            )
+        };
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < m and g * 4 + len <= k: inside that row of x.
+            let xv = unsafe { x4(xp, (r0 + r) * x_stride + g * 4, len) } ^ FLIP;
+            let xb = _mm256_set1_epi32(xv);
+            tr[0] = _mm256_dpbusd_avx_epi32(tr[0], xb, w0);
+            tr[1] = _mm256_dpbusd_avx_epi32(tr[1], xb, w1);
+        }
+    }
+    let cp = colsum.as_ptr();
+    // SAFETY: colsum holds 16 i32.
+    let corr = unsafe {
+        [
+            _mm256_slli_epi32::<7>(_mm256_loadu_si256(cp.cast())),
+            _mm256_slli_epi32::<7>(_mm256_loadu_si256(cp.add(8).cast())),
+        ]
+    };
+    let ap = acc.as_mut_ptr();
+    for (r, tr) in t.iter().enumerate() {
+        for h in 0..2 {
+            // SAFETY: r0 + r < 8: inside the tile.
+            unsafe {
+                let p = ap.add((r0 + r) * NR + h * 8);
+                let a = _mm256_loadu_si256(p.cast());
+                let s = _mm256_add_epi32(a, _mm256_sub_epi32(tr[h], corr[h]));
+                _mm256_storeu_si256(p.cast(), s);
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// AVX2
+// ---------------------------------------------------------------------------
+
+/// i8 GEMM tile with AVX2 `vpmaddwd` on sign-extended i16 (exact, no
+/// saturation): blocks of up to 4 rows x 8 channels.
+///
+/// # Safety
+/// The CPU has AVX2; lengths as [`gemm_i8_avx512`].
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn gemm_i8_avx2(
+    x: &[i8],
+    x_stride: usize,
+    m: usize,
+    k: usize,
+    data: &[i8],
+    _colsum: &[i32; NR],
+    acc: &mut [i32; TILE],
+) {
+    let mut r0 = 0;
+    while r0 < m {
+        let rows = (m - r0).min(4);
+        for half in 0..2 {
+            // SAFETY (every arm): rows r0 .. r0 + M <= m, half < 2, lengths
+            // as this function's contract.
+            unsafe { by_rows!(rows => i8_avx2(x, x_stride, r0, half, k, data, acc); 1 2 3 4) }
+        }
+        r0 += rows;
+    }
+}
+
+/// Rows `r0 .. r0 + M`, channels `half * 8 .. half * 8 + 8` of
+/// [`gemm_i8_avx2`]. A group's 4 weights of 4 channels sign-extend into
+/// one ymm of i16 (`[j][c % 4]`); the row's 4 inputs, sign-extended and
+/// broadcast, `vpmaddwd` into two i32 partial sums per channel, which a
+/// horizontal add joins at the end.
+///
+/// # Safety
+/// As [`gemm_i8_avx2`] with `r0 + M <= m`, `half < 2`.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn i8_avx2<const M: usize>(
+    x: &[i8],
+    x_stride: usize,
+    r0: usize,
+    half: usize,
+    k: usize,
+    data: &[i8],
+    acc: &mut [i32; TILE],
+) {
+    let (xp, wp) = (x.as_ptr(), data.as_ptr());
+    let mut t = [[_mm256_setzero_si256(); 2]; M];
+    let groups = k.div_ceil(4);
+    for g in 0..groups {
+        let len = (k - g * 4).min(4);
+        let at = g * 64 + half * 32;
+        // SAFETY: at + 32 <= round_up(k, 4) * 16 <= data.len().
+        let (wa, wb) = unsafe {
+            (
+                _mm256_cvtepi8_epi16(_mm_loadu_si128(wp.add(at).cast())),
+                _mm256_cvtepi8_epi16(_mm_loadu_si128(wp.add(at + 16).cast())),
+            )
+        };
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < m and g * 4 + len <= k: inside that row of x.
+            let xv = unsafe { x4(xp, (r0 + r) * x_stride + g * 4, len) };
+            // [x0 x1 x2 x3] as i16 in the low 64 bits, then in every quad.
+            let x16 = _mm_cvtepi8_epi16(_mm_cvtsi32_si128(xv));
+            let xb = _mm256_broadcastq_epi64(x16);
+            tr[0] = _mm256_add_epi32(tr[0], _mm256_madd_epi16(xb, wa));
+            tr[1] = _mm256_add_epi32(tr[1], _mm256_madd_epi16(xb, wb));
+        }
+    }
+    let ap = acc.as_mut_ptr();
+    for (r, tr) in t.iter().enumerate() {
+        // tr[0] = [ch0 ch0 ch1 ch1 | ch2 ch2 ch3 ch3] partials, tr[1] the
+        // same for ch4..7; hadd gives [ch0 ch1 ch4 ch5 | ch2 ch3 ch6 ch7],
+        // the quad permute (0, 2, 1, 3) restores channel order.
+        let s = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_hadd_epi32(tr[0], tr[1]));
+        // SAFETY: r0 + r < 8, half < 2: inside the tile.
+        unsafe {
+            let p = ap.add((r0 + r) * NR + half * 8);
+            let a = _mm256_loadu_si256(p.cast());
+            _mm256_storeu_si256(p.cast(), _mm256_add_epi32(a, s));
+        }
+    }
+}
+
+/// f32 GEMM tile with ymm multiply then add (AVX2; also AVX-VNNI's f32):
+/// two ymm per row, blocks of up to 4 rows.
+///
+/// # Safety
+/// The CPU has AVX2; lengths as [`gemm_f32_avx512`].
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn gemm_f32_avx2(
+    x: &[f32],
+    x_stride: usize,
+    m: usize,
+    k: usize,
+    data: &[f32],
+    acc: &mut [f32; TILE],
+) {
+    let mut r0 = 0;
+    while r0 < m {
+        let rows = (m - r0).min(4);
+        // SAFETY (every arm): rows r0 .. r0 + M <= m, lengths as this
+        // function's contract.
+        unsafe { by_rows!(rows => f32_avx2(x, x_stride, r0, k, data, acc); 1 2 3 4) }
+        r0 += rows;
+    }
+}
+
+/// Rows `r0 .. r0 + M` of [`gemm_f32_avx2`].
+///
+/// # Safety
+/// As [`gemm_f32_avx2`] with `r0 + M <= m`.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn f32_avx2<const M: usize>(
+    x: &[f32],
+    x_stride: usize,
+    r0: usize,
+    k: usize,
+    data: &[f32],
+    acc: &mut [f32; TILE],
+) {
+    let (xp, wp, ap) = (x.as_ptr(), data.as_ptr(), acc.as_mut_ptr());
+    let mut t = [[_mm256_setzero_ps(); 2]; M];
+    for (r, tr) in t.iter_mut().enumerate() {
+        // SAFETY: r0 + r < 8: inside the tile.
+        unsafe {
+            let p = ap.add((r0 + r) * NR);
+            *tr = [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))];
+        }
+    }
+    for c in 0..k {
+        // SAFETY: c * 16 + 16 <= k * 16 <= data.len().
+        let (w0, w1) = unsafe {
+            (
+                _mm256_loadu_ps(wp.add(c * NR)),
+                _mm256_loadu_ps(wp.add(c * NR + 8)),
+            )
+        };
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < m, c < k: inside that row of x.
+            let xv = _mm256_set1_ps(unsafe { *xp.add((r0 + r) * x_stride + c) });
+            tr[0] = _mm256_add_ps(tr[0], _mm256_mul_ps(xv, w0));
+            tr[1] = _mm256_add_ps(tr[1], _mm256_mul_ps(xv, w1));
+        }
+    }
+    for (r, tr) in t.iter().enumerate() {
+        // SAFETY: r0 + r < 8: inside the tile.
+        unsafe {
+            let p = ap.add((r0 + r) * NR);
+            _mm256_storeu_ps(p, tr[0]);
+            _mm256_storeu_ps(p.add(8), tr[1]);
+        }
+    }
+}
