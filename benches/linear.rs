@@ -1,13 +1,15 @@
-//! Dense kernel benches at the sizes (scalar reference kernels, one
-//! thread): linear 65536 rows x 128 in x 128 out (int8 and f32), reported as
-//! elements/s with one element = one MAC, so "Gelem/s" reads as GMAC/s; and
-//! LayerNorm over 65536 x 128 (elements/s = normalised values per second).
+//! Dense kernel benches at the sizes (one thread): linear 65536 rows
+//! x 128 in x 128 out (int8 and f32) on every ISA this machine has
+//! (`.../i8_relu/avx512` etc., through `WithIsa`), reported as elements/s
+//! with one element = one MAC, so "Gelem/s" reads as GMAC/s; and LayerNorm
+//! over 65536 x 128 (elements/s = normalised values per second).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use fourd_core::exec::SingleThread;
+use fourd_core::exec::{SingleThread, WithIsa};
 use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
+use fourd_core::kernels::isa::{Isa, IsaKind};
 use fourd_core::kernels::layer_norm::{
     layer_norm_f32, layer_norm_i8, LayerNormChannelI8, LayerNormF32, LayerNormI8,
 };
@@ -50,39 +52,45 @@ fn bench_linear(c: &mut Criterion) {
     let layer = LinearI8::prepare(&cfg, &mut rq, &mut b).unwrap();
     let x = rng.vec_i8(ROWS * C_IN);
     let mut y = vec![0i8; ROWS * C_OUT];
-    group.bench_function("i8_relu (elem/s = MAC/s)", |bch| {
-        bch.iter(|| {
-            linear_i8(
-                &SingleThread,
-                &layer,
-                ROWS,
-                black_box(&x),
-                None,
-                black_box(&mut y),
-            )
-            .unwrap()
-        })
-    });
+    for isa in isas() {
+        let exec = WithIsa {
+            exec: SingleThread,
+            isa,
+        };
+        let name = format!("i8_relu/{} (elem/s = MAC/s)", isa.name());
+        group.bench_function(name, |bch| {
+            bch.iter(|| {
+                linear_i8(&exec, &layer, ROWS, black_box(&x), None, black_box(&mut y)).unwrap()
+            })
+        });
+    }
 
     let wf = rng.vec_f32(C_IN * C_OUT, -0.1, 0.1);
     let bf = rng.vec_f32(C_OUT, -0.1, 0.1);
     let lf = LinearF32::new(C_IN, C_OUT, &wf, Some(&bf), Activation::Relu).unwrap();
     let xf = rng.vec_f32(ROWS * C_IN, -1.0, 1.0);
     let mut yf = vec![0f32; ROWS * C_OUT];
-    group.bench_function("f32_relu (elem/s = MAC/s)", |bch| {
-        bch.iter(|| {
-            linear_f32(
-                &SingleThread,
-                &lf,
-                ROWS,
-                black_box(&xf),
-                None,
-                black_box(&mut yf),
-            )
-            .unwrap()
-        })
-    });
+    for isa in isas() {
+        let exec = WithIsa {
+            exec: SingleThread,
+            isa,
+        };
+        let name = format!("f32_relu/{} (elem/s = MAC/s)", isa.name());
+        group.bench_function(name, |bch| {
+            bch.iter(|| {
+                linear_f32(&exec, &lf, ROWS, black_box(&xf), None, black_box(&mut yf)).unwrap()
+            })
+        });
+    }
     group.finish();
+}
+
+/// Every ISA this machine has, scalar first.
+fn isas() -> Vec<Isa> {
+    IsaKind::ALL
+        .into_iter()
+        .filter_map(Isa::available)
+        .collect()
 }
 
 fn bench_layer_norm(c: &mut Criterion) {

@@ -575,3 +575,77 @@ fn detect_is_the_best_available() {
         .unwrap();
     assert_eq!(best.kind(), first);
 }
+
+/// Not a test: the 1-thread GMAC/s of linear 65536 x 128 x 128 (int8 and
+/// f32) on every ISA here, best of 5 runs (robust to a loaded machine).
+/// `cargo test -p fourd-tests --release --test isa -- --ignored --nocapture
+/// timing`; no assertion on time. benches/linear.rs has the criterion
+/// version.
+#[test]
+#[ignore]
+fn timing_linear_65536x128x128() {
+    use fourd_core::exec::SingleThread;
+    use std::time::Instant;
+    const ROWS: usize = 65536;
+    const C: usize = 128;
+    let mut rng = Rng::new(1);
+    let w: Vec<i8> = (0..C * C).map(|_| rng.range_i64(-127, 127) as i8).collect();
+    let ws = vec![0.01f32; C];
+    let bias: Vec<i32> = (0..C).map(|_| rng.range_i64(-5000, 5000) as i32).collect();
+    let cfg = LinearI8Config {
+        c_in: C,
+        c_out: C,
+        layer: I8LayerConfig {
+            weights: &w,
+            weight_scales: &ws,
+            bias: Some(&bias),
+            input: qp(0.05, -3),
+            output: qp(0.5, 10),
+            residual: None,
+            act: ActI8::relu(10),
+        },
+    };
+    let (mut rq, mut fb) = (vec![Requant::ZERO; C], vec![0i32; C]);
+    let li = LinearI8::prepare(&cfg, &mut rq, &mut fb).unwrap();
+    let x = rng.vec_i8(ROWS * C);
+    let mut y = vec![0i8; ROWS * C];
+    let wf = rng.vec_f32(C * C, -0.1, 0.1);
+    let bf = rng.vec_f32(C, -0.1, 0.1);
+    let lf = LinearF32::new(C, C, &wf, Some(&bf), Activation::Relu).unwrap();
+    let xf = rng.vec_f32(ROWS * C, -1.0, 1.0);
+    let mut yf = vec![0f32; ROWS * C];
+    let macs = (ROWS * C * C) as f64;
+    let best = |f: &mut dyn FnMut()| {
+        (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    // FOURD_TIMING_ISA=avx512 (a name) times one ISA only (for profiling).
+    let only = std::env::var("FOURD_TIMING_ISA").ok();
+    for kind in IsaKind::ALL {
+        if only.as_deref().is_some_and(|o| o != kind.name()) {
+            continue;
+        }
+        let Some(isa) = isa_or_skip(kind, "timing") else {
+            continue;
+        };
+        let exec = WithIsa {
+            exec: SingleThread,
+            isa,
+        };
+        let ti = best(&mut || linear_i8(&exec, &li, ROWS, &x, None, &mut y).unwrap());
+        let tf = best(&mut || linear_f32(&exec, &lf, ROWS, &xf, None, &mut yf).unwrap());
+        eprintln!(
+            "linear 65536x128x128 1 thread {:>8}: int8 {:6.1} GMAC/s ({:6.1} ms), f32 {:6.1} GMAC/s ({:6.1} ms)",
+            isa.name(),
+            macs / ti * 1e-9,
+            ti * 1e3,
+            macs / tf * 1e-9,
+            tf * 1e3
+        );
+    }
+}

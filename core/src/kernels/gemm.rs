@@ -5,6 +5,10 @@
 //! ([`DotPolicy::dense`]); conv2d and sparse conv can use
 //! [`for_each_dot_i8`] / [`for_each_dot_f32`] the same way.
 //!
+//! Loop order: blocks of input rows that fit L2; per block, every panel of
+//! 16 output channels packed once (4-byte groups: cheap next to the
+//! block's products); per panel, 8-row tiles.
+//!
 //! Results are the per-output loop's ([`dense_ref`]) bit for bit: an int8
 //! dot product is an exact integer in any order, and the f32 micro-kernels
 //! keep each output's order (`+0.0`, then `+ x[c] * w[c]` for `c`
@@ -45,24 +49,30 @@ pub struct Dense<'a, I, W> {
     pub residual: Option<&'a [I]>,
 }
 
-/// Output `(r, o)` from its dot product `acc`: the bias if any, then
-/// [`DotPolicy::finish`] with the residual element, stored into `out`.
+/// Outputs `(r, o0 + j)` from their dot products `accs[j]`: per output
+/// the bias if any, then [`DotPolicy::finish`] with the residual element,
+/// stored into `out` (a run of one row, so the row is sliced once).
 #[inline(always)]
 fn emit<P: DotPolicy>(
     pol: &P,
     d: &Dense<'_, P::In, P::Weight>,
     out: &mut [P::Out],
     r: usize,
-    o: usize,
-    mut acc: P::Acc,
+    o0: usize,
+    accs: &[P::Acc],
 ) {
-    if let Some(b) = pol.bias(o) {
-        acc = pol.add(acc, b);
-    }
-    let at = r * d.n + o;
-    let res = d.residual.and_then(|s| s.get(at).copied());
-    if let Some(y) = out.get_mut(at) {
-        *y = pol.finish(o, acc, res);
+    let at = r * d.n + o0;
+    let Some(ys) = out.get_mut(at..at + accs.len()) else {
+        return;
+    };
+    let res = d.residual.and_then(|s| s.get(at..at + accs.len()));
+    for (j, (y, &acc)) in ys.iter_mut().zip(accs).enumerate() {
+        let o = o0 + j;
+        let acc = match pol.bias(o) {
+            Some(b) => pol.add(acc, b),
+            None => acc,
+        };
+        *y = pol.finish(o, acc, res.and_then(|s| s.get(j).copied()));
     }
 }
 
@@ -76,16 +86,28 @@ pub fn dense_ref<P: DotPolicy>(pol: &P, d: &Dense<'_, P::In, P::Weight>, out: &m
         for o in 0..d.n {
             let wr = d.weights.get(o * d.k..(o + 1) * d.k).unwrap_or(&[]);
             let acc = pol.dot(pol.zero(), xr, wr);
-            emit(pol, d, out, r, o, acc);
+            emit(pol, d, out, r, o, &[acc]);
         }
     }
 }
 
-/// Calls `emit(r, o, sum_c w_o[c] * (x_r[c] - zp_in))` (wrapping i32) once
-/// for every row `r < rows` (`x_r = x[r * x_stride ..][..k]`) and output
-/// channel `o < n` (`w_o = w[o * w_stride ..][..k]`), panel by panel of 16
-/// channels, 8-row tiles through `isa`'s i8 micro-kernel. The sum is the
-/// exact dot product whenever that fits i32 (the ops bound it at load).
+/// Bytes of input rows one block keeps hot in L2 while every panel of
+/// the layer passes over them (each panel is packed once per block).
+const BLOCK_BYTES: usize = 192 * 1024;
+
+/// Rows per block for rows of `row_bytes`: a multiple of [`MR`], at least
+/// one tile.
+fn block_rows(row_bytes: usize) -> usize {
+    (BLOCK_BYTES / row_bytes.max(1) / MR).max(1) * MR
+}
+
+/// Calls `emit(r, o0, &dots)` for every row `r < rows` (`x_r = x[r *
+/// x_stride ..][..k]`) and run of up to 16 output channels `o0 ..`
+/// (`w_o = w[o * w_stride ..][..k]`), `dots[j] = sum_c w_{o0+j}[c] *
+/// (x_r[c] - zp_in)` in wrapping i32, each output exactly once. The sum is
+/// the exact dot product whenever it fits i32 (the ops bound it at load).
+/// Order: blocks of rows whose inputs fit L2, in each every panel of 16
+/// channels packed once, its 8-row tiles through `isa`'s i8 micro-kernel.
 ///
 /// Returns false, having emitted nothing, when `k > I8_MAX_K` or the rows
 /// do not fit `x` / `w`; the caller then runs its per-output loop.
@@ -100,31 +122,36 @@ pub fn for_each_dot_i8(
     w_stride: usize,
     n: usize,
     zp_in: i32,
-    mut emit: impl FnMut(usize, usize, i32),
+    mut emit: impl FnMut(usize, usize, &[i32]),
 ) -> bool {
     if k > I8_MAX_K || !fits(rows, x_stride, k, x.len()) || !fits(n, w_stride, k, w.len()) {
         return false;
     }
     let mut panel = Panel([0i8; I8_MAX_K * NR]);
     let mut colsum = [0i32; NR];
-    for n0 in (0..n).step_by(NR) {
-        let nn = (n - n0).min(NR);
-        let wp = w.get(n0 * w_stride..).unwrap_or(&[]);
-        if isa::pack_i8(wp, w_stride, nn, k, &mut panel.0, &mut colsum).is_err() {
-            return false;
-        }
-        // sum w (x - zp) = sum w x - zp sum w: the correction per channel.
-        let corr: [i32; NR] = core::array::from_fn(|j| zp_in.wrapping_mul(colsum[j]));
-        for r0 in (0..rows).step_by(MR) {
-            let m = (rows - r0).min(MR);
-            let xt = x.get(r0 * x_stride..).unwrap_or(&[]);
-            let mut acc = [0i32; TILE];
-            if isa::gemm_i8(isa, xt, x_stride, m, k, &panel.0, &colsum, &mut acc).is_err() {
+    let rb = block_rows(x_stride);
+    for b0 in (0..rows).step_by(rb) {
+        let b1 = (b0 + rb).min(rows);
+        for n0 in (0..n).step_by(NR) {
+            let nn = (n - n0).min(NR);
+            let wp = w.get(n0 * w_stride..).unwrap_or(&[]);
+            if isa::pack_i8(wp, w_stride, nn, k, &mut panel.0, &mut colsum).is_err() {
                 return false;
             }
-            for (r, acc_r) in acc.chunks_exact(NR).take(m).enumerate() {
-                for (j, (&a, &c)) in acc_r.iter().zip(&corr).take(nn).enumerate() {
-                    emit(r0 + r, n0 + j, a.wrapping_sub(c));
+            // sum w (x - zp) = sum w x - zp sum w: the correction per channel.
+            let corr: [i32; NR] = core::array::from_fn(|j| zp_in.wrapping_mul(colsum[j]));
+            for r0 in (b0..b1).step_by(MR) {
+                let m = (b1 - r0).min(MR);
+                let xt = x.get(r0 * x_stride..).unwrap_or(&[]);
+                let mut acc = [0i32; TILE];
+                if isa::gemm_i8(isa, xt, x_stride, m, k, &panel.0, &colsum, &mut acc).is_err() {
+                    return false;
+                }
+                for (r, acc_r) in acc.chunks_exact_mut(NR).take(m).enumerate() {
+                    for (a, &c) in acc_r.iter_mut().zip(&corr) {
+                        *a = a.wrapping_sub(c);
+                    }
+                    emit(r0 + r, n0, &acc_r[..nn]);
                 }
             }
         }
@@ -132,10 +159,10 @@ pub fn for_each_dot_i8(
     true
 }
 
-/// Calls `emit(r, o, dot)` once for every row `r < rows` and output channel
-/// `o < n` (layout as [`for_each_dot_i8`]), `dot` the f32 dot product
-/// `((+0.0 + x[0] w[0]) + x[1] w[1]) + ...` in channel order, bit-identical
-/// to [`DotPolicy::dot`] of [`crate::kernels::dot::F32Dot`].
+/// Calls `emit(r, o0, &dots)` for every row and run of up to 16 output
+/// channels (layout and order as [`for_each_dot_i8`]), `dots[j]` the f32
+/// dot product `((+0.0 + x[0] w[0]) + x[1] w[1]) + ...` in channel order,
+/// bit-identical to [`DotPolicy::dot`] of [`crate::kernels::dot::F32Dot`].
 ///
 /// Returns false, having emitted nothing, when `k > F32_MAX_K` or the rows
 /// do not fit `x` / `w`.
@@ -149,29 +176,31 @@ pub fn for_each_dot_f32(
     w: &[f32],
     w_stride: usize,
     n: usize,
-    mut emit: impl FnMut(usize, usize, f32),
+    mut emit: impl FnMut(usize, usize, &[f32]),
 ) -> bool {
     if k > F32_MAX_K || !fits(rows, x_stride, k, x.len()) || !fits(n, w_stride, k, w.len()) {
         return false;
     }
     let mut panel = Panel([0f32; F32_MAX_K * NR]);
-    for n0 in (0..n).step_by(NR) {
-        let nn = (n - n0).min(NR);
-        let wp = w.get(n0 * w_stride..).unwrap_or(&[]);
-        if isa::pack_f32(wp, w_stride, nn, k, &mut panel.0).is_err() {
-            return false;
-        }
-        for r0 in (0..rows).step_by(MR) {
-            let m = (rows - r0).min(MR);
-            let xt = x.get(r0 * x_stride..).unwrap_or(&[]);
-            // The empty sum is +0.0, as DotPolicy::zero.
-            let mut acc = [0f32; TILE];
-            if isa::gemm_f32(isa, xt, x_stride, m, k, &panel.0, &mut acc).is_err() {
+    let rb = block_rows(x_stride * 4);
+    for b0 in (0..rows).step_by(rb) {
+        let b1 = (b0 + rb).min(rows);
+        for n0 in (0..n).step_by(NR) {
+            let nn = (n - n0).min(NR);
+            let wp = w.get(n0 * w_stride..).unwrap_or(&[]);
+            if isa::pack_f32(wp, w_stride, nn, k, &mut panel.0).is_err() {
                 return false;
             }
-            for (r, acc_r) in acc.chunks_exact(NR).take(m).enumerate() {
-                for (j, &a) in acc_r.iter().take(nn).enumerate() {
-                    emit(r0 + r, n0 + j, a);
+            for r0 in (b0..b1).step_by(MR) {
+                let m = (b1 - r0).min(MR);
+                let xt = x.get(r0 * x_stride..).unwrap_or(&[]);
+                // The empty sum is +0.0, as DotPolicy::zero.
+                let mut acc = [0f32; TILE];
+                if isa::gemm_f32(isa, xt, x_stride, m, k, &panel.0, &mut acc).is_err() {
+                    return false;
+                }
+                for (r, acc_r) in acc.chunks_exact(NR).take(m).enumerate() {
+                    emit(r0 + r, n0, &acc_r[..nn]);
                 }
             }
         }
@@ -203,7 +232,7 @@ where
         k,
         n,
         zp_in,
-        |r, o, acc| emit(pol, d, out, r, o, acc),
+        |r, o0, accs| emit(pol, d, out, r, o0, accs),
     )
 }
 
@@ -214,7 +243,7 @@ where
     P: DotPolicy<In = f32, Weight = f32, Acc = f32>,
 {
     let (k, n) = (d.k, d.n);
-    for_each_dot_f32(isa, d.x, k, d.rows, k, d.weights, k, n, |r, o, acc| {
-        emit(pol, d, out, r, o, acc)
+    for_each_dot_f32(isa, d.x, k, d.rows, k, d.weights, k, n, |r, o0, accs| {
+        emit(pol, d, out, r, o0, accs)
     })
 }
