@@ -11,9 +11,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
-use fourd_core::exec::{Executor, Sequential};
+use fourd_core::exec::{Executor, Sequential, WithIsa};
 use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
+use fourd_core::kernels::isa::{Isa, IsaKind};
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::*;
 use fourd_core::kernels::sparse::kernel_map::*;
@@ -24,6 +25,27 @@ use proptest::prelude::*;
 use std::collections::{HashMap, HashSet};
 
 const PARTS: [usize; 4] = [1, 2, 3, 7];
+
+/// A sequential executor of `parts` parts on an ISA.
+type Exec = WithIsa<Sequential>;
+
+/// `parts` parts on the scalar kernels.
+fn seq(parts: usize) -> Exec {
+    on(parts, Isa::SCALAR)
+}
+
+/// `parts` parts on `isa`'s kernels.
+fn on(parts: usize, isa: Isa) -> Exec {
+    WithIsa {
+        exec: Sequential(parts),
+        isa,
+    }
+}
+
+/// Every ISA this machine has (see tests/isa.rs for the skip report).
+fn isas() -> Vec<Isa> {
+    IsaKind::ALL.iter().filter_map(|&k| Isa::available(k)).collect()
+}
 /// f32 unit roundoff.
 const U32: f64 = 1.0 / 16_777_216.0;
 /// f64 unit roundoff.
@@ -311,13 +333,12 @@ fn run_f32(
     x: &[f32],
     res: Option<&[f32]>,
     act: Activation,
-    parts: usize,
+    exec: Exec,
     reference: bool,
 ) -> Vec<f32> {
     let conv = SparseConvF32::new(case.volume(), c_in, c_out, w, b, act).unwrap();
     let map = case.map();
     let mut out = vec![f32::from_bits(0x7fc0_dead); map.n_out() * c_out];
-    let exec = Sequential(parts);
     if reference {
         sparse_conv_f32_ref(&exec, &conv, &map, x, res, &mut out).unwrap();
     } else {
@@ -363,7 +384,7 @@ fn check_f32_dense(seed: u64, kind: Kind, n: usize, c_in: usize, c_out: usize, w
         Activation::Identity
     };
     let resv = with_res.then_some(&res[..]);
-    let got = run_f32(&case, c_in, c_out, &w, &b, &x, resv, act, 2, false);
+    let got = run_f32(&case, c_in, c_out, &w, &b, &x, resv, act, seq(2), false);
 
     let (gin, gout) = grids(kind);
     let x64: Vec<f64> = x.iter().map(|&v| v as f64).collect();
@@ -597,7 +618,7 @@ fn run_i8(
     p: &I8P,
     x: &[i8],
     res: &[i8],
-    parts: usize,
+    exec: Exec,
     reference: bool,
 ) -> Vec<i8> {
     let act = match p.act {
@@ -624,7 +645,6 @@ fn run_i8(
     let map = case.map();
     let resv = p.res.map(|_| res);
     let mut out = vec![0x55i8; map.n_out() * c_out];
-    let exec = Sequential(parts);
     if reference {
         sparse_conv_i8_ref(&exec, &conv, &map, x, resv, &mut out).unwrap();
     } else {
@@ -647,9 +667,11 @@ proptest! {
     #[test]
     fn gather_gemm_scatter_is_bit_exact_with_direct(
         seed in any::<u64>(), kind in 0u8..3, n in 0usize..320,
-        c_in in 1usize..10, c_out in 1usize..10, with_res in any::<bool>(),
+        c_in_i in 0usize..14, c_out in 1usize..20, with_res in any::<bool>(),
         act in 0u8..3, parts_i in 0usize..4,
     ) {
+        // Depths around the SIMD kernels' 4-, 16- and 64-wide steps.
+        let c_in = [1, 2, 3, 4, 5, 7, 9, 15, 16, 17, 31, 63, 64, 65][c_in_i];
         let mut rng = Rng::new(seed);
         let fine = random_set(&mut rng, n, -5, 10);
         let case = Case::new(kind_of(kind), &fine);
@@ -666,16 +688,20 @@ proptest! {
         let res = rng.vec_f32(case.out_coords.len() * c_out, -3.0, 3.0);
         let resv = with_res.then_some(&res[..]);
         let f_act = [Activation::Identity, Activation::Relu, Activation::Gelu][act as usize];
-        let g = run_f32(&case, c_in, c_out, &w, &b, &x, resv, f_act, parts, false);
-        let r = run_f32(&case, c_in, c_out, &w, &b, &x, resv, f_act, parts, true);
-        prop_assert_eq!(bits(&g), bits(&r));
+        let r = run_f32(&case, c_in, c_out, &w, &b, &x, resv, f_act, seq(parts), true);
+        for isa in isas() {
+            let g = run_f32(&case, c_in, c_out, &w, &b, &x, resv, f_act, on(parts, isa), false);
+            prop_assert_eq!(bits(&g), bits(&r), "{}", isa.name());
+        }
 
         let p = i8_problem(&mut rng, &case, c_in, c_out, with_res, act);
         let xi = rng.vec_i8(case.in_coords.len() * c_in);
         let ri = rng.vec_i8(case.out_coords.len() * c_out);
-        let g = run_i8(&case, c_in, c_out, &p, &xi, &ri, parts, false);
-        let r = run_i8(&case, c_in, c_out, &p, &xi, &ri, parts, true);
-        prop_assert_eq!(g, r);
+        let r = run_i8(&case, c_in, c_out, &p, &xi, &ri, seq(parts), true);
+        for isa in isas() {
+            let g = run_i8(&case, c_in, c_out, &p, &xi, &ri, on(parts, isa), false);
+            prop_assert_eq!(&g, &r, "{}", isa.name());
+        }
     }
 }
 
@@ -712,13 +738,13 @@ fn partition_invariance_1_2_3_7() {
             &x,
             Some(&res),
             Activation::Relu,
-            1,
+            seq(1),
             false,
         ));
         let p = i8_problem(&mut rng, &case, c_in, c_out, true, seed as u8);
         let xi = rng.vec_i8(case.in_coords.len() * c_in);
         let ri = rng.vec_i8(case.out_coords.len() * c_out);
-        let i1 = run_i8(&case, c_in, c_out, &p, &xi, &ri, 1, false);
+        let i1 = run_i8(&case, c_in, c_out, &p, &xi, &ri, seq(1), false);
         for parts in PARTS {
             for reference in [false, true] {
                 let f = run_f32(
@@ -730,11 +756,11 @@ fn partition_invariance_1_2_3_7() {
                     &x,
                     Some(&res),
                     Activation::Relu,
-                    parts,
+                    seq(parts),
                     reference,
                 );
                 assert_eq!(bits(&f), f1, "{kind:?} f32 parts={parts} ref={reference}");
-                let i = run_i8(&case, c_in, c_out, &p, &xi, &ri, parts, reference);
+                let i = run_i8(&case, c_in, c_out, &p, &xi, &ri, seq(parts), reference);
                 assert_eq!(i, i1, "{kind:?} i8 parts={parts} ref={reference}");
             }
         }
@@ -1105,13 +1131,13 @@ fn kernel_map_errors_and_empty_sets() {
             &[],
             None,
             Activation::Relu,
-            7,
+            seq(7),
             false
         )
         .is_empty());
         let mut rng = Rng::new(9);
         let p = i8_problem(&mut rng, &case, 3, 2, false, 1);
-        assert!(run_i8(&case, 3, 2, &p, &[], &[], 7, false).is_empty());
+        assert!(run_i8(&case, 3, 2, &p, &[], &[], seq(7), false).is_empty());
     }
     // Memory need of the down map buffers is what they take.
     assert_eq!(
@@ -1398,13 +1424,22 @@ fn conv_shape_and_parameter_errors() {
 /// and the output equals the requantisation of the exact i64 sum.
 #[test]
 fn worst_case_accumulator_does_not_overflow() {
+    // The largest depth, and the deepest the SIMD kernels take.
+    for c_in in [MAX_I8_TERMS / 27, 1024] {
+        for isa in isas() {
+            worst_case(c_in, on(2, isa));
+        }
+    }
+}
+
+/// All 27 offsets of a subm k3 site at `127 * (-128 - 127)` per term.
+fn worst_case(c_in: usize, exec: Exec) {
     let block: Vec<[i32; 3]> = (0..27).map(subm3_offset).collect();
     let case = Case::new(Kind::Subm, &block);
     let map = case.map();
-    let c_in = MAX_I8_TERMS / 27;
     let w = vec![127i8; 27 * c_in];
     let exact: i64 = 27 * c_in as i64 * 127 * -255;
-    assert!(exact >= i32::MIN as i64 && (27 * c_in + 27) as i64 * 127 * 255 > i32::MAX as i64);
+    assert!(exact >= i32::MIN as i64);
     let sw = [(100.0 / 2.146e9) as f32];
     let inp = QuantParams::new(1.0, 127).unwrap();
     let outp = QuantParams::new(1.0, 5).unwrap();
@@ -1426,7 +1461,6 @@ fn worst_case_accumulator_does_not_overflow() {
     let conv = SparseConvI8::prepare(&spec, &mut rq).unwrap();
     let x = vec![-128i8; 27 * c_in];
     let mut out = vec![0i8; 27];
-    let exec = Sequential(2);
     let mut buf = arena_vec(sparse_conv_i8_scratch_bytes(c_in, 1, 2));
     let mut arena = Arena::new(&mut buf);
     sparse_conv_i8(&exec, &conv, &map, &x, None, &mut out, &mut arena).unwrap();
@@ -1449,11 +1483,11 @@ fn zero_channels_and_nan_propagation() {
         let vol = case.volume();
         // c_in = 0: output = act(bias).
         let b = [-1.0f32, 2.0];
-        let out = run_f32(&case, 0, 2, &[], &b, &[], None, Activation::Relu, 3, false);
+        let out = run_f32(&case, 0, 2, &[], &b, &[], None, Activation::Relu, seq(3), false);
         assert!(out.chunks_exact(2).all(|r| r == [0.0, 2.0]));
         // c_out = 0: nothing to do.
         let x = vec![1.0f32; case.in_coords.len() * 3];
-        assert!(run_f32(&case, 3, 0, &[], &[], &x, None, Activation::Relu, 3, false).is_empty());
+        assert!(run_f32(&case, 3, 0, &[], &[], &x, None, Activation::Relu, seq(3), false).is_empty());
         // NaN in one input voxel reaches exactly the outputs that use it.
         let map = case.map();
         let mut x = vec![1.0f32; map.n_in() * 3];
@@ -1470,7 +1504,7 @@ fn zero_channels_and_nan_propagation() {
                 &x,
                 None,
                 Activation::Relu,
-                2,
+                seq(2),
                 reference,
             );
             for o in 0..map.n_out() {
@@ -1491,16 +1525,16 @@ fn lut_activation_matches_clamp_relu() {
     let mut p = i8_problem(&mut rng, &case, c_in, c_out, true, 1);
     let x = rng.vec_i8(case.in_coords.len() * c_in);
     let r = rng.vec_i8(case.out_coords.len() * c_out);
-    let relu = run_i8(&case, c_in, c_out, &p, &x, &r, 2, false);
+    let relu = run_i8(&case, c_in, c_out, &p, &x, &r, seq(2), false);
     p.lut = Lut256::for_activation(Activation::Relu, p.outp, p.outp);
     p.act = 2;
-    assert_eq!(run_i8(&case, c_in, c_out, &p, &x, &r, 3, false), relu);
+    assert_eq!(run_i8(&case, c_in, c_out, &p, &x, &r, seq(3), false), relu);
     // A GELU table is applied to the identity output.
     p.act = 0;
-    let id = run_i8(&case, c_in, c_out, &p, &x, &r, 1, false);
+    let id = run_i8(&case, c_in, c_out, &p, &x, &r, seq(1), false);
     p.lut = Lut256::for_activation(Activation::Gelu, p.outp, p.outp);
     p.act = 2;
-    let gelu = run_i8(&case, c_in, c_out, &p, &x, &r, 7, false);
+    let gelu = run_i8(&case, c_in, c_out, &p, &x, &r, seq(7), false);
     let want: Vec<i8> = id.iter().map(|&q| p.lut.get(q)).collect();
     assert_eq!(gelu, want);
 }

@@ -58,6 +58,8 @@ use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, Requant};
 use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, I8LayerConfig};
+use crate::kernels::gemm;
+use crate::kernels::isa::Isa;
 use crate::kernels::sparse::kernel_map::KernelMap;
 
 /// Output rows per gather block (the tile height).
@@ -161,19 +163,16 @@ impl<'a, W> Weights<'a, W> {
         self.data.get(at..at + self.c_in).unwrap_or(&[])
     }
 
-    /// `W[k][co]` for `co = 0, 1, ..., c_out - 1`: [`Weights::row`] with the
-    /// layout resolved once per offset (the GEMM's inner loop walks them).
+    /// `W[k]` as the dense product reads it: the slice from `W[k][0]` and
+    /// the stride between `W[k][co]` and `W[k][co + 1]` (the layout
+    /// resolved once per offset).
     #[inline(always)]
-    fn rows(&self, k: usize) -> impl Iterator<Item = &'a [W]> {
+    fn offset(&self, k: usize) -> (&'a [W], usize) {
         let (start, stride) = match self.layout {
             WeightLayout::OffsetMajor => (k * self.c_out * self.c_in, self.c_in),
             WeightLayout::ChannelMajor => (k * self.c_in, self.volume * self.c_in),
         };
-        let (data, c_in) = (self.data, self.c_in);
-        (0..self.c_out).map(move |co| {
-            let at = start + co * stride;
-            data.get(at..at + c_in).unwrap_or(&[])
-        })
+        (self.data.get(start..).unwrap_or(&[]), stride)
     }
 }
 
@@ -271,10 +270,25 @@ pub trait GatherPolicy: DotPolicy {
     /// so the scratch holds only the tile; otherwise the scratch starts
     /// with `TILE_ROWS x c_out` of them.
     const ACC_IN_OUT: bool;
-    /// The tile element of input `x`.
-    fn gather(&self, x: Self::In) -> Self::Tile;
-    /// `sum_ci x[ci] * w[ci]`, `ci` ascending, from the empty sum.
-    fn tile_dot(&self, x: &[Self::Tile], w: &[Self::Weight]) -> Self::Acc;
+    /// Writes input row `x` (`c_in` values) as gathered row `t` of the
+    /// tile, in the form [`GatherPolicy::tile_gemm`] on `isa` reads.
+    fn gather_row(&self, isa: Isa, x: &[Self::In], tile: &mut [Self::Tile], t: usize);
+    /// The block's product at one offset: `emit(t, co, d)` for every
+    /// gathered row `t < rows` and output channel `co < c_out`, `d` the dot
+    /// product of row `t` with `W_k[co]` (`w[co * w_stride ..][..c_in]`)
+    /// from the empty sum, `ci` ascending (f32) or exact (int8).
+    #[allow(clippy::too_many_arguments)]
+    fn tile_gemm(
+        &self,
+        isa: Isa,
+        tile: &[Self::Tile],
+        rows: usize,
+        c_in: usize,
+        w: &[Self::Weight],
+        w_stride: usize,
+        c_out: usize,
+        emit: impl FnMut(usize, usize, Self::Acc),
+    );
     /// A part's buffers: (accumulators, tile, output). With `ACC_IN_OUT`
     /// the accumulators are `out` itself and the returned output is empty.
     #[allow(clippy::type_complexity)]
@@ -320,6 +334,7 @@ fn run_gathered<P: GatherPolicy>(
                 requested: usize::MAX,
             })?
     };
+    let isa = exec.isa();
     let mut frame = arena.frame();
     let scratch = frame.alloc::<P::Tile>(checked_mul("sparse_conv.scratch", per_part, parts)?)?;
     for_each_row_part(exec, n_out, c_out, out, scratch, per_part, |part| {
@@ -344,22 +359,20 @@ fn run_gathered<P: GatherPolicy>(
                 let mut cnt = 0usize;
                 for o in b0..b1 {
                     if let Some(i) = call.map.input(o, k) {
-                        let dst = &mut tile[cnt * c_in..(cnt + 1) * c_in];
-                        for (d, &s) in dst.iter_mut().zip(call.input_row(i)) {
-                            *d = p.gather(s);
-                        }
+                        p.gather_row(isa, call.input_row(i), tile, cnt);
                         local[cnt] = (o - b0) as u16;
                         cnt += 1;
                     }
                 }
-                // GEMM (cnt x c_in) x W_k^T, scatter-add into the outputs.
-                for (t, &lo) in local[..cnt].iter().enumerate() {
-                    let x = &tile[t * c_in..(t + 1) * c_in];
-                    let a = &mut acc[lo as usize * c_out..(lo as usize + 1) * c_out];
-                    for (av, wr) in a.iter_mut().zip(w.rows(k)) {
-                        *av = p.add(*av, p.tile_dot(x, wr));
+                // GEMM (cnt x c_in) x W_k^T, scatter-add into the outputs
+                // (each accumulator gets one addition per offset).
+                let (wk, w_stride) = w.offset(k);
+                p.tile_gemm(isa, tile, cnt, c_in, wk, w_stride, c_out, |t, co, d| {
+                    let lo = local.get(t).copied().unwrap_or(0) as usize;
+                    if let Some(a) = acc.get_mut(lo * c_out + co) {
+                        *a = p.add(*a, d);
                     }
-                }
+                });
             }
             // Row by row (no division per element), `b` ascending as before.
             for j in 0..b1 - b0 {
@@ -531,16 +544,66 @@ impl<'a> SparseConvI8<'a> {
 
 // ------------------------------------------------------------ policies ----
 
+/// The per-output product of [`GatherPolicy::tile_gemm`]: per gathered
+/// row, per output channel, `dot(row, W_k[co])` (the scalar reference, and
+/// the fallback of the SIMD paths).
+#[allow(clippy::too_many_arguments)]
+fn tile_gemm_ref<T, W, A>(
+    tile: &[T],
+    rows: usize,
+    c_in: usize,
+    w: &[W],
+    w_stride: usize,
+    c_out: usize,
+    mut emit: impl FnMut(usize, usize, A),
+    dot: impl Fn(&[T], &[W]) -> A,
+) {
+    for t in 0..rows {
+        let x = tile.get(t * c_in..(t + 1) * c_in).unwrap_or(&[]);
+        for co in 0..c_out {
+            let wr = w.get(co * w_stride..co * w_stride + c_in).unwrap_or(&[]);
+            emit(t, co, dot(x, wr));
+        }
+    }
+}
+
+/// Copies `x` into row `t` (of `x.len()`) of `tile`.
+#[inline(always)]
+fn put_row<T: Copy>(tile: &mut [T], t: usize, x: &[T]) {
+    let c_in = x.len();
+    if let Some(d) = tile.get_mut(t * c_in..(t + 1) * c_in) {
+        d.copy_from_slice(x);
+    }
+}
+
 impl GatherPolicy for F32Dot<'_> {
     type Tile = f32;
     const ACC_IN_OUT: bool = true;
     #[inline(always)]
-    fn gather(&self, x: f32) -> f32 {
-        x
+    fn gather_row(&self, _isa: Isa, x: &[f32], tile: &mut [f32], t: usize) {
+        put_row(tile, t, x);
     }
-    #[inline(always)]
-    fn tile_dot(&self, x: &[f32], w: &[f32]) -> f32 {
-        self.dot(0.0, x, w)
+    /// The tiled product ([`gemm::for_each_dot_f32`], each output's
+    /// sequential order) on a SIMD `isa`, else the per-output loop.
+    fn tile_gemm(
+        &self,
+        isa: Isa,
+        tile: &[f32],
+        rows: usize,
+        c_in: usize,
+        w: &[f32],
+        w_stride: usize,
+        c_out: usize,
+        mut emit: impl FnMut(usize, usize, f32),
+    ) {
+        if !isa.is_scalar()
+            && gemm::for_each_dot_f32(isa, tile, c_in, rows, c_in, w, w_stride, c_out, &mut emit)
+        {
+            return;
+        }
+        tile_gemm_ref(tile, rows, c_in, w, w_stride, c_out, emit, |x, w| {
+            self.dot(0.0, x, w)
+        })
     }
     fn split<'s>(
         out: &'s mut [f32],
@@ -555,23 +618,62 @@ impl GatherPolicy for F32Dot<'_> {
     }
 }
 
+/// Whether the int8 tile is gathered as raw i8 rows for the SIMD product
+/// (`sum w x - zp_in sum w`), rather than as `x - zp_in` in i32 for the
+/// scalar loop (which then subtracts once per element, not per product).
+#[inline(always)]
+fn i8_tile_is_raw(isa: Isa, c_in: usize) -> bool {
+    !isa.is_scalar() && c_in <= gemm::I8_MAX_K
+}
+
 // Every partial sum is a sum of at most K * c_in terms of magnitude
-// <= 255 * 127: <= i32::MAX (prepare checks the bound).
+// <= 255 * 127: <= i32::MAX (prepare checks the bound), so the wrapping
+// SIMD sums are the exact ones.
 impl GatherPolicy for I8Dot<'_> {
-    /// `x - zp_in`, in [-255, 255].
+    /// `x - zp_in` in [-255, 255] (scalar), or 4 raw i8 inputs per element
+    /// (SIMD; the tile's bytes), see [`i8_tile_is_raw`].
     type Tile = i32;
     const ACC_IN_OUT: bool = false;
     #[inline(always)]
-    fn gather(&self, x: i8) -> i32 {
-        x as i32 - self.zp_in
-    }
-    #[inline(always)]
-    fn tile_dot(&self, x: &[i32], w: &[i8]) -> i32 {
-        let mut d = 0i32;
-        for (&a, &b) in w.iter().zip(x) {
-            d += a as i32 * b;
+    fn gather_row(&self, isa: Isa, x: &[i8], tile: &mut [i32], t: usize) {
+        if i8_tile_is_raw(isa, x.len()) {
+            put_row(bytemuck::cast_slice_mut::<i32, i8>(tile), t, x);
+        } else if let Some(d) = tile.get_mut(t * x.len()..(t + 1) * x.len()) {
+            for (d, &s) in d.iter_mut().zip(x) {
+                *d = s as i32 - self.zp_in;
+            }
         }
-        d
+    }
+    fn tile_gemm(
+        &self,
+        isa: Isa,
+        tile: &[i32],
+        rows: usize,
+        c_in: usize,
+        w: &[i8],
+        w_stride: usize,
+        c_out: usize,
+        mut emit: impl FnMut(usize, usize, i32),
+    ) {
+        if i8_tile_is_raw(isa, c_in) {
+            let raw = bytemuck::cast_slice::<i32, i8>(tile);
+            let zp = self.zp_in;
+            if !gemm::for_each_dot_i8(isa, raw, c_in, rows, c_in, w, w_stride, c_out, zp, &mut emit)
+            {
+                // Not reached for checked shapes; exact all the same.
+                tile_gemm_ref(raw, rows, c_in, w, w_stride, c_out, emit, |x, w| {
+                    self.dot(0, x, w)
+                });
+            }
+            return;
+        }
+        tile_gemm_ref(tile, rows, c_in, w, w_stride, c_out, emit, |x, w| {
+            let mut d = 0i32;
+            for (&a, &b) in w.iter().zip(x) {
+                d += a as i32 * b;
+            }
+            d
+        })
     }
     fn split<'s>(
         out: &'s mut [i8],
