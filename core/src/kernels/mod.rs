@@ -19,6 +19,7 @@ pub mod conv2d_dq;
 pub mod dot;
 pub mod dq;
 pub mod epilogue;
+pub mod isa;
 pub mod layer_norm;
 pub mod linear;
 pub mod linear_dq;
