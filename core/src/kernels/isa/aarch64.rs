@@ -680,4 +680,74 @@ mod tests {
             assert_eq!(accf, [7.0f32; 128]);
         }
     }
+
+    /// Instruction-count micro-benchmark: `BENCH_CALLS` calls of one kernel
+    /// on an 8 x 16 x 256 tile (`which`: "setup" runs none, to subtract).
+    /// Run one at a time under `tools/qemu-insns.sh` (see the report there).
+    fn insn_bench(which: &str) {
+        const BENCH_CALLS: usize = 1000;
+        let (m, n, k) = (8, 16, 256);
+        let mut rng = Rng(7);
+        let x: Vec<i8> = (0..m * k).map(|_| gen_i8(&mut rng, 0)).collect();
+        let w: Vec<i8> = (0..n * k).map(|_| gen_i8(&mut rng, 0)).collect();
+        let (data, colsum) = pack_i8(&w, n, k);
+        let xf: Vec<f32> = (0..m * k).map(|_| gen_f32(&mut rng, 0)).collect();
+        let wf: Vec<f32> = (0..n * k).map(|_| gen_f32(&mut rng, 0)).collect();
+        let dataf = pack_f32(&wf, n, k);
+        let mut acc = [0i32; 128];
+        let mut accf = [0.0f32; 128];
+        let dot = std::arch::is_aarch64_feature_detected!("dotprod");
+        for _ in 0..BENCH_CALLS {
+            let (x, xf) = (std::hint::black_box(&x[..]), std::hint::black_box(&xf[..]));
+            match which {
+                "i8_scalar" => oracle_i8(x, k, m, k, &w, n, &mut acc),
+                // SAFETY: NEON is baseline; lengths as the contract requires.
+                "i8_neon" => unsafe { gemm_i8_neon(x, k, m, k, &data, &colsum, &mut acc) },
+                // SAFETY: `dotprod` detected; lengths as required.
+                "i8_dot" if dot => unsafe { gemm_i8_dot(x, k, m, k, &data, &colsum, &mut acc) },
+                "f32_scalar" => oracle_f32(xf, k, m, k, &wf, n, &mut accf),
+                // SAFETY: NEON is baseline; lengths as required.
+                "f32_neon" => unsafe { gemm_f32_neon(xf, k, m, k, &dataf, &mut accf) },
+                "setup" => {}
+                _ => panic!("insn_bench {which}: unknown or unavailable"),
+            }
+            std::hint::black_box((&mut acc, &mut accf));
+        }
+    }
+
+    #[test]
+    #[ignore = "instruction-count benchmark, run under tools/qemu-insns.sh"]
+    fn isa_insns_setup() {
+        insn_bench("setup");
+    }
+
+    #[test]
+    #[ignore = "instruction-count benchmark, run under tools/qemu-insns.sh"]
+    fn isa_insns_i8_scalar() {
+        insn_bench("i8_scalar");
+    }
+
+    #[test]
+    #[ignore = "instruction-count benchmark, run under tools/qemu-insns.sh"]
+    fn isa_insns_i8_neon() {
+        insn_bench("i8_neon");
+    }
+
+    #[test]
+    #[ignore = "instruction-count benchmark, run under tools/qemu-insns.sh"]
+    fn isa_insns_i8_dot() {
+        insn_bench("i8_dot");
+    }
+
+    #[test]
+    #[ignore = "instruction-count benchmark, run under tools/qemu-insns.sh"]
+    fn isa_insns_f32_scalar() {
+        insn_bench("f32_scalar");
+    }
+
+    #[test]
+    #[ignore = "instruction-count benchmark, run under tools/qemu-insns.sh"]
+    fn isa_insns_f32_neon() {
+        insn_bench("f32_neon");
+    }
 }
