@@ -681,6 +681,108 @@ mod tests {
         }
     }
 
+    /// A read-write region followed by an inaccessible guard page: a slice
+    /// placed to end at the guard makes any read past its end fault.
+    struct Guarded {
+        base: *mut u8,
+    }
+
+    const GUARD_RW: usize = 128 << 10;
+    const GUARD_PAGE: usize = 64 << 10; // a multiple of every page size
+
+    unsafe extern "C" {
+        fn mmap(addr: *mut u8, len: usize, prot: i32, flags: i32, fd: i32, off: i64) -> *mut u8;
+        fn mprotect(addr: *mut u8, len: usize, prot: i32) -> i32;
+        fn munmap(addr: *mut u8, len: usize) -> i32;
+    }
+
+    impl Guarded {
+        fn new() -> Self {
+            const PROT_READ_WRITE: i32 = 3;
+            const MAP_PRIVATE_ANONYMOUS: i32 = 0x22;
+            let len = GUARD_RW + GUARD_PAGE;
+            // SAFETY: a fresh anonymous mapping; the result is checked.
+            let base = unsafe {
+                mmap(
+                    core::ptr::null_mut(),
+                    len,
+                    PROT_READ_WRITE,
+                    MAP_PRIVATE_ANONYMOUS,
+                    -1,
+                    0,
+                )
+            };
+            assert!(!base.is_null() && base as isize != -1, "mmap failed");
+            // SAFETY: the last GUARD_PAGE bytes of our own mapping (page-aligned).
+            assert_eq!(unsafe { mprotect(base.add(GUARD_RW), GUARD_PAGE, 0) }, 0);
+            Guarded { base }
+        }
+
+        /// `v` copied to end exactly at the guard page.
+        fn tail<T: Copy>(&mut self, v: &[T]) -> &[T] {
+            let bytes = core::mem::size_of_val(v);
+            assert!(bytes <= GUARD_RW);
+            // SAFETY: `bytes <= GUARD_RW` of the writable region, ending at
+            // the guard; `GUARD_RW - bytes` is a multiple of `align_of::<T>()`
+            // (sizes are multiples of alignments, GUARD_RW of every alignment).
+            unsafe {
+                let p = self.base.add(GUARD_RW - bytes).cast::<T>();
+                core::ptr::copy_nonoverlapping(v.as_ptr(), p, v.len());
+                core::slice::from_raw_parts(p, v.len())
+            }
+        }
+    }
+
+    impl Drop for Guarded {
+        fn drop(&mut self) {
+            // SAFETY: unmaps exactly the mapping made in `new`.
+            unsafe { munmap(self.base, GUARD_RW + GUARD_PAGE) };
+        }
+    }
+
+    /// Every kernel with its x rows, then its panel, ending at a guard page:
+    /// a read past either slice faults the test.
+    #[test]
+    fn isa_neon_reads_stay_inside_the_slices() {
+        let mut rng = Rng(42);
+        let dot = std::arch::is_aarch64_feature_detected!("dotprod");
+        let (mut gx, mut gd) = (Guarded::new(), Guarded::new());
+        for &k in &KS {
+            for m in [1, 3, 8] {
+                let (n, s) = (16, k + 1);
+                let len = (m - 1) * s + k;
+                let x: Vec<i8> = (0..len).map(|_| gen_i8(&mut rng, 0)).collect();
+                let w: Vec<i8> = (0..n * k).map(|_| gen_i8(&mut rng, 0)).collect();
+                let (data, colsum) = pack_i8(&w, n, k);
+                let mut want = [0i32; 128];
+                oracle_i8(&x, s, m, k, &w, n, &mut want);
+                let mut kernels: Vec<I8Kernel> = vec![gemm_i8_neon];
+                if dot {
+                    kernels.push(gemm_i8_dot);
+                }
+                for kernel in kernels {
+                    let mut got = [0i32; 128];
+                    // SAFETY: lengths as required; `dot` checked for sdot.
+                    unsafe { kernel(gx.tail(&x), s, m, k, gd.tail(&data), &colsum, &mut got) };
+                    assert_eq!(got, want, "k {k} m {m}");
+                }
+                let xf: Vec<f32> = (0..len).map(|_| gen_f32(&mut rng, 0)).collect();
+                let wf: Vec<f32> = (0..n * k).map(|_| gen_f32(&mut rng, 0)).collect();
+                let dataf = pack_f32(&wf, n, k);
+                let mut want = [0.0f32; 128];
+                oracle_f32(&xf, s, m, k, &wf, n, &mut want);
+                let mut got = [0.0f32; 128];
+                // SAFETY: NEON is baseline; lengths as required.
+                unsafe { gemm_f32_neon(gx.tail(&xf), s, m, k, gd.tail(&dataf), &mut got) };
+                assert_eq!(
+                    got.map(f32::to_bits),
+                    want.map(f32::to_bits),
+                    "f32 k {k} m {m}"
+                );
+            }
+        }
+    }
+
     /// Instruction-count micro-benchmark: `BENCH_CALLS` calls of one kernel
     /// on an 8 x 16 x 256 tile (`which`: "setup" runs none, to subtract).
     /// Run one at a time under `tools/qemu-insns.sh` (see the report there).
