@@ -44,7 +44,10 @@ fn on(parts: usize, isa: Isa) -> Exec {
 
 /// Every ISA this machine has (see tests/isa.rs for the skip report).
 fn isas() -> Vec<Isa> {
-    IsaKind::ALL.iter().filter_map(|&k| Isa::available(k)).collect()
+    IsaKind::ALL
+        .iter()
+        .filter_map(|&k| Isa::available(k))
+        .collect()
 }
 /// f32 unit roundoff.
 const U32: f64 = 1.0 / 16_777_216.0;
@@ -1483,11 +1486,34 @@ fn zero_channels_and_nan_propagation() {
         let vol = case.volume();
         // c_in = 0: output = act(bias).
         let b = [-1.0f32, 2.0];
-        let out = run_f32(&case, 0, 2, &[], &b, &[], None, Activation::Relu, seq(3), false);
+        let out = run_f32(
+            &case,
+            0,
+            2,
+            &[],
+            &b,
+            &[],
+            None,
+            Activation::Relu,
+            seq(3),
+            false,
+        );
         assert!(out.chunks_exact(2).all(|r| r == [0.0, 2.0]));
         // c_out = 0: nothing to do.
         let x = vec![1.0f32; case.in_coords.len() * 3];
-        assert!(run_f32(&case, 3, 0, &[], &[], &x, None, Activation::Relu, seq(3), false).is_empty());
+        assert!(run_f32(
+            &case,
+            3,
+            0,
+            &[],
+            &[],
+            &x,
+            None,
+            Activation::Relu,
+            seq(3),
+            false
+        )
+        .is_empty());
         // NaN in one input voxel reaches exactly the outputs that use it.
         let map = case.map();
         let mut x = vec![1.0f32; map.n_in() * 3];

@@ -23,11 +23,11 @@ use crate::error::{Error, Result};
 pub mod scalar;
 // The AVX-512 intrinsics are stable since Rust 1.89, above the workspace's
 // rust-version (1.85): building for x86_64 needs 1.89.
+#[cfg(target_arch = "aarch64")]
+mod aarch64;
 #[cfg(target_arch = "x86_64")]
 #[clippy::msrv = "1.89"]
 mod x86;
-// aarch64 kernels: see aarch64.rs (merged separately). Until then the NEON
-// arms below run the scalar oracle (same results, by the contract).
 
 /// Output channels per packed panel (lanes of a micro-kernel call).
 pub const NR: usize = 16;
@@ -392,6 +392,12 @@ pub fn gemm_i8(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `isa` proves AVX-512 F/BW/VL/VNNI; lengths checked above.
         IsaKind::Avx512Vnni => unsafe { x86::gemm_i8_avx512(x, x_stride, m, k, data, colsum, acc) },
+        #[cfg(target_arch = "aarch64")]
+        // SAFETY: NEON is part of every aarch64 target; lengths checked above.
+        IsaKind::Neon => unsafe { aarch64::gemm_i8_neon(x, x_stride, m, k, data, colsum, acc) },
+        #[cfg(target_arch = "aarch64")]
+        // SAFETY: `isa` proves the dot-product extension; lengths checked above.
+        IsaKind::NeonDot => unsafe { aarch64::gemm_i8_dot(x, x_stride, m, k, data, colsum, acc) },
         _ => scalar::gemm_i8(x, x_stride, m, k, data, colsum, acc),
     }
     Ok(())
@@ -428,6 +434,12 @@ pub fn gemm_f32(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `isa` proves AVX-512 F/BW/VL/VNNI; lengths checked above.
         IsaKind::Avx512Vnni => unsafe { x86::gemm_f32_avx512(x, x_stride, m, k, data, acc) },
+        #[cfg(target_arch = "aarch64")]
+        // SAFETY: NEON is part of every aarch64 target (NeonDot includes it);
+        // lengths checked above.
+        IsaKind::Neon | IsaKind::NeonDot => unsafe {
+            aarch64::gemm_f32_neon(x, x_stride, m, k, data, acc)
+        },
         _ => scalar::gemm_f32(x, x_stride, m, k, data, acc),
     }
     Ok(())

@@ -597,7 +597,21 @@ impl GatherPolicy for F32Dot<'_> {
         mut emit: impl FnMut(usize, usize, f32),
     ) {
         if !isa.is_scalar()
-            && gemm::for_each_dot_f32(isa, tile, c_in, rows, c_in, w, w_stride, c_out, &mut emit)
+            && gemm::for_each_dot_f32(
+                isa,
+                tile,
+                c_in,
+                rows,
+                c_in,
+                w,
+                w_stride,
+                c_out,
+                |t, o0, ds| {
+                    for (j, &d) in ds.iter().enumerate() {
+                        emit(t, o0 + j, d);
+                    }
+                },
+            )
         {
             return;
         }
@@ -658,8 +672,12 @@ impl GatherPolicy for I8Dot<'_> {
         if i8_tile_is_raw(isa, c_in) {
             let raw = bytemuck::cast_slice::<i32, i8>(tile);
             let zp = self.zp_in;
-            if !gemm::for_each_dot_i8(isa, raw, c_in, rows, c_in, w, w_stride, c_out, zp, &mut emit)
-            {
+            let each = |t, o0: usize, ds: &[i32]| {
+                for (j, &d) in ds.iter().enumerate() {
+                    emit(t, o0 + j, d);
+                }
+            };
+            if !gemm::for_each_dot_i8(isa, raw, c_in, rows, c_in, w, w_stride, c_out, zp, each) {
                 // Not reached for checked shapes; exact all the same.
                 tile_gemm_ref(raw, rows, c_in, w, w_stride, c_out, emit, |x, w| {
                     self.dot(0, x, w)
