@@ -8,6 +8,7 @@ use fourd_core::config::Config;
 use fourd_core::engine::Engine;
 use fourd_core::graph::backend::{F32Backend, I8Backend};
 use fourd_core::graph::image::image_encoder_macs;
+use fourd_core::kernels::isa::{Isa, IsaKind};
 use fourd_harness::cmd::bench::{bench_json, parse};
 use fourd_harness::eval::seeded_config;
 use fourd_testkit::data::data_dir;
@@ -202,6 +203,42 @@ fn kernels_json_at_reduced_sizes() {
     assert_eq!(j["machine"]["threads"], serde_json::json!([1, 2]));
 }
 
+/// Every ISA this machine has gives the scalar kernels' output bits on a
+/// whole clip, int8 and f32 (the cross-ISA whole-network check).
+#[test]
+fn every_isa_gives_the_scalar_outputs() {
+    for precision in ["int8", "f32"] {
+        let run = |isa: &str| {
+            let j = bench(&[
+                "--config",
+                "tiny",
+                "--sim",
+                "2",
+                "--precision",
+                precision,
+                "--runs",
+                "1",
+                "--warmup",
+                "0",
+                "--profile-runs",
+                "1",
+                "--isa",
+                isa,
+                "--json",
+            ])
+            .unwrap();
+            assert_eq!(j["machine"]["isa"], isa);
+            j["output_checksum"].as_str().unwrap().to_string()
+        };
+        let scalar = run("scalar");
+        for kind in IsaKind::ALL {
+            if Isa::available(kind).is_some() {
+                assert_eq!(run(kind.name()), scalar, "{precision} on {kind}");
+            }
+        }
+    }
+}
+
 #[test]
 fn bad_input_names_the_flag_or_file() {
     let tmp = std::env::temp_dir().join(format!("fourd-cli-bench-{}", std::process::id()));
@@ -254,6 +291,10 @@ fn bad_input_names_the_flag_or_file() {
         ),
         (vec!["--kernels", "--sim", "1"], &["--sim"]),
         (vec!["--model", g, "--blob", g], &["--model", "--blob"]),
+        (
+            vec!["--isa", "avx1024", "--sim", "1"],
+            &["--isa", "avx1024", "native"],
+        ),
     ];
     for (argv, want) in cases {
         let e = bench(&argv).expect_err(&format!("{argv:?} should fail"));

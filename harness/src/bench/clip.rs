@@ -74,6 +74,8 @@ pub struct ClipOptions {
     pub precision: Precision,
     /// Threads (executor parts).
     pub threads: usize,
+    /// The kernels' instruction set.
+    pub isa: fourd_core::kernels::isa::Isa,
     /// Timed runs (at least 1).
     pub runs: usize,
     /// Untimed runs before them.
@@ -374,7 +376,7 @@ pub fn bench_clip(o: &ClipOptions, show: bool) -> Result<ClipBench, String> {
     if o.profile_runs == 0 {
         return Err("--profile-runs 0: profile at least 1 run".into());
     }
-    let exec = bench_pool(o.threads)?;
+    let exec = bench_pool(o.threads, o.isa)?;
     let t_setup = Instant::now();
     let folder = resolve_source(&o.source)?;
     let m = read_models(o)?;

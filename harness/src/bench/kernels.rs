@@ -47,6 +47,8 @@ use crate::sim::rng::SplitMix64;
 pub struct KernelOptions {
     /// Thread counts (default 1 and 2).
     pub threads: Vec<usize>,
+    /// The kernels' instruction set.
+    pub isa: fourd_core::kernels::isa::Isa,
     /// Timed calls per shape and thread count (at least 1).
     pub runs: usize,
     /// Untimed calls before them.
@@ -292,7 +294,8 @@ fn sparse_cases(
         .ok_or("point preparation kept more points than it holds")?;
     let mut gbuf = fourd_quant::engine_models::arena_buffer(lidar_geometry_bytes(&cfg, n));
     let mut garena = Arena::new(&mut gbuf);
-    let one = bench_pool(1)?;
+    // Voxels and kernel maps only: no ISA kernel runs here.
+    let one = bench_pool(1, fourd_core::kernels::isa::Isa::SCALAR)?;
     let geom = LidarGeometry::build(&one, &cfg, kept, &mut garena).map_err(fail)?;
     let map = geom
         .stride(0)
@@ -471,7 +474,7 @@ pub fn bench_kernels(o: &KernelOptions, show: bool) -> Result<KernelBench, Strin
     let pools = o
         .threads
         .iter()
-        .map(|&n| bench_pool(n))
+        .map(|&n| bench_pool(n, o.isa))
         .collect::<Result<Vec<_>, _>>()?;
     // 4 shapes groups: 2 linear, 4 sparse, 2 conv2d, 2 attention rows.
     let rows = 10 * pools.len();

@@ -17,21 +17,40 @@ pub mod kernels;
 pub mod profile;
 pub mod report;
 
+use fourd_core::kernels::isa::{Isa, IsaKind};
 use fourd_threads::ThreadPool;
 use serde::Serialize;
 
 pub use clip::{bench_clip, ClipBench, ClipOptions, ClipSource, ModelSource};
 pub use kernels::{bench_kernels, KernelBench, KernelOptions};
 
-/// The kernels [`bench_pool`]'s executors run: every kernel of fourd-core
-/// is still its scalar reference (there is no ISA layer yet).
-pub const ISA: &str = "scalar";
+/// The ISA named on the command line (`--isa`): a kernel set by its
+/// [`IsaKind::name`], or `native` for the best this CPU has.
+///
+/// Errors name the flag: an unknown name (listing the known ones) or an
+/// ISA this CPU lacks.
+pub fn isa_by_name(name: &str) -> Result<Isa, String> {
+    if name == "native" {
+        return Ok(Isa::detect());
+    }
+    let known: Vec<&str> = IsaKind::ALL.iter().map(|k| k.name()).collect();
+    let kind = IsaKind::parse(name).ok_or_else(|| {
+        format!(
+            "--isa: unknown ISA {name:?} (known: {}, native)",
+            known.join(", ")
+        )
+    })?;
+    Isa::available(kind).ok_or_else(|| format!("--isa: this CPU has no {name}"))
+}
 
 /// The executor of every bench run: the shared persistent pool of
-/// `threads` threads (the caller and `threads - 1` workers).
-pub fn bench_pool(threads: usize) -> Result<ThreadPool, String> {
+/// `threads` threads (the caller and `threads - 1` workers) whose kernels
+/// run on `isa`.
+pub fn bench_pool(threads: usize, isa: Isa) -> Result<ThreadPool, String> {
     crate::options::check_threads(threads)?;
-    ThreadPool::new(threads).map_err(|e| e.to_string())
+    Ok(ThreadPool::new(threads)
+        .map_err(|e| e.to_string())?
+        .with_isa(isa))
 }
 
 /// Sorted-sample statistics of run times in milliseconds (nearest-rank
@@ -100,7 +119,7 @@ pub struct MachineInfo {
     /// The SIMD features of interest /proc/cpuinfo lists (avx2,
     /// avx512f, avx512_vnni, avx_vnni, amx_int8, asimddp, ...).
     pub cpu_features: Vec<String>,
-    /// What the kernels run ([`ISA`]).
+    /// The kernels' instruction set (`--isa`, [`IsaKind::name`]).
     pub isa: &'static str,
     /// Threads of the bench's executors.
     pub threads: Vec<usize>,
@@ -112,8 +131,9 @@ pub struct MachineInfo {
     pub unix_time: u64,
 }
 
-/// The machine's CPU, features and the date, with the bench's `threads`.
-pub fn machine_info(threads: Vec<usize>) -> MachineInfo {
+/// The machine's CPU, features and the date, with the bench's `threads`
+/// and `isa`.
+pub fn machine_info(threads: Vec<usize>, isa: Isa) -> MachineInfo {
     let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let field = |key: &str| {
         cpuinfo.lines().find_map(|l| {
@@ -150,7 +170,7 @@ pub fn machine_info(threads: Vec<usize>) -> MachineInfo {
         cpu: field("model name"),
         logical_cpus: std::thread::available_parallelism().map_or(1, usize::from),
         cpu_features,
-        isa: ISA,
+        isa: isa.name(),
         threads,
         arch: std::env::consts::ARCH,
         date: civil_date(unix_time),

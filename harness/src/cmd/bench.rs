@@ -8,8 +8,8 @@
 use std::path::PathBuf;
 
 use crate::bench::{
-    bench_clip, bench_kernels, clip::precision_by_name, machine_info, report, ClipOptions,
-    ClipSource, KernelOptions, ModelSource,
+    bench_clip, bench_kernels, clip::precision_by_name, isa_by_name, machine_info, report,
+    ClipOptions, ClipSource, KernelOptions, ModelSource,
 };
 use crate::options::config_by_name;
 
@@ -50,6 +50,10 @@ pub struct BenchArgs {
     /// shape on 1 and on 2).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// The kernels' instruction set: scalar, avx2, avxvnni, avx512, neon,
+    /// neon-dot, or native (the best this CPU has).
+    #[arg(long, default_value = "native")]
+    pub isa: String,
     /// Timed runs (kernel calls with --kernels).
     #[arg(long, value_name = "R", default_value_t = 10)]
     pub runs: usize,
@@ -97,6 +101,7 @@ impl BenchArgs {
             source,
             precision: precision_by_name(&self.precision)?,
             threads: self.threads.unwrap_or(2),
+            isa: isa_by_name(&self.isa)?,
             runs: self.runs,
             warmup: self.warmup,
             profile_runs: self.profile_runs,
@@ -105,14 +110,15 @@ impl BenchArgs {
     }
 
     /// The `--kernels` options.
-    pub fn kernel_options(&self) -> KernelOptions {
-        KernelOptions {
+    pub fn kernel_options(&self) -> Result<KernelOptions, String> {
+        Ok(KernelOptions {
             threads: self.threads.map_or(vec![1, 2], |n| vec![n]),
+            isa: isa_by_name(&self.isa)?,
             runs: self.runs,
             warmup: self.warmup,
             scale: self.kernel_scale,
             data: self.data.clone(),
-        }
+        })
     }
 }
 
@@ -125,9 +131,9 @@ pub fn bench_json(args: &BenchArgs, progress: bool) -> Result<serde_json::Value,
 /// The JSON and the table of a run.
 fn bench_printout(args: &BenchArgs, progress: bool) -> Result<(serde_json::Value, String), String> {
     if args.kernels {
-        let o = args.kernel_options();
+        let o = args.kernel_options()?;
         let r = bench_kernels(&o, progress)?;
-        let m = machine_info(o.threads.clone());
+        let m = machine_info(o.threads.clone(), o.isa);
         Ok((
             report::to_json("kernels", &r, &m)?,
             report::kernel_table(&r, &m),
@@ -135,7 +141,7 @@ fn bench_printout(args: &BenchArgs, progress: bool) -> Result<(serde_json::Value
     } else {
         let o = args.clip_options()?;
         let r = bench_clip(&o, progress)?;
-        let m = machine_info(vec![o.threads]);
+        let m = machine_info(vec![o.threads], o.isa);
         Ok((report::to_json("clip", &r, &m)?, report::clip_table(&r, &m)))
     }
 }
