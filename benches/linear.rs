@@ -8,8 +8,8 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use fourd_core::exec::{SingleThread, WithIsa};
 use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
+use fourd_core::isa::{Isa, IsaKind};
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
-use fourd_core::kernels::isa::{Isa, IsaKind};
 use fourd_core::kernels::layer_norm::{
     layer_norm_f32, layer_norm_i8, LayerNormChannelI8, LayerNormF32, LayerNormI8,
 };

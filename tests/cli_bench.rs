@@ -8,7 +8,7 @@ use fourd_core::config::Config;
 use fourd_core::engine::Engine;
 use fourd_core::graph::backend::{F32Backend, I8Backend};
 use fourd_core::graph::image::image_encoder_macs;
-use fourd_core::kernels::isa::{Isa, IsaKind};
+use fourd_core::isa::{Isa, IsaKind};
 use fourd_harness::cmd::bench::{bench_json, parse};
 use fourd_harness::eval::seeded_config;
 use fourd_testkit::data::data_dir;

@@ -22,10 +22,10 @@
 
 use fourd_core::exec::{Sequential, WithIsa};
 use fourd_core::fixedpoint::{Activation, QuantParams, Requant};
+use fourd_core::isa::{self, Isa, IsaKind, MR, NR, TILE};
 use fourd_core::kernels::dot::{DotPolicy, I8Dot};
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
 use fourd_core::kernels::gemm::Dense;
-use fourd_core::kernels::isa::{self, Isa, IsaKind, MR, NR, TILE};
 use fourd_core::kernels::linear::{
     linear_f32, linear_i8, LinearF32, LinearI8, LinearI8Config, LinearI8Parts,
 };

@@ -13,8 +13,8 @@
 use fourd_core::arena::{Arena, ArenaBuffer, ArenaPlan};
 use fourd_core::exec::{Executor, Sequential, WithIsa};
 use fourd_core::fixedpoint::{Activation, Lut256, QuantParams, Requant};
+use fourd_core::isa::{Isa, IsaKind};
 use fourd_core::kernels::epilogue::{ActI8, I8LayerConfig};
-use fourd_core::kernels::isa::{Isa, IsaKind};
 use fourd_core::kernels::sparse::conv::*;
 use fourd_core::kernels::sparse::hash::*;
 use fourd_core::kernels::sparse::kernel_map::*;

@@ -9,7 +9,7 @@
 
 use core::ops::Range;
 
-use crate::kernels::isa::Isa;
+use crate::isa::Isa;
 
 /// Most parts a kernel will split into (bounds per-part scratch and the
 /// fixed-capacity part lists kernels build on the stack).

@@ -1,7 +1,7 @@
 //! fourd-core: the int8 (and f32 reference) inference core of fourd.
 //!
 //! `#![no_std]` (unless the `std` feature, off by default, adds runtime
-//! CPU feature detection: [`kernels::isa::Isa::detect`]) and no `alloc`: every byte of working memory comes from one
+//! CPU feature detection: [`isa::Isa::detect`]) and no `alloc`: every byte of working memory comes from one
 //! caller-provided [`arena::Arena`]. Kernels never panic on input; they check
 //! shapes, strides and capacities first and return an [`Error`] naming what
 //! mismatched.
@@ -15,7 +15,7 @@
 //! - [`fmath`]: accurate f32 elementary functions for no_std (exp, sqrt,
 //!   tanh, erf, sin/cos, floor) used by the f32 reference and at load time.
 //! - [`kernels`]: every operation of the network, f32 and int8, one per file;
-//!   [`kernels::isa`] holds the per-ISA micro-kernels under them.
+//!   [`isa`] holds the per-ISA micro-kernels under them.
 //! - [`error`]: the one error type and the details it carries; [`dtype`]:
 //!   the element type of a stored tensor (`error` imports only `dtype`,
 //!   which imports nothing, so every module may use both).
@@ -26,6 +26,8 @@
 //! - [`track`]: TAM's association logic and the memory bank.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![deny(unsafe_op_in_unsafe_fn)]
+// SIMD intrinsics are the only unsafe code, all in `isa`.
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
@@ -38,6 +40,8 @@ pub mod exec;
 pub mod fixedpoint;
 pub mod fmath;
 pub mod graph;
+#[allow(unsafe_code)]
+pub mod isa;
 pub mod kernels;
 pub mod model;
 pub mod track;

@@ -17,7 +17,7 @@
 //! across threads is rayon's scope's business.
 
 use fourd_core::exec::{split_range, Executor, MAX_PARTS};
-use fourd_core::kernels::isa::Isa;
+use fourd_core::isa::Isa;
 
 /// Runs a kernel's parts on the calling thread plus `threads - 1` persistent
 /// workers, and asks kernels for `threads` parts (the 2-core budget:

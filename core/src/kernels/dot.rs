@@ -31,10 +31,10 @@
 
 use crate::error::Result;
 use crate::fixedpoint::Activation;
+use crate::isa::Isa;
 use crate::kernels::dq::{dequant_table, lookup, DqIo};
 use crate::kernels::epilogue::EpilogueI8;
-use crate::kernels::gemm::{self, dense_ref, Dense};
-use crate::kernels::isa::Isa;
+use crate::kernels::gemm::{self, Dense};
 
 /// What one precision does inside a dot-product op. See the module docs.
 /// `Sync` / `Send` because the skeletons run output parts on the
@@ -70,6 +70,27 @@ pub trait DotPolicy: Sync {
     fn bias(&self, o: usize) -> Option<Self::Acc>;
     /// Output channel `o` from its accumulator and the residual element.
     fn finish(&self, o: usize, acc: Self::Acc, residual: Option<Self::In>) -> Self::Out;
+    /// Outputs `o0, o0 + 1, ...` of one row from their dot products `dots`
+    /// (no bias yet) and the row's residual run: per output the bias, then
+    /// [`DotPolicy::finish`]. That loop is the default; a policy may run the
+    /// whole run at once if the results are identical.
+    #[inline]
+    fn finish_run(
+        &self,
+        o0: usize,
+        dots: &[Self::Acc],
+        residual: Option<&[Self::In]>,
+        out: &mut [Self::Out],
+    ) {
+        for (j, (y, &acc)) in out.iter_mut().zip(dots).enumerate() {
+            let o = o0 + j;
+            let acc = match self.bias(o) {
+                Some(b) => self.add(acc, b),
+                None => acc,
+            };
+            *y = self.finish(o, acc, residual.and_then(|s| s.get(j).copied()));
+        }
+    }
     /// Every output of the dense rows `d` into `out` (`d.rows x d.n`):
     /// per output, in this order, [`DotPolicy::dot`] from
     /// [`DotPolicy::zero`], the bias, [`DotPolicy::finish`]. `isa` is the
@@ -119,7 +140,7 @@ impl DotPolicy for F32Dot<'_> {
     /// The tiled product on a SIMD `isa` (depth up to
     /// [`gemm::F32_MAX_K`]), else the per-output loop; identical bits.
     fn dense(&self, isa: Isa, d: &Dense<'_, f32, f32>, out: &mut [f32]) {
-        if isa.is_scalar() || !gemm::dense_f32(self, isa, d, out) {
+        if isa.is_scalar() || !dense_f32(self, isa, d, out) {
             dense_ref(self, d, out)
         }
     }
@@ -193,12 +214,17 @@ impl DotPolicy for I8Dot<'_> {
         let bias = self.bias.get(o).copied().unwrap_or(0);
         self.epilogue.apply(o, acc.saturating_add(bias), residual)
     }
+    /// [`EpilogueI8::apply_run`]: the loop's results, branch-free.
+    #[inline]
+    fn finish_run(&self, o0: usize, dots: &[i32], residual: Option<&[i8]>, out: &mut [i8]) {
+        self.epilogue.apply_run(o0, dots, self.bias, residual, out)
+    }
     /// The tiled product on a SIMD `isa` (depth up to
     /// [`gemm::I8_MAX_K`]), `sum w x - zp_in sum w` in wrapping i32 (the
     /// true value is bounded at load, so it is the exact sum), else the
     /// per-output loop; identical results.
     fn dense(&self, isa: Isa, d: &Dense<'_, i8, i8>, out: &mut [i8]) {
-        if isa.is_scalar() || !gemm::dense_i8(self, isa, self.zp_in, d, out) {
+        if isa.is_scalar() || !dense_i8(self, isa, self.zp_in, d, out) {
             dense_ref(self, d, out)
         }
     }
@@ -335,4 +361,83 @@ impl<G> DotOp<'_, G, DqLayer<'_>> {
     pub fn io(&self) -> DqIo {
         self.layer.io
     }
+}
+
+// ---------------------------------------------------------------------------
+// the dense product of linear's row parts ([`DotPolicy::dense`])
+// ---------------------------------------------------------------------------
+
+/// Outputs `(r, o0 + j)` from their dot products `accs[j]`: per output
+/// the bias if any, then [`DotPolicy::finish`] with the residual element,
+/// stored into `out` (a run of one row, so the row is sliced once).
+#[inline(always)]
+fn emit<P: DotPolicy>(
+    pol: &P,
+    d: &Dense<'_, P::In, P::Weight>,
+    out: &mut [P::Out],
+    r: usize,
+    o0: usize,
+    accs: &[P::Acc],
+) {
+    let at = r * d.n + o0;
+    let Some(ys) = out.get_mut(at..at + accs.len()) else {
+        return;
+    };
+    let res = d.residual.and_then(|s| s.get(at..at + accs.len()));
+    pol.finish_run(o0, accs, res, ys);
+}
+
+/// The per-output loop (the reference, and every policy's default
+/// [`DotPolicy::dense`]): per row, per output channel `o`, in this order:
+/// [`DotPolicy::dot`] over `c = 0, 1, ...` from [`DotPolicy::zero`], the
+/// bias, [`DotPolicy::finish`].
+pub fn dense_ref<P: DotPolicy>(pol: &P, d: &Dense<'_, P::In, P::Weight>, out: &mut [P::Out]) {
+    for r in 0..d.rows {
+        let xr = d.x.get(r * d.k..(r + 1) * d.k).unwrap_or(&[]);
+        for o in 0..d.n {
+            let wr = d.weights.get(o * d.k..(o + 1) * d.k).unwrap_or(&[]);
+            let acc = pol.dot(pol.zero(), xr, wr);
+            emit(pol, d, out, r, o, &[acc]);
+        }
+    }
+}
+
+/// [`DotPolicy::dense`] of an int8 policy on a SIMD `isa`: the tiled
+/// product with `zp_in` subtracted per element, then bias and finish.
+/// False (nothing written) when the tiled path does not apply.
+pub(crate) fn dense_i8<P>(
+    pol: &P,
+    isa: Isa,
+    zp_in: i32,
+    d: &Dense<'_, i8, i8>,
+    out: &mut [P::Out],
+) -> bool
+where
+    P: DotPolicy<In = i8, Weight = i8, Acc = i32>,
+{
+    let (k, n) = (d.k, d.n);
+    gemm::for_each_dot_i8(
+        isa,
+        d.x,
+        k,
+        d.rows,
+        k,
+        d.weights,
+        k,
+        n,
+        zp_in,
+        |r, o0, accs| emit(pol, d, out, r, o0, accs),
+    )
+}
+
+/// [`DotPolicy::dense`] of an f32 policy on a SIMD `isa` (see
+/// [`dense_i8`]).
+pub(crate) fn dense_f32<P>(pol: &P, isa: Isa, d: &Dense<'_, f32, f32>, out: &mut [P::Out]) -> bool
+where
+    P: DotPolicy<In = f32, Weight = f32, Acc = f32>,
+{
+    let (k, n) = (d.k, d.n);
+    gemm::for_each_dot_f32(isa, d.x, k, d.rows, k, d.weights, k, n, |r, o0, accs| {
+        emit(pol, d, out, r, o0, accs)
+    })
 }

@@ -547,6 +547,71 @@ impl<'a> EpilogueI8<'a> {
         };
         self.act.apply(q)
     }
+
+    /// [`EpilogueI8::apply`] of channels `c0, c0 + 1, ...` with `bias[c]`
+    /// added first (saturating; an empty `bias` is none), for `acc` and
+    /// the matching `residual` run, into `out`: the same results, with the
+    /// choices (residual, activation) and the bounds checks made once per
+    /// run instead of once per output, so the loop is branch-free.
+    #[inline]
+    pub fn apply_run(
+        &self,
+        c0: usize,
+        acc: &[i32],
+        bias: &[i32],
+        residual: Option<&[i8]>,
+        out: &mut [i8],
+    ) {
+        let n = acc.len().min(out.len());
+        let (acc, out) = (&acc[..n], &mut out[..n]);
+        let rq = self.requant.get(c0..c0 + n);
+        let b = bias.get(c0..c0 + n).or(bias.is_empty().then_some(&[][..]));
+        let r = residual.map(|r| r.get(..n));
+        let (Some(rq), Some(b), None | Some(Some(_))) = (rq, b, r) else {
+            // Out-of-range channels or a short run: the per-output path.
+            for (j, (y, &a)) in out.iter_mut().zip(acc).enumerate() {
+                let bj = bias.get(c0 + j).copied().unwrap_or(0);
+                *y = self.apply(
+                    c0 + j,
+                    a.saturating_add(bj),
+                    residual.and_then(|r| r.get(j).copied()),
+                );
+            }
+            return;
+        };
+        let r = r.flatten();
+        let zp = self.zero_point;
+        let bias_at = |j: usize| b.get(j).copied().unwrap_or(0);
+        match (self.residual, self.act) {
+            (None, ActI8::Clamp { min, max }) => run(out, |j| {
+                let a = acc[j].saturating_add(bias_at(j));
+                requantize_i8(a, rq[j], zp).max(min).min(max)
+            }),
+            (None, ActI8::Lut(l)) => run(out, |j| {
+                let a = acc[j].saturating_add(bias_at(j));
+                l.get(requantize_i8(a, rq[j], zp))
+            }),
+            (Some(term), act) => {
+                let t_r = |j: usize| r.and_then(|r| r.get(j)).map_or(0, |&v| term.apply(v));
+                let pre = |j: usize| {
+                    let a = acc[j].saturating_add(bias_at(j));
+                    add2_i8(rq[j].apply(a), t_r(j), zp)
+                };
+                match act {
+                    ActI8::Clamp { min, max } => run(out, |j| pre(j).max(min).min(max)),
+                    ActI8::Lut(l) => run(out, |j| l.get(pre(j))),
+                }
+            }
+        }
+    }
+}
+
+/// `out[j] = f(j)` for every `j` (one loop per specialisation of `f`).
+#[inline(always)]
+fn run(out: &mut [i8], f: impl Fn(usize) -> i8) {
+    for (j, y) in out.iter_mut().enumerate() {
+        *y = f(j);
+    }
 }
 
 #[cfg(test)]
@@ -555,6 +620,53 @@ mod tests {
 
     fn qp(scale: f32, zp: i32) -> QuantParams {
         QuantParams::new(scale, zp).unwrap()
+    }
+
+    /// `apply_run` is `apply` with the bias added saturating, output by
+    /// output, over every branch: residual prepared or not and given or
+    /// not, clamp and LUT activations, an empty / full bias, channels out
+    /// of range (the per-output fallback), accumulators at the i32 ends.
+    #[test]
+    fn apply_run_matches_apply() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let rq: [Requant; 40] =
+            core::array::from_fn(|i| Requant::from_real(1e-4 * (i as f64 + 1.0)).unwrap());
+        let lut = Lut256::for_activation(Activation::Gelu, qp(0.1, 3), qp(0.05, -7));
+        let term = AddTerm::new(qp(0.02, 9), 0.1).unwrap();
+        let bias: [i32; 40] = core::array::from_fn(|_| next() as i32 >> 8);
+        for round in 0..64 {
+            let acc: [i32; 24] = core::array::from_fn(|j| match (round + j) % 7 {
+                0 => i32::MAX,
+                1 => i32::MIN,
+                _ => next() as i32 >> (next() % 24),
+            });
+            let res: [i8; 24] = core::array::from_fn(|_| next() as i8);
+            let act = match round % 3 {
+                0 => ActI8::identity(),
+                1 => ActI8::relu(-5),
+                _ => ActI8::Lut(&lut),
+            };
+            let residual = (round % 2 == 1).then_some(term);
+            let e = EpilogueI8::new(&rq, (round as i32 % 11) - 5, residual, act).unwrap();
+            let b: &[i32] = if round % 4 < 2 { &bias } else { &[] };
+            let r = (round % 8 < 5).then_some(&res[..]);
+            // c0 = 30 runs past the 40 channels: the fallback path.
+            for c0 in [0usize, 5, 16, 30] {
+                let mut got = [0i8; 24];
+                e.apply_run(c0, &acc, b, r, &mut got);
+                for j in 0..24 {
+                    let bj = b.get(c0 + j).copied().unwrap_or(0);
+                    let want = e.apply(c0 + j, acc[j].saturating_add(bj), r.map(|r| r[j]));
+                    assert_eq!(got[j], want, "round {round} c0 {c0} j {j}");
+                }
+            }
+        }
     }
 
     #[test]

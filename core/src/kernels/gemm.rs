@@ -1,15 +1,15 @@
 //! The tiled dense product under the dot-product ops: panels of 16 weight
 //! rows packed once into a stack buffer, 8-row tiles of the input through
-//! the ISA's micro-kernel ([`crate::kernels::isa`]), then per output the
-//! policy's bias and finish. Linear's row parts run through here
-//! ([`DotPolicy::dense`]); conv2d and sparse conv can use
-//! [`for_each_dot_i8`] / [`for_each_dot_f32`] the same way.
+//! the ISA's micro-kernel ([`crate::isa`]), each row run of dot products
+//! handed to the caller (which adds bias and finish). Linear's row parts
+//! (`DotPolicy::dense` in [`crate::kernels::dot`]) and sparse conv's
+//! gathered tiles run through [`for_each_dot_i8`] / [`for_each_dot_f32`].
 //!
 //! Loop order: blocks of input rows that fit L2; per block, every panel of
 //! 16 output channels packed once (4-byte groups: cheap next to the
 //! block's products); per panel, 8-row tiles.
 //!
-//! Results are the per-output loop's ([`dense_ref`]) bit for bit: an int8
+//! Results are the per-output loop's (`dot::dense_ref`) bit for bit: an int8
 //! dot product is an exact integer in any order, and the f32 micro-kernels
 //! keep each output's order (`+0.0`, then `+ x[c] * w[c]` for `c`
 //! ascending), after which bias and finish run in the skeleton's order.
@@ -18,8 +18,7 @@
 //! `k <= 1024` for i8 ([`I8_MAX_K`]), `k <= 256` for f32 ([`F32_MAX_K`]);
 //! deeper layers run the per-output loop (still exact, just scalar).
 
-use crate::kernels::dot::DotPolicy;
-use crate::kernels::isa::{self, rows_fit as fits, Isa, MR, NR, TILE};
+use crate::isa::{self, rows_fit as fits, Isa, MR, NR, TILE};
 
 /// Deepest i8 product the tiled path takes (a 16 KiB packed panel).
 pub const I8_MAX_K: usize = 1024;
@@ -47,48 +46,6 @@ pub struct Dense<'a, I, W> {
     pub weights: &'a [W],
     /// `rows x n` residual elements, if the layer adds one.
     pub residual: Option<&'a [I]>,
-}
-
-/// Outputs `(r, o0 + j)` from their dot products `accs[j]`: per output
-/// the bias if any, then [`DotPolicy::finish`] with the residual element,
-/// stored into `out` (a run of one row, so the row is sliced once).
-#[inline(always)]
-fn emit<P: DotPolicy>(
-    pol: &P,
-    d: &Dense<'_, P::In, P::Weight>,
-    out: &mut [P::Out],
-    r: usize,
-    o0: usize,
-    accs: &[P::Acc],
-) {
-    let at = r * d.n + o0;
-    let Some(ys) = out.get_mut(at..at + accs.len()) else {
-        return;
-    };
-    let res = d.residual.and_then(|s| s.get(at..at + accs.len()));
-    for (j, (y, &acc)) in ys.iter_mut().zip(accs).enumerate() {
-        let o = o0 + j;
-        let acc = match pol.bias(o) {
-            Some(b) => pol.add(acc, b),
-            None => acc,
-        };
-        *y = pol.finish(o, acc, res.and_then(|s| s.get(j).copied()));
-    }
-}
-
-/// The per-output loop (the reference, and every policy's default
-/// [`DotPolicy::dense`]): per row, per output channel `o`, in this order:
-/// [`DotPolicy::dot`] over `c = 0, 1, ...` from [`DotPolicy::zero`], the
-/// bias, [`DotPolicy::finish`].
-pub fn dense_ref<P: DotPolicy>(pol: &P, d: &Dense<'_, P::In, P::Weight>, out: &mut [P::Out]) {
-    for r in 0..d.rows {
-        let xr = d.x.get(r * d.k..(r + 1) * d.k).unwrap_or(&[]);
-        for o in 0..d.n {
-            let wr = d.weights.get(o * d.k..(o + 1) * d.k).unwrap_or(&[]);
-            let acc = pol.dot(pol.zero(), xr, wr);
-            emit(pol, d, out, r, o, &[acc]);
-        }
-    }
 }
 
 /// Bytes of input rows one block keeps hot in L2 while every panel of
@@ -162,7 +119,8 @@ pub fn for_each_dot_i8(
 /// Calls `emit(r, o0, &dots)` for every row and run of up to 16 output
 /// channels (layout and order as [`for_each_dot_i8`]), `dots[j]` the f32
 /// dot product `((+0.0 + x[0] w[0]) + x[1] w[1]) + ...` in channel order,
-/// bit-identical to [`DotPolicy::dot`] of [`crate::kernels::dot::F32Dot`].
+/// bit-identical to `DotPolicy::dot` of
+/// [`F32Dot`](crate::kernels::dot::F32Dot).
 ///
 /// Returns false, having emitted nothing, when `k > F32_MAX_K` or the rows
 /// do not fit `x` / `w`.
@@ -206,44 +164,4 @@ pub fn for_each_dot_f32(
         }
     }
     true
-}
-
-/// [`DotPolicy::dense`] of an int8 policy on a SIMD `isa`: the tiled
-/// product with `zp_in` subtracted per element, then bias and finish.
-/// False (nothing written) when the tiled path does not apply.
-pub(crate) fn dense_i8<P>(
-    pol: &P,
-    isa: Isa,
-    zp_in: i32,
-    d: &Dense<'_, i8, i8>,
-    out: &mut [P::Out],
-) -> bool
-where
-    P: DotPolicy<In = i8, Weight = i8, Acc = i32>,
-{
-    let (k, n) = (d.k, d.n);
-    for_each_dot_i8(
-        isa,
-        d.x,
-        k,
-        d.rows,
-        k,
-        d.weights,
-        k,
-        n,
-        zp_in,
-        |r, o0, accs| emit(pol, d, out, r, o0, accs),
-    )
-}
-
-/// [`DotPolicy::dense`] of an f32 policy on a SIMD `isa` (see
-/// [`dense_i8`]).
-pub(crate) fn dense_f32<P>(pol: &P, isa: Isa, d: &Dense<'_, f32, f32>, out: &mut [P::Out]) -> bool
-where
-    P: DotPolicy<In = f32, Weight = f32, Acc = f32>,
-{
-    let (k, n) = (d.k, d.n);
-    for_each_dot_f32(isa, d.x, k, d.rows, k, d.weights, k, n, |r, o0, accs| {
-        emit(pol, d, out, r, o0, accs)
-    })
 }

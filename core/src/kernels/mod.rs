@@ -20,7 +20,6 @@ pub mod dot;
 pub mod dq;
 pub mod epilogue;
 pub mod gemm;
-pub mod isa;
 pub mod layer_norm;
 pub mod linear;
 pub mod linear_dq;

@@ -75,7 +75,7 @@ pub struct ClipOptions {
     /// Threads (executor parts).
     pub threads: usize,
     /// The kernels' instruction set.
-    pub isa: fourd_core::kernels::isa::Isa,
+    pub isa: fourd_core::isa::Isa,
     /// Timed runs (at least 1).
     pub runs: usize,
     /// Untimed runs before them.

@@ -48,7 +48,7 @@ pub struct KernelOptions {
     /// Thread counts (default 1 and 2).
     pub threads: Vec<usize>,
     /// The kernels' instruction set.
-    pub isa: fourd_core::kernels::isa::Isa,
+    pub isa: fourd_core::isa::Isa,
     /// Timed calls per shape and thread count (at least 1).
     pub runs: usize,
     /// Untimed calls before them.
@@ -295,7 +295,7 @@ fn sparse_cases(
     let mut gbuf = fourd_quant::engine_models::arena_buffer(lidar_geometry_bytes(&cfg, n));
     let mut garena = Arena::new(&mut gbuf);
     // Voxels and kernel maps only: no ISA kernel runs here.
-    let one = bench_pool(1, fourd_core::kernels::isa::Isa::SCALAR)?;
+    let one = bench_pool(1, fourd_core::isa::Isa::SCALAR)?;
     let geom = LidarGeometry::build(&one, &cfg, kept, &mut garena).map_err(fail)?;
     let map = geom
         .stride(0)

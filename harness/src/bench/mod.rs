@@ -17,7 +17,7 @@ pub mod kernels;
 pub mod profile;
 pub mod report;
 
-use fourd_core::kernels::isa::{Isa, IsaKind};
+use fourd_core::isa::{Isa, IsaKind};
 use fourd_threads::ThreadPool;
 use serde::Serialize;
 

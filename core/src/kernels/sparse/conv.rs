@@ -56,10 +56,10 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, Requant};
+use crate::isa::Isa;
 use crate::kernels::dot::{DotLayer, DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, I8LayerConfig};
 use crate::kernels::gemm;
-use crate::kernels::isa::Isa;
 use crate::kernels::sparse::kernel_map::KernelMap;
 
 /// Output rows per gather block (the tile height).
@@ -301,9 +301,17 @@ pub trait GatherPolicy: DotPolicy {
         &'s mut [Self::Tile],
         &'s mut [Self::Out],
     );
-    /// Stores output `y` of block element `b` (index `at` of the part's
-    /// output): into `acc[b]` with `ACC_IN_OUT`, else into `out[at]`.
-    fn store(acc: &mut [Self::Acc], out: &mut [Self::Out], b: usize, at: usize, y: Self::Out);
+    /// Finishes one output row of a block: its `c_out` accumulators
+    /// `acc` and residual run into `out` (the row's outputs; with
+    /// `ACC_IN_OUT` the results replace `acc` and `out` is empty), per
+    /// channel [`DotPolicy::finish`] (with the bias when the policy adds it
+    /// there).
+    fn finish_row(
+        &self,
+        acc: &mut [Self::Acc],
+        residual: Option<&[Self::In]>,
+        out: &mut [Self::Out],
+    );
 }
 
 /// The gather-GEMM-scatter skeleton (see the module docs). Scratch:
@@ -374,13 +382,19 @@ fn run_gathered<P: GatherPolicy>(
                     }
                 });
             }
-            // Row by row (no division per element), `b` ascending as before.
+            // Row by row, channels ascending as before.
             for j in 0..b1 - b0 {
-                for co in 0..c_out {
-                    let b = j * c_out + co;
-                    let y = p.finish(co, acc[b], call.residual_at(b0 + j, co));
-                    P::store(acc, out, b, (b0 - r0) * c_out + b, y);
-                }
+                let a = acc.get_mut(j * c_out..(j + 1) * c_out).unwrap_or(&mut []);
+                let o = b0 + j;
+                let res = call
+                    .residual
+                    .and_then(|r| r.get(o * c_out..(o + 1) * c_out));
+                let at = if P::ACC_IN_OUT {
+                    0..0
+                } else {
+                    (o - r0) * c_out..(o - r0 + 1) * c_out
+                };
+                p.finish_row(a, res, out.get_mut(at).unwrap_or(&mut []));
             }
             b0 = b1;
         }
@@ -627,8 +641,10 @@ impl GatherPolicy for F32Dot<'_> {
         (out, scratch, &mut [])
     }
     #[inline(always)]
-    fn store(acc: &mut [f32], _out: &mut [f32], b: usize, _at: usize, y: f32) {
-        acc[b] = y;
+    fn finish_row(&self, acc: &mut [f32], residual: Option<&[f32]>, _out: &mut [f32]) {
+        for (co, a) in acc.iter_mut().enumerate() {
+            *a = self.finish(co, *a, residual.and_then(|r| r.get(co).copied()));
+        }
     }
 }
 
@@ -645,7 +661,7 @@ fn i8_tile_is_raw(isa: Isa, c_in: usize) -> bool {
 // SIMD sums are the exact ones.
 impl GatherPolicy for I8Dot<'_> {
     /// `x - zp_in` in [-255, 255] (scalar), or 4 raw i8 inputs per element
-    /// (SIMD; the tile's bytes), see [`i8_tile_is_raw`].
+    /// (SIMD; the tile's bytes), as `i8_tile_is_raw` chooses.
     type Tile = i32;
     const ACC_IN_OUT: bool = false;
     #[inline(always)]
@@ -702,8 +718,9 @@ impl GatherPolicy for I8Dot<'_> {
         (acc, tile, out)
     }
     #[inline(always)]
-    fn store(_acc: &mut [i32], out: &mut [i8], _b: usize, at: usize, y: i8) {
-        out[at] = y;
+    /// [`DotPolicy::finish_run`]: the bias and output stage, branch-free.
+    fn finish_row(&self, acc: &mut [i32], residual: Option<&[i8]>, out: &mut [i8]) {
+        self.finish_run(0, acc, residual, out)
     }
 }
 
