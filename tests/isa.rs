@@ -446,6 +446,63 @@ fn linear_f32_bits(isa: Isa, c: &Case) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// The int8 output stage of a run (`EpilogueI8::apply_run`, no residual,
+/// clamp activation: the case with a vector version) against `apply` per
+/// output: accumulators at the i32 ends and around the rounding points,
+/// multipliers over the whole shift range, both zero-point ends, runs of
+/// `c_out` channels from a channel offset (tails of 1..15), bias or none.
+fn epilogue_run(isa: Isa, c: &Case) -> Result<(), TestCaseError> {
+    let mut rng = Rng::new(c.seed);
+    let n = c.c_out + c.rows;
+    let rq: Vec<Requant> = (0..n + 8)
+        .map(|_| {
+            let e = rng.range_i64(-40, 8) as i32;
+            let m = rng.uniform(0.5, 1.0) as f64;
+            Requant::from_real(m * 2f64.powi(e)).unwrap_or(Requant::ZERO)
+        })
+        .collect();
+    let acc: Vec<i32> = (0..n)
+        .map(|j| match (j + c.mode as usize) % 5 {
+            0 => [i32::MIN, i32::MAX, 0, -1, 1][rng.range_i64(0, 4) as usize],
+            1 => rng.range_i64(-1000, 1000) as i32,
+            _ => rng.range_i64(i32::MIN as i64, i32::MAX as i64) as i32,
+        })
+        .collect();
+    let bias: Vec<i32> = if c.residual {
+        Vec::new()
+    } else {
+        (0..n + 8)
+            .map(|_| rng.range_i64(i32::MIN as i64, i32::MAX as i64) as i32)
+            .collect()
+    };
+    let zp = c.zp_out;
+    let (min, max) = match c.pad {
+        0 => (i8::MIN, i8::MAX),
+        1 => (zp.clamp(-128, 127) as i8, i8::MAX),
+        _ => (-3, 90),
+    };
+    let e =
+        fourd_core::kernels::epilogue::EpilogueI8::new(&rq, zp, None, ActI8::Clamp { min, max })
+            .map_err(|e| TestCaseError::fail(format!("{e}")))?;
+    let c0 = c.rows % 8;
+    let mut got = vec![0x55i8; n];
+    e.apply_run(isa, c0, &acc, &bias, None, &mut got);
+    for (j, &g) in got.iter().enumerate() {
+        let b = bias.get(c0 + j).copied().unwrap_or(0);
+        let want = e.apply(c0 + j, acc[j].saturating_add(b), None);
+        if g != want {
+            return fail(format!(
+                "{} epilogue run: channel {} acc {} bias {b} rq {:?} zp {zp}: {g} != {want}",
+                isa.name(),
+                c0 + j,
+                acc[j],
+                rq[c0 + j]
+            ));
+        }
+    }
+    Ok(())
+}
+
 // ---------------------------------------------------------------------------
 // the suite: one module per ISA kind
 // ---------------------------------------------------------------------------
@@ -509,6 +566,10 @@ macro_rules! isa_suite {
                 #[test]
                 fn dense_int8_zero_point() {
                     run_cases(KIND, "dense_int8_zero_point", 64, dense_i8_zero_point);
+                }
+                #[test]
+                fn epilogue_int8_run() {
+                    run_cases(KIND, "epilogue_int8_run", 256, epilogue_run);
                 }
                 #[test]
                 fn linear_f32() {

@@ -445,6 +445,46 @@ pub fn gemm_f32(
     Ok(())
 }
 
+/// The int8 output stage of a run of channels without a residual and
+/// with a clamp activation, on `isa`'s vector unit: `out[j] =
+/// clamp(requantize_i8(acc[j] +sat bias[j], rq[j], zp), min, max)` (an
+/// empty `bias` is none), the scalar results bit for bit. Returns false,
+/// having written nothing, when `isa` has no vector version or the
+/// lengths do not fit; the caller then runs the scalar loop.
+///
+/// Why the vector form is exact: the scalar stage is `sat_i8(sat_i32(x)
+/// +sat zp)` with `x = (acc * M + 2^(n-1)) >> n` in i64; for `|zp| <= 128`
+/// that equals `sat_i8(x + zp)` (any `x` beyond i32 saturates to the same
+/// end either way), which the vector code computes exactly in i64 lanes
+/// and narrows with a saturating `vpmovsqb`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn requant_clamp_i8(
+    isa: Isa,
+    acc: &[i32],
+    bias: &[i32],
+    rq: &[crate::fixedpoint::Requant],
+    zp: i32,
+    min: i8,
+    max: i8,
+    out: &mut [i8],
+) -> bool {
+    let n = out.len();
+    let fits = acc.len() >= n && rq.len() >= n && (bias.is_empty() || bias.len() >= n);
+    if !fits || !(-128..=128).contains(&zp) {
+        return false;
+    }
+    match isa.kind() {
+        #[cfg(target_arch = "x86_64")]
+        IsaKind::Avx512Vnni => {
+            // SAFETY: `isa` proves AVX-512 F/BW/VL; lengths checked above.
+            unsafe { x86::requant_clamp_i8_avx512(acc, bias, rq, zp, min, max, out) };
+            true
+        }
+        _ => false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

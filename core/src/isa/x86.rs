@@ -25,6 +25,7 @@
 use core::arch::x86_64::*;
 
 use super::{NR, TILE};
+use crate::fixedpoint::Requant;
 
 /// Calls `$f::<N>(args)` for the row count `$m` among the listed `N`s (the
 /// const-generic register block; other counts do nothing).
@@ -419,4 +420,96 @@ unsafe fn f32_avx2<const M: usize>(
             _mm256_storeu_ps(p.add(8), tr[1]);
         }
     }
+}
+
+/// The int8 output stage without residual, clamp activation, 16 channels
+/// per step: `out[j] = clamp(sat_i8(requant(sat_i32(acc[j] + bias[j]),
+/// rq[j]) + zp), min, max)`, bit-exact with the scalar `requantize_i8`
+/// (see `isa::requant_clamp_i8` for why `sat_i8(x + zp)` in i64 equals
+/// the scalar's `sat_i8(sat_i32(x) +sat zp)`).
+///
+/// # Safety
+/// The CPU has AVX-512 F/BW/VL; `acc.len() >= out.len()`, `rq.len() >=
+/// out.len()`, and `bias` is empty or `bias.len() >= out.len()`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+pub(super) unsafe fn requant_clamp_i8_avx512(
+    acc: &[i32],
+    bias: &[i32],
+    rq: &[Requant],
+    zp: i32,
+    min: i8,
+    max: i8,
+    out: &mut [i8],
+) {
+    let n = out.len();
+    let (vmin, vmax) = (_mm_set1_epi8(min), _mm_set1_epi8(max));
+    let mut j = 0;
+    while j < n {
+        let len = (n - j).min(16);
+        let m16 = ((1u32 << len) - 1) as u16;
+        // SAFETY: channels j .. j + len <= n of each slice (the contract).
+        let (q0, q1) = unsafe {
+            (
+                requant8(acc, bias, rq, zp, j, len.min(8)),
+                requant8(acc, bias, rq, zp, j + 8, len.saturating_sub(8)),
+            )
+        };
+        let q = _mm_min_epi8(_mm_max_epi8(_mm_unpacklo_epi64(q0, q1), vmin), vmax);
+        // SAFETY: the mask stores only bytes `j .. j + len <= n` of out.
+        unsafe { _mm_mask_storeu_epi8(out.as_mut_ptr().add(j), m16, q) };
+        j += 16;
+    }
+}
+
+/// Channels `at .. at + lanes` (`lanes <= 8`) of [`requant_clamp_i8_avx512`]
+/// before the clamp, in the low `lanes` bytes.
+///
+/// # Safety
+/// AVX-512 F/BW/VL; `at + lanes` within `acc`, `rq` and (if non-empty)
+/// `bias`.
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+#[inline]
+unsafe fn requant8(
+    acc: &[i32],
+    bias: &[i32],
+    rq: &[Requant],
+    zp: i32,
+    at: usize,
+    lanes: usize,
+) -> __m128i {
+    if lanes == 0 {
+        return _mm_setzero_si128();
+    }
+    let m8 = ((1u32 << lanes) - 1) as u8;
+    // SAFETY: masked loads read only lanes < `lanes`, inside the slices.
+    let a = unsafe {
+        _mm512_maskz_cvtepi32_epi64(m8, _mm256_maskz_loadu_epi32(m8, acc.as_ptr().add(at)))
+    };
+    let a = if bias.is_empty() {
+        a
+    } else {
+        // SAFETY: as above (bias is as long as the run when non-empty).
+        let b = unsafe {
+            _mm512_maskz_cvtepi32_epi64(m8, _mm256_maskz_loadu_epi32(m8, bias.as_ptr().add(at)))
+        };
+        // acc +sat bias: exact in i64, then clamped to i32.
+        let lo = _mm512_set1_epi64(i32::MIN as i64);
+        let hi = _mm512_set1_epi64(i32::MAX as i64);
+        _mm512_min_epi64(_mm512_max_epi64(_mm512_add_epi64(a, b), lo), hi)
+    };
+    // (multiplier, shift) pairs: one i64 lane each (Requant is repr(C)).
+    let m16 = ((1u32 << (2 * lanes)) - 1) as u16;
+    // SAFETY: 2 * lanes i32 of `rq[at..]`, inside rq.
+    let p = unsafe { _mm512_maskz_loadu_epi32(m16, rq.as_ptr().add(at).cast::<i32>()) };
+    let shift = _mm512_srai_epi64(p, 32);
+    // Q0.31 x i32: vpmuldq multiplies the low signed 32 bits of each lane
+    // (the multiplier; `a` fits i32), |prod| < 2^62.
+    let prod = _mm512_mul_epi32(a, p);
+    let one = _mm512_set1_epi64(1);
+    let nsh = _mm512_sub_epi64(_mm512_set1_epi64(31), shift);
+    let nsh = _mm512_min_epi64(_mm512_max_epi64(nsh, one), _mm512_set1_epi64(62));
+    let round = _mm512_sllv_epi64(one, _mm512_sub_epi64(nsh, one));
+    let x = _mm512_srav_epi64(_mm512_add_epi64(prod, round), nsh);
+    // sat_i8(x + zp): |x| < 2^61, exact in i64; vpmovsqb saturates.
+    _mm512_cvtsepi64_epi8(_mm512_add_epi64(x, _mm512_set1_epi64(zp as i64)))
 }

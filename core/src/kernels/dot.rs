@@ -77,11 +77,13 @@ pub trait DotPolicy: Sync {
     #[inline]
     fn finish_run(
         &self,
+        isa: Isa,
         o0: usize,
         dots: &[Self::Acc],
         residual: Option<&[Self::In]>,
         out: &mut [Self::Out],
     ) {
+        let _ = isa;
         for (j, (y, &acc)) in out.iter_mut().zip(dots).enumerate() {
             let o = o0 + j;
             let acc = match self.bias(o) {
@@ -216,8 +218,16 @@ impl DotPolicy for I8Dot<'_> {
     }
     /// [`EpilogueI8::apply_run`]: the loop's results, branch-free.
     #[inline]
-    fn finish_run(&self, o0: usize, dots: &[i32], residual: Option<&[i8]>, out: &mut [i8]) {
-        self.epilogue.apply_run(o0, dots, self.bias, residual, out)
+    fn finish_run(
+        &self,
+        isa: Isa,
+        o0: usize,
+        dots: &[i32],
+        residual: Option<&[i8]>,
+        out: &mut [i8],
+    ) {
+        self.epilogue
+            .apply_run(isa, o0, dots, self.bias, residual, out)
     }
     /// The tiled product on a SIMD `isa` (depth up to
     /// [`gemm::I8_MAX_K`]), `sum w x - zp_in sum w` in wrapping i32 (the
@@ -373,6 +383,7 @@ impl<G> DotOp<'_, G, DqLayer<'_>> {
 #[inline(always)]
 fn emit<P: DotPolicy>(
     pol: &P,
+    isa: Isa,
     d: &Dense<'_, P::In, P::Weight>,
     out: &mut [P::Out],
     r: usize,
@@ -384,7 +395,7 @@ fn emit<P: DotPolicy>(
         return;
     };
     let res = d.residual.and_then(|s| s.get(at..at + accs.len()));
-    pol.finish_run(o0, accs, res, ys);
+    pol.finish_run(isa, o0, accs, res, ys);
 }
 
 /// The per-output loop (the reference, and every policy's default
@@ -397,7 +408,7 @@ pub fn dense_ref<P: DotPolicy>(pol: &P, d: &Dense<'_, P::In, P::Weight>, out: &m
         for o in 0..d.n {
             let wr = d.weights.get(o * d.k..(o + 1) * d.k).unwrap_or(&[]);
             let acc = pol.dot(pol.zero(), xr, wr);
-            emit(pol, d, out, r, o, &[acc]);
+            emit(pol, Isa::SCALAR, d, out, r, o, &[acc]);
         }
     }
 }
@@ -426,7 +437,7 @@ where
         k,
         n,
         zp_in,
-        |r, o0, accs| emit(pol, d, out, r, o0, accs),
+        |r, o0, accs| emit(pol, isa, d, out, r, o0, accs),
     )
 }
 
@@ -438,6 +449,6 @@ where
 {
     let (k, n) = (d.k, d.n);
     gemm::for_each_dot_f32(isa, d.x, k, d.rows, k, d.weights, k, n, |r, o0, accs| {
-        emit(pol, d, out, r, o0, accs)
+        emit(pol, isa, d, out, r, o0, accs)
     })
 }

@@ -73,6 +73,7 @@
 
 use crate::error::{check_len, Error, Result};
 use crate::fixedpoint::{requantize_i8, Activation, ChannelScales, Lut256, QuantParams, Requant};
+use crate::isa::{self, Isa};
 
 /// Fractional bits of the common add domain: pre-activation (output) LSBs in
 /// Q19.12 (see the module docs for the headroom / precision argument).
@@ -552,10 +553,13 @@ impl<'a> EpilogueI8<'a> {
     /// added first (saturating; an empty `bias` is none), for `acc` and
     /// the matching `residual` run, into `out`: the same results, with the
     /// choices (residual, activation) and the bounds checks made once per
-    /// run instead of once per output, so the loop is branch-free.
+    /// run instead of once per output, so the loop is branch-free. On an
+    /// `isa` with a vector output stage ([`isa::requant_clamp_i8`]) the
+    /// no-residual clamp case runs there, with the same results.
     #[inline]
     pub fn apply_run(
         &self,
+        isa: Isa,
         c0: usize,
         acc: &[i32],
         bias: &[i32],
@@ -583,10 +587,14 @@ impl<'a> EpilogueI8<'a> {
         let zp = self.zero_point;
         let bias_at = |j: usize| b.get(j).copied().unwrap_or(0);
         match (self.residual, self.act) {
-            (None, ActI8::Clamp { min, max }) => run(out, |j| {
-                let a = acc[j].saturating_add(bias_at(j));
-                requantize_i8(a, rq[j], zp).max(min).min(max)
-            }),
+            (None, ActI8::Clamp { min, max }) => {
+                if !isa::requant_clamp_i8(isa, acc, b, rq, zp, min, max, out) {
+                    run(out, |j| {
+                        let a = acc[j].saturating_add(bias_at(j));
+                        requantize_i8(a, rq[j], zp).max(min).min(max)
+                    })
+                }
+            }
             (None, ActI8::Lut(l)) => run(out, |j| {
                 let a = acc[j].saturating_add(bias_at(j));
                 l.get(requantize_i8(a, rq[j], zp))
@@ -659,7 +667,7 @@ mod tests {
             // c0 = 30 runs past the 40 channels: the fallback path.
             for c0 in [0usize, 5, 16, 30] {
                 let mut got = [0i8; 24];
-                e.apply_run(c0, &acc, b, r, &mut got);
+                e.apply_run(Isa::SCALAR, c0, &acc, b, r, &mut got);
                 for j in 0..24 {
                     let bj = b.get(c0 + j).copied().unwrap_or(0);
                     let want = e.apply(c0 + j, acc[j].saturating_add(bj), r.map(|r| r[j]));

@@ -308,6 +308,7 @@ pub trait GatherPolicy: DotPolicy {
     /// there).
     fn finish_row(
         &self,
+        isa: Isa,
         acc: &mut [Self::Acc],
         residual: Option<&[Self::In]>,
         out: &mut [Self::Out],
@@ -394,7 +395,7 @@ fn run_gathered<P: GatherPolicy>(
                 } else {
                     (o - r0) * c_out..(o - r0 + 1) * c_out
                 };
-                p.finish_row(a, res, out.get_mut(at).unwrap_or(&mut []));
+                p.finish_row(isa, a, res, out.get_mut(at).unwrap_or(&mut []));
             }
             b0 = b1;
         }
@@ -641,7 +642,7 @@ impl GatherPolicy for F32Dot<'_> {
         (out, scratch, &mut [])
     }
     #[inline(always)]
-    fn finish_row(&self, acc: &mut [f32], residual: Option<&[f32]>, _out: &mut [f32]) {
+    fn finish_row(&self, _isa: Isa, acc: &mut [f32], residual: Option<&[f32]>, _out: &mut [f32]) {
         for (co, a) in acc.iter_mut().enumerate() {
             *a = self.finish(co, *a, residual.and_then(|r| r.get(co).copied()));
         }
@@ -719,8 +720,8 @@ impl GatherPolicy for I8Dot<'_> {
     }
     #[inline(always)]
     /// [`DotPolicy::finish_run`]: the bias and output stage, branch-free.
-    fn finish_row(&self, acc: &mut [i32], residual: Option<&[i8]>, out: &mut [i8]) {
-        self.finish_run(0, acc, residual, out)
+    fn finish_row(&self, isa: Isa, acc: &mut [i32], residual: Option<&[i8]>, out: &mut [i8]) {
+        self.finish_run(isa, 0, acc, residual, out)
     }
 }
 
