@@ -474,6 +474,9 @@ pub fn requant_clamp_i8(
     if !fits || !(-128..=128).contains(&zp) {
         return false;
     }
+    // Only x86_64 has a vector version so far.
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (min, max);
     match isa.kind() {
         #[cfg(target_arch = "x86_64")]
         IsaKind::Avx512Vnni => {
