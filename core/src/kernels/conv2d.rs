@@ -71,8 +71,11 @@ use crate::arena::{Arena, ArenaPlan};
 use crate::error::{check_len, check_nonzero, checked_mul, Error, Result};
 use crate::exec::{for_each_row_part, Executor};
 use crate::fixedpoint::{Activation, Requant};
+use crate::isa::MR;
 use crate::kernels::dot::{DotLayer, DotOp, DotPolicy, F32Dot, I8Dot};
 use crate::kernels::epilogue::{prepare_i8_layer, I8LayerConfig};
+use crate::kernels::gemm::{TapProduct, TapTile, MAX_TAP_TILES};
+use heapless::Vec;
 
 /// Output size of a convolution or pooling window along one dimension:
 /// `(input + 2 * pad - k) / stride + 1` (floor), `Some(0)` for `input == 0`,
@@ -308,6 +311,13 @@ impl<'a> Conv2dF32<'a> {
 /// [`DotPolicy::bias`] (or [`DotPolicy::zero`]), then kernel rows `ky`
 /// ascending, each one [`DotPolicy::dot`] over the contiguous valid columns
 /// and channels (padding taps skipped), then [`DotPolicy::finish`].
+///
+/// On a SIMD ISA the pixels whose window is whole along x run that same
+/// order as tap products ([`DotPolicy::tap_dots`]: a tap is a kernel row,
+/// 8 pixels of one output row a tile, up to [`MAX_TAP_TILES`] tiles of
+/// rows with the same kernel rows per call); the border columns, and every
+/// pixel where the policy has no tiled product, run the per-output loop
+/// ([`conv2d_pixel`]).
 fn conv2d_run<P: DotPolicy, E: Executor>(
     exec: &E,
     pol: &P,
@@ -322,37 +332,158 @@ fn conv2d_run<P: DotPolicy, E: Executor>(
         check_len("conv2d.residual", d.output_len, r.len())?;
     }
     check_len("conv2d.output", d.output_len, out.len())?;
-    let (k, c_in, c_out, out_w) = (s.k, s.c_in, s.c_out, d.out_w);
+    let isa = exec.isa();
+    let (c_out, out_w) = (s.c_out, d.out_w);
+    let cols = interior_columns(s, out_w);
     let mut no_scratch: [u8; 0] = [];
     for_each_row_part(exec, d.out_h, out_w * c_out, out, &mut no_scratch, 0, |p| {
-        for (j, oy) in p.rows.clone().enumerate() {
-            let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, k, s.h);
-            for ox in 0..out_w {
-                let (kx_lo, kx_hi) = tap_range(ox, s.stride, s.pad, k, s.w);
-                // Input columns kx_lo..kx_hi of one kernel row are contiguous,
-                // and so are the matching weights: one dot of `span` values.
-                let span = (kx_hi - kx_lo) * c_in;
-                let r_at = (oy * out_w + ox) * c_out;
-                let px = p.out.get_mut((j * out_w + ox) * c_out..).unwrap_or(&mut []);
-                for (co, y) in px.iter_mut().take(c_out).enumerate() {
-                    let mut acc = pol.bias(co).unwrap_or(pol.zero());
-                    if span > 0 {
-                        // span > 0: kx_lo < k and ox*stride + kx_lo >= pad.
-                        let ix0 = ox * s.stride + kx_lo - s.pad;
-                        for ky in ky_lo..ky_hi {
-                            let iy = oy * s.stride + ky - s.pad;
-                            let xs = window(input, (iy * s.w + ix0) * c_in, span);
-                            let ws = window(weights, ((co * k + ky) * k + kx_lo) * c_in, span);
-                            acc = pol.dot(acc, xs, ws);
+        let out = &mut *p.out;
+        let first = p.rows.start;
+        // Tiles of whole windows waiting for one tap product; all share
+        // `ky_range`.
+        let mut tiles: Vec<TapTile, MAX_TAP_TILES> = Vec::new();
+        let mut ky_range = (0, 0);
+        let flush = |tiles: &mut Vec<TapTile, MAX_TAP_TILES>,
+                     ky: (usize, usize),
+                     out: &mut [P::Out]| {
+            if !tiles.is_empty() {
+                let tp = tap_product(s, input, weights, ky);
+                let r0 = first * out_w;
+                let done = pol.tap_dots(isa, &tp, tiles, |id, o0, accs| {
+                    let at = id * c_out + o0;
+                    let n = accs.len();
+                    let res = residual.and_then(|r| r.get(r0 * c_out + at..r0 * c_out + at + n));
+                    if let Some(ys) = out.get_mut(at..at + n) {
+                        pol.finish_started_run(isa, o0, accs, res, ys);
+                    }
+                });
+                if !done {
+                    for t in tiles.iter() {
+                        for id in t.id..t.id + t.m {
+                            let (oy, ox) = (first + id / out_w, id % out_w);
+                            conv2d_pixel(pol, (s, d), weights, input, residual, oy, ox, out, id);
                         }
                     }
-                    let res = residual.and_then(|r| r.get(r_at + co).copied());
-                    *y = pol.finish(co, acc, res);
                 }
             }
+            tiles.clear();
+        };
+        for (j, oy) in p.rows.clone().enumerate() {
+            let ky = tap_range(oy, s.stride, s.pad, s.k, s.h);
+            let mut tiled = 0..0;
+            if !isa.is_scalar() && cols.start < cols.end && ky.0 < ky.1 {
+                if ky != ky_range {
+                    flush(&mut tiles, ky_range, out);
+                    ky_range = ky;
+                }
+                for ox0 in cols.clone().step_by(MR) {
+                    if tiles.is_full() {
+                        flush(&mut tiles, ky_range, out);
+                    }
+                    let x0 =
+                        ((oy * s.stride + ky.0 - s.pad) * s.w + ox0 * s.stride - s.pad) * s.c_in;
+                    let m = (cols.end - ox0).min(MR);
+                    let _ = tiles.push(TapTile {
+                        x0,
+                        m,
+                        id: j * out_w + ox0,
+                    });
+                }
+                tiled = cols.clone();
+            }
+            for ox in (0..out_w).filter(|ox| !tiled.contains(ox)) {
+                conv2d_pixel(
+                    pol,
+                    (s, d),
+                    weights,
+                    input,
+                    residual,
+                    oy,
+                    ox,
+                    out,
+                    j * out_w + ox,
+                );
+            }
         }
+        flush(&mut tiles, ky_range, out);
     });
     Ok(())
+}
+
+/// Output columns whose window lies inside the input along x (no padded
+/// column): `ox * stride >= pad` and `ox * stride - pad + k <= w`.
+fn interior_columns(s: &Conv2dShape, out_w: usize) -> core::ops::Range<usize> {
+    let lo = s.pad.div_ceil(s.stride);
+    let hi = match (s.w + s.pad).checked_sub(s.k) {
+        Some(last) => (last / s.stride + 1).min(out_w),
+        None => 0,
+    };
+    lo..hi.max(lo)
+}
+
+/// The tap product of output pixels with whole windows along x and
+/// kernel rows `ky.0 .. ky.1`: a tap is one kernel row, its `k * c_in`
+/// inputs contiguous in the input and in each output channel's weights.
+fn tap_product<'a, I, W>(
+    s: &Conv2dShape,
+    x: &'a [I],
+    w: &'a [W],
+    ky: (usize, usize),
+) -> TapProduct<'a, I, W> {
+    let row = s.k * s.c_in;
+    TapProduct {
+        x,
+        x_stride: s.stride * s.c_in,
+        x_tap: s.w * s.c_in,
+        depth: row,
+        taps: ky.1 - ky.0,
+        w,
+        w_stride: s.k * row,
+        w0: ky.0 * row,
+        w_tap: row,
+        n: s.c_out,
+    }
+}
+
+/// Output pixel `(oy, ox)` (at `px * c_out` in the part's `out`) by the
+/// per-output loop: per channel the bias, each valid kernel row's
+/// [`DotPolicy::dot`] over its contiguous valid columns, finish.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn conv2d_pixel<P: DotPolicy>(
+    pol: &P,
+    (s, d): (&Conv2dShape, &Conv2dDims),
+    weights: &[P::Weight],
+    input: &[P::In],
+    residual: Option<&[P::In]>,
+    oy: usize,
+    ox: usize,
+    out: &mut [P::Out],
+    px: usize,
+) {
+    let (k, c_in, c_out) = (s.k, s.c_in, s.c_out);
+    let (ky_lo, ky_hi) = tap_range(oy, s.stride, s.pad, k, s.h);
+    let (kx_lo, kx_hi) = tap_range(ox, s.stride, s.pad, k, s.w);
+    // Input columns kx_lo..kx_hi of one kernel row are contiguous, and so
+    // are the matching weights: one dot of `span` values.
+    let span = (kx_hi - kx_lo) * c_in;
+    let r_at = (oy * d.out_w + ox) * c_out;
+    let ys = out.get_mut(px * c_out..).unwrap_or(&mut []);
+    for (co, y) in ys.iter_mut().take(c_out).enumerate() {
+        let mut acc = pol.bias(co).unwrap_or(pol.zero());
+        if span > 0 {
+            // span > 0: kx_lo < k and ox*stride + kx_lo >= pad.
+            let ix0 = ox * s.stride + kx_lo - s.pad;
+            for ky in ky_lo..ky_hi {
+                let iy = oy * s.stride + ky - s.pad;
+                let xs = window(input, (iy * s.w + ix0) * c_in, span);
+                let ws = window(weights, ((co * k + ky) * k + kx_lo) * c_in, span);
+                acc = pol.dot(acc, xs, ws);
+            }
+        }
+        let res = residual.and_then(|r| r.get(r_at + co).copied());
+        *y = pol.finish(co, acc, res);
+    }
 }
 
 /// `s[at..at + len]`, empty when out of range (lengths are checked before

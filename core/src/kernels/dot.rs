@@ -34,7 +34,7 @@ use crate::fixedpoint::Activation;
 use crate::isa::Isa;
 use crate::kernels::dq::{dequant_table, lookup, DqIo};
 use crate::kernels::epilogue::EpilogueI8;
-use crate::kernels::gemm::{self, Dense};
+use crate::kernels::gemm::{self, Dense, TapProduct, TapTile};
 
 /// What one precision does inside a dot-product op. See the module docs.
 /// `Sync` / `Send` because the skeletons run output parts on the
@@ -107,6 +107,46 @@ pub trait DotPolicy: Sync {
         let _ = isa;
         dense_ref(self, d, out)
     }
+    /// Outputs `o0, o0 + 1, ...` of one row from accumulators that already
+    /// hold the bias (started from [`DotPolicy::bias`], or
+    /// [`DotPolicy::zero`] without one, as conv2d's loop starts them) and
+    /// the row's residual run: per output [`DotPolicy::finish`]. That loop
+    /// is the default; a policy may run the whole run at once if the
+    /// results are identical.
+    #[inline]
+    fn finish_started_run(
+        &self,
+        isa: Isa,
+        o0: usize,
+        accs: &[Self::Acc],
+        residual: Option<&[Self::In]>,
+        out: &mut [Self::Out],
+    ) {
+        let _ = isa;
+        for (j, (y, &acc)) in out.iter_mut().zip(accs).enumerate() {
+            *y = self.finish(o0 + j, acc, residual.and_then(|s| s.get(j).copied()));
+        }
+    }
+    /// The tap product `p` of `tiles` on a SIMD `isa`
+    /// ([`gemm::for_each_tap_dot`]), each accumulator started from the
+    /// bias as [`DotPolicy::finish_started_run`] expects; `emit(row, o0,
+    /// accs)` per row and run of channels. Returns false, having emitted
+    /// nothing, when this policy or `isa` has no tiled product (the
+    /// default; the caller then runs its per-output loop).
+    #[inline]
+    fn tap_dots(
+        &self,
+        isa: Isa,
+        p: &TapProduct<'_, Self::In, Self::Weight>,
+        tiles: &[TapTile],
+        emit: impl FnMut(usize, usize, &[Self::Acc]),
+    ) -> bool
+    where
+        Self: Sized,
+    {
+        let _ = (isa, p, tiles, emit);
+        false
+    }
 }
 
 /// The f32 reference: `act(acc [+ residual])`.
@@ -145,6 +185,17 @@ impl DotPolicy for F32Dot<'_> {
         if isa.is_scalar() || !dense_f32(self, isa, d, out) {
             dense_ref(self, d, out)
         }
+    }
+    /// [`gemm::for_each_tap_dot`] from the bias (or `+0.0`) on a SIMD `isa`.
+    fn tap_dots(
+        &self,
+        isa: Isa,
+        p: &TapProduct<'_, f32, f32>,
+        tiles: &[TapTile],
+        emit: impl FnMut(usize, usize, &[f32]),
+    ) -> bool {
+        let start = |o| self.bias(o).unwrap_or(0.0);
+        !isa.is_scalar() && gemm::for_each_tap_dot(isa, p, tiles, 0, start, emit)
     }
 }
 
@@ -237,6 +288,30 @@ impl DotPolicy for I8Dot<'_> {
         if isa.is_scalar() || !dense_i8(self, isa, self.zp_in, d, out) {
             dense_ref(self, d, out)
         }
+    }
+    /// [`EpilogueI8::apply_run`]: [`DotPolicy::bias`] is none, so the
+    /// started accumulators are the dot products `finish_run` takes.
+    #[inline]
+    fn finish_started_run(
+        &self,
+        isa: Isa,
+        o0: usize,
+        accs: &[i32],
+        residual: Option<&[i8]>,
+        out: &mut [i8],
+    ) {
+        self.finish_run(isa, o0, accs, residual, out)
+    }
+    /// [`gemm::for_each_tap_dot`] from 0 with `zp_in` subtracted per
+    /// element, on a SIMD `isa`.
+    fn tap_dots(
+        &self,
+        isa: Isa,
+        p: &TapProduct<'_, i8, i8>,
+        tiles: &[TapTile],
+        emit: impl FnMut(usize, usize, &[i32]),
+    ) -> bool {
+        !isa.is_scalar() && gemm::for_each_tap_dot(isa, p, tiles, self.zp_in, |_| 0, emit)
     }
 }
 
