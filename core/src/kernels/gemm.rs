@@ -194,7 +194,9 @@ fn block_rows(row_bytes: usize) -> usize {
 ///
 /// Returns false, having emitted nothing, when `k > T::MAX_K` or the rows
 /// do not fit `x` / `w`; the caller then runs its per-output loop.
+/// Never inlined, as [`for_each_tap_dot`] (a 16 KiB stack panel).
 #[allow(clippy::too_many_arguments)]
+#[inline(never)]
 pub fn for_each_dot<T: TileElem>(
     isa: Isa,
     x: &[T],
@@ -282,9 +284,12 @@ pub fn for_each_dot_f32(
 // ---------------------------------------------------------------------------
 
 /// Most tiles one [`for_each_tap_dot`] call takes: their accumulators
-/// (8 x 16 x 8 = 1024 values) stay on the stack while the panels of every
-/// tap pass over them.
-pub const MAX_TAP_TILES: usize = 8;
+/// (32 x 8 x 16 = 4096 values, 16 KiB) stay on the stack while the panels
+/// of every tap pass over them, so each panel is packed once per 256
+/// output pixels (packing is a transposing copy, costlier per element
+/// than a multiply-add: at 8 tiles it took about half of a 3x3 layer's
+/// time on 512 channels).
+pub const MAX_TAP_TILES: usize = 32;
 
 /// A product summed over taps, shared by a set of tiles: output `(r, o)`
 /// of a tile whose row 0 starts at `x0` is `init(o) + sum_{t < taps}
@@ -338,6 +343,10 @@ pub struct TapTile {
 /// Returns false, having emitted nothing, when more than
 /// [`MAX_TAP_TILES`] tiles or a tile of more than [`MR`] rows are given,
 /// or a tile's rows or the weights do not fit.
+///
+/// Never inlined: its 32 KiB of stack buffers stay out of the frames of
+/// callers that run the per-output loop instead (the scalar ECU build).
+#[inline(never)]
 pub fn for_each_tap_dot<T: TileElem>(
     isa: Isa,
     p: &TapProduct<'_, T, T>,
