@@ -63,7 +63,12 @@ use crate::kernels::gemm;
 use crate::kernels::sparse::kernel_map::KernelMap;
 
 /// Output rows per gather block (the tile height).
-pub const TILE_ROWS: usize = 64;
+///
+/// 256: at a submanifold layer's ~6 neighbours of 27 offsets a block
+/// gathers about 57 rows per offset, so each offset's weight panels
+/// (packed per block and offset) serve about 7 micro-kernel tiles; at 64
+/// rows packing took most of the time.
+pub const TILE_ROWS: usize = 256;
 
 /// Largest `K * c_in` for which `K * c_in * 255 * 127 <= i32::MAX`.
 pub const MAX_I8_TERMS: usize = (i32::MAX as usize) / (255 * 127);
@@ -273,10 +278,11 @@ pub trait GatherPolicy: DotPolicy {
     /// Writes input row `x` (`c_in` values) as gathered row `t` of the
     /// tile, in the form [`GatherPolicy::tile_gemm`] on `isa` reads.
     fn gather_row(&self, isa: Isa, x: &[Self::In], tile: &mut [Self::Tile], t: usize);
-    /// The block's product at one offset: `emit(t, co, d)` for every
-    /// gathered row `t < rows` and output channel `co < c_out`, `d` the dot
-    /// product of row `t` with `W_k[co]` (`w[co * w_stride ..][..c_in]`)
-    /// from the empty sum, `ci` ascending (f32) or exact (int8).
+    /// The block's product at one offset: `emit(t, co0, ds)` for every
+    /// gathered row `t < rows` and run of output channels `co0 ..` (each
+    /// channel `co < c_out` exactly once), `ds[j]` the dot product of row
+    /// `t` with `W_k[co0 + j]` (`w[co * w_stride ..][..c_in]`) from the
+    /// empty sum, `ci` ascending (f32) or exact (int8).
     #[allow(clippy::too_many_arguments)]
     fn tile_gemm(
         &self,
@@ -287,7 +293,7 @@ pub trait GatherPolicy: DotPolicy {
         w: &[Self::Weight],
         w_stride: usize,
         c_out: usize,
-        emit: impl FnMut(usize, usize, Self::Acc),
+        emit: impl FnMut(usize, usize, &[Self::Acc]),
     );
     /// A part's buffers: (accumulators, tile, output). With `ACC_IN_OUT`
     /// the accumulators are `out` itself and the returned output is empty.
@@ -376,10 +382,13 @@ fn run_gathered<P: GatherPolicy>(
                 // GEMM (cnt x c_in) x W_k^T, scatter-add into the outputs
                 // (each accumulator gets one addition per offset).
                 let (wk, w_stride) = w.offset(k);
-                p.tile_gemm(isa, tile, cnt, c_in, wk, w_stride, c_out, |t, co, d| {
+                p.tile_gemm(isa, tile, cnt, c_in, wk, w_stride, c_out, |t, co0, ds| {
                     let lo = local.get(t).copied().unwrap_or(0) as usize;
-                    if let Some(a) = acc.get_mut(lo * c_out + co) {
-                        *a = p.add(*a, d);
+                    let at = lo * c_out + co0;
+                    if let Some(a) = acc.get_mut(at..at + ds.len()) {
+                        for (a, &d) in a.iter_mut().zip(ds) {
+                            *a = p.add(*a, d);
+                        }
                     }
                 });
             }
@@ -570,14 +579,14 @@ fn tile_gemm_ref<T, W, A>(
     w: &[W],
     w_stride: usize,
     c_out: usize,
-    mut emit: impl FnMut(usize, usize, A),
+    mut emit: impl FnMut(usize, usize, &[A]),
     dot: impl Fn(&[T], &[W]) -> A,
 ) {
     for t in 0..rows {
         let x = tile.get(t * c_in..(t + 1) * c_in).unwrap_or(&[]);
         for co in 0..c_out {
             let wr = w.get(co * w_stride..co * w_stride + c_in).unwrap_or(&[]);
-            emit(t, co, dot(x, wr));
+            emit(t, co, &[dot(x, wr)]);
         }
     }
 }
@@ -609,24 +618,10 @@ impl GatherPolicy for F32Dot<'_> {
         w: &[f32],
         w_stride: usize,
         c_out: usize,
-        mut emit: impl FnMut(usize, usize, f32),
+        mut emit: impl FnMut(usize, usize, &[f32]),
     ) {
         if !isa.is_scalar()
-            && gemm::for_each_dot_f32(
-                isa,
-                tile,
-                c_in,
-                rows,
-                c_in,
-                w,
-                w_stride,
-                c_out,
-                |t, o0, ds| {
-                    for (j, &d) in ds.iter().enumerate() {
-                        emit(t, o0 + j, d);
-                    }
-                },
-            )
+            && gemm::for_each_dot_f32(isa, tile, c_in, rows, c_in, w, w_stride, c_out, &mut emit)
         {
             return;
         }
@@ -684,16 +679,12 @@ impl GatherPolicy for I8Dot<'_> {
         w: &[i8],
         w_stride: usize,
         c_out: usize,
-        mut emit: impl FnMut(usize, usize, i32),
+        mut emit: impl FnMut(usize, usize, &[i32]),
     ) {
         if i8_tile_is_raw(isa, c_in) {
             let raw = bytemuck::cast_slice::<i32, i8>(tile);
             let zp = self.zp_in;
-            let each = |t, o0: usize, ds: &[i32]| {
-                for (j, &d) in ds.iter().enumerate() {
-                    emit(t, o0 + j, d);
-                }
-            };
+            let each = &mut emit;
             if !gemm::for_each_dot_i8(isa, raw, c_in, rows, c_in, w, w_stride, c_out, zp, each) {
                 // Not reached for checked shapes; exact all the same.
                 tile_gemm_ref(raw, rows, c_in, w, w_stride, c_out, emit, |x, w| {
