@@ -13,8 +13,9 @@ use fourd_core::engine::smoke::{
     SMOKE_POINTS, SMOKE_RGB_BYTES,
 };
 use fourd_core::engine::Engine;
-use fourd_core::exec::SingleThread;
+use fourd_core::exec::{SingleThread, WithIsa};
 use fourd_core::graph::backend::I8Backend;
+use fourd_core::isa::Isa;
 use fourd_core::model::Model;
 use fourd_quant::AlignedBytes;
 
@@ -52,9 +53,20 @@ impl SmokeRun {
 }
 
 /// Runs the smoke clips on the int8 engine of the blob `bytes` (any
-/// alignment) built for `cfg`. Errors name the blob (`what`) and the
+/// alignment) built for `cfg`, its kernels on the compiled ISA (what the
+/// firmware's `SingleThread` runs). Errors name the blob (`what`) and the
 /// engine error.
 pub fn run_smoke(bytes: &[u8], cfg: &Config, what: &str) -> Result<SmokeRun, String> {
+    run_smoke_on(bytes, cfg, what, Isa::compiled())
+}
+
+/// [`run_smoke`] with the kernels on `isa` (one part on the calling thread,
+/// as on the firmware): every ISA must give the same lines.
+pub fn run_smoke_on(bytes: &[u8], cfg: &Config, what: &str, isa: Isa) -> Result<SmokeRun, String> {
+    let exec = WithIsa {
+        exec: SingleThread,
+        isa,
+    };
     let aligned = AlignedBytes::new(bytes);
     let model = Model::from_bytes(aligned.as_slice())
         .map_err(|e| format!("{what}: not a valid model blob: {e:?}"))?;
@@ -85,7 +97,7 @@ pub fn run_smoke(bytes: &[u8], cfg: &Config, what: &str) -> Result<SmokeRun, Str
             smoke_clip(k, &cur, &prev, &cams).map_err(|e| format!("smoke clip {k}: {e:?}"))?;
         let mut obs = LayerChecksum::new();
         let out = eng
-            .step_observed(&clip, &SingleThread, &mut obs)
+            .step_observed(&clip, &exec, &mut obs)
             .map_err(|e| format!("{what}: step {k}: {e:?}"))?;
         clips.push(output_checksum(&out));
         layers.push((obs.hash, obs.layers));
