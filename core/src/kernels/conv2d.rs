@@ -312,12 +312,13 @@ impl<'a> Conv2dF32<'a> {
 /// ascending, each one [`DotPolicy::dot`] over the contiguous valid columns
 /// and channels (padding taps skipped), then [`DotPolicy::finish`].
 ///
-/// On a SIMD ISA the pixels whose window is whole along x run that same
-/// order as tap products ([`DotPolicy::tap_dots`]: a tap is a kernel row,
-/// 8 pixels of one output row a tile, up to [`MAX_TAP_TILES`] tiles of
-/// rows with the same kernel rows per call); the border columns, and every
-/// pixel where the policy has no tiled product, run the per-output loop
-/// ([`conv2d_pixel`]).
+/// On a SIMD ISA every pixel with a non-empty window runs that same order
+/// as a tap product ([`DotPolicy::tap_dots`]: a tap is a kernel row's
+/// valid columns): 8 pixels of one output row a tile where the window is
+/// whole along x, 8 rows of one border column a tile elsewhere, up to
+/// [`MAX_TAP_TILES`] tiles of one [`TapKey`] per call. Pixels with empty
+/// windows, every pixel on the scalar ISA, and every pixel where the policy
+/// has no tiled product run the per-output loop ([`conv2d_pixel`]).
 fn conv2d_run<P: DotPolicy, E: Executor>(
     exec: &E,
     pol: &P,
@@ -338,76 +339,126 @@ fn conv2d_run<P: DotPolicy, E: Executor>(
     let mut no_scratch: [u8; 0] = [];
     for_each_row_part(exec, d.out_h, out_w * c_out, out, &mut no_scratch, 0, |p| {
         let out = &mut *p.out;
-        let first = p.rows.start;
-        // Tiles of whole windows waiting for one tap product; all share
-        // `ky_range`.
-        let mut tiles: Vec<TapTile, MAX_TAP_TILES> = Vec::new();
-        let mut ky_range = (0, 0);
-        let flush = |tiles: &mut Vec<TapTile, MAX_TAP_TILES>,
-                     ky: (usize, usize),
-                     out: &mut [P::Out]| {
-            if !tiles.is_empty() {
-                let tp = tap_product(s, input, weights, ky);
-                let r0 = first * out_w;
-                let done = pol.tap_dots(isa, &tp, tiles, |id, o0, accs| {
-                    let at = id * c_out + o0;
-                    let n = accs.len();
-                    let res = residual.and_then(|r| r.get(r0 * c_out + at..r0 * c_out + at + n));
-                    if let Some(ys) = out.get_mut(at..at + n) {
-                        pol.finish_started_run(isa, o0, accs, res, ys);
-                    }
-                });
-                if !done {
-                    for t in tiles.iter() {
-                        for id in t.id..t.id + t.m {
-                            let (oy, ox) = (first + id / out_w, id % out_w);
-                            conv2d_pixel(pol, (s, d), weights, input, residual, oy, ox, out, id);
-                        }
-                    }
-                }
-            }
-            tiles.clear();
+        let (first, rows) = (p.rows.start, p.rows.len());
+        let pixel = |out: &mut [P::Out], id: usize| {
+            let (oy, ox) = (first + id / out_w, id % out_w);
+            conv2d_pixel(pol, (s, d), weights, input, residual, oy, ox, out, id);
         };
-        for (j, oy) in p.rows.clone().enumerate() {
-            let ky = tap_range(oy, s.stride, s.pad, s.k, s.h);
-            let mut tiled = 0..0;
-            if !isa.is_scalar() && cols.start < cols.end && ky.0 < ky.1 {
-                if ky != ky_range {
-                    flush(&mut tiles, ky_range, out);
-                    ky_range = ky;
-                }
-                for ox0 in cols.clone().step_by(MR) {
-                    if tiles.is_full() {
-                        flush(&mut tiles, ky_range, out);
-                    }
-                    let x0 =
-                        ((oy * s.stride + ky.0 - s.pad) * s.w + ox0 * s.stride - s.pad) * s.c_in;
-                    let m = (cols.end - ox0).min(MR);
-                    let _ = tiles.push(TapTile {
-                        x0,
-                        m,
-                        id: j * out_w + ox0,
-                    });
-                }
-                tiled = cols.clone();
+        if isa.is_scalar() {
+            (0..rows * out_w).for_each(|id| pixel(out, id));
+            return;
+        }
+        let flush = |pend: &mut Pending, out: &mut [P::Out]| {
+            if pend.tiles.is_empty() {
+                return;
             }
-            for ox in (0..out_w).filter(|ox| !tiled.contains(ox)) {
-                conv2d_pixel(
-                    pol,
-                    (s, d),
-                    weights,
-                    input,
-                    residual,
-                    oy,
-                    ox,
-                    out,
-                    j * out_w + ox,
-                );
+            let tp = tap_product(s, input, weights, pend.key);
+            let r0 = first * out_w * c_out;
+            let done = pol.tap_dots(isa, &tp, &pend.tiles, |id, o0, accs| {
+                let (at, n) = (id * c_out + o0, accs.len());
+                let res = residual.and_then(|r| r.get(r0 + at..r0 + at + n));
+                if let Some(ys) = out.get_mut(at..at + n) {
+                    pol.finish_started_run(isa, o0, accs, res, ys);
+                }
+            });
+            if !done {
+                for t in pend.tiles.iter() {
+                    (0..t.m).for_each(|r| pixel(out, t.id + r * t.step));
+                }
+            }
+            pend.tiles.clear();
+        };
+        let mut pend = Pending {
+            key: TapKey::default(),
+            tiles: Vec::new(),
+        };
+        let push = |pend: &mut Pending, out: &mut [P::Out], key: TapKey, tile: TapTile| {
+            if key != pend.key || pend.tiles.is_full() {
+                flush(pend, out);
+                pend.key = key;
+            }
+            let _ = pend.tiles.push(tile);
+        };
+        // Whole windows along x: tiles along each output row.
+        for j in 0..rows {
+            let ky = tap_range(first + j, s.stride, s.pad, s.k, s.h);
+            if ky.0 == ky.1 {
+                continue;
+            }
+            let key = TapKey {
+                ky,
+                kx: (0, s.k),
+                vertical: false,
+            };
+            for ox0 in cols.clone().step_by(MR) {
+                let m = (cols.end - ox0).min(MR);
+                let (x0, id) = (tap_x0(s, first + j, ox0, key), j * out_w + ox0);
+                push(&mut pend, out, key, TapTile { x0, m, id, step: 1 });
             }
         }
-        flush(&mut tiles, ky_range, out);
+        // Border columns: tiles down each column, over rows sharing `ky`.
+        for ox in (0..out_w).filter(|ox| !cols.contains(ox)) {
+            let kx = tap_range(ox, s.stride, s.pad, s.k, s.w);
+            let mut j = 0;
+            while j < rows {
+                let ky = tap_range(first + j, s.stride, s.pad, s.k, s.h);
+                let mut m = 1;
+                while m < MR
+                    && j + m < rows
+                    && tap_range(first + j + m, s.stride, s.pad, s.k, s.h) == ky
+                {
+                    m += 1;
+                }
+                if ky.0 < ky.1 && kx.0 < kx.1 {
+                    let key = TapKey {
+                        ky,
+                        kx,
+                        vertical: true,
+                    };
+                    let (x0, id) = (tap_x0(s, first + j, ox, key), j * out_w + ox);
+                    push(
+                        &mut pend,
+                        out,
+                        key,
+                        TapTile {
+                            x0,
+                            m,
+                            id,
+                            step: out_w,
+                        },
+                    );
+                }
+                j += m;
+            }
+        }
+        flush(&mut pend, out);
+        // Empty windows (outputs wholly in the padding): bias and finish.
+        for j in 0..rows {
+            let ky = tap_range(first + j, s.stride, s.pad, s.k, s.h);
+            for ox in 0..out_w {
+                let kx = tap_range(ox, s.stride, s.pad, s.k, s.w);
+                if ky.0 == ky.1 || kx.0 == kx.1 {
+                    pixel(out, j * out_w + ox);
+                }
+            }
+        }
     });
     Ok(())
+}
+
+/// What the pixels of one tap product share: their valid kernel rows and
+/// columns, and whether a tile runs along an output row or down a column.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct TapKey {
+    ky: (usize, usize),
+    kx: (usize, usize),
+    vertical: bool,
+}
+
+/// Tiles waiting for one tap product.
+struct Pending {
+    key: TapKey,
+    tiles: Vec<TapTile, MAX_TAP_TILES>,
 }
 
 /// Output columns whose window lies inside the input along x (no padded
@@ -421,25 +472,40 @@ fn interior_columns(s: &Conv2dShape, out_w: usize) -> core::ops::Range<usize> {
     lo..hi.max(lo)
 }
 
-/// The tap product of output pixels with whole windows along x and
-/// kernel rows `ky.0 .. ky.1`: a tap is one kernel row, its `k * c_in`
-/// inputs contiguous in the input and in each output channel's weights.
+/// Offset in the input of pixel `(oy, ox)`'s first valid tap under `key`
+/// (kernel row `ky.0`, column `kx.0`, channel 0). The key's ranges are the
+/// pixel's own valid taps, so both coordinates are inside the input.
+fn tap_x0(s: &Conv2dShape, oy: usize, ox: usize, key: TapKey) -> usize {
+    let iy = oy * s.stride + key.ky.0 - s.pad;
+    let ix = ox * s.stride + key.kx.0 - s.pad;
+    (iy * s.w + ix) * s.c_in
+}
+
+/// The tap product of the pixels of `key`: a tap is one kernel row's valid
+/// columns, `(kx.1 - kx.0) * c_in` inputs contiguous in the input and in
+/// each output channel's weights; tiles step by the stride along an output
+/// row, or by `stride` input rows down a column.
 fn tap_product<'a, I, W>(
     s: &Conv2dShape,
     x: &'a [I],
     w: &'a [W],
-    ky: (usize, usize),
+    key: TapKey,
 ) -> TapProduct<'a, I, W> {
     let row = s.k * s.c_in;
+    let x_stride = if key.vertical {
+        s.stride * s.w * s.c_in
+    } else {
+        s.stride * s.c_in
+    };
     TapProduct {
         x,
-        x_stride: s.stride * s.c_in,
+        x_stride,
         x_tap: s.w * s.c_in,
-        depth: row,
-        taps: ky.1 - ky.0,
+        depth: (key.kx.1 - key.kx.0) * s.c_in,
+        taps: key.ky.1 - key.ky.0,
         w,
         w_stride: s.k * row,
-        w0: ky.0 * row,
+        w0: key.ky.0 * row + key.kx.0 * s.c_in,
         w_tap: row,
         n: s.c_out,
     }

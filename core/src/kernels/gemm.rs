@@ -322,7 +322,7 @@ pub struct TapProduct<'a, I, W> {
 }
 
 /// Up to [`MR`] rows of a [`TapProduct`]: row 0 at `x0` in its input, the
-/// caller's id of row 0 (rows are `id, id + 1, ...`).
+/// caller's id of row 0 (rows are `id, id + step, id + 2 step, ...`).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct TapTile {
     /// Offset of row 0, tap 0 in the input.
@@ -331,6 +331,8 @@ pub struct TapTile {
     pub m: usize,
     /// The caller's id of row 0.
     pub id: usize,
+    /// Distance of consecutive rows' ids.
+    pub step: usize,
 }
 
 /// Calls `emit(id, o0, &accs)` for every row of every tile (ids from
@@ -393,7 +395,7 @@ pub fn for_each_tap_dot<T: TileElem>(
             for (tile, acc) in tiles.iter().zip(accs.iter_mut()) {
                 for (r, acc_r) in acc.chunks_exact_mut(NR).take(tile.m).enumerate() {
                     T::correct(acc_r, &corr);
-                    emit(tile.id + r, n0, &acc_r[..nn]);
+                    emit(tile.id + r * tile.step, n0, &acc_r[..nn]);
                 }
             }
         }
