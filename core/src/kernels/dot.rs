@@ -179,6 +179,24 @@ impl DotPolicy for F32Dot<'_> {
         };
         self.act.eval(acc)
     }
+    /// The loop with the activation's choice made once per run (ReLU and
+    /// identity inlined): the same operations per output.
+    #[inline]
+    fn finish_run(
+        &self,
+        _isa: Isa,
+        o0: usize,
+        dots: &[f32],
+        residual: Option<&[f32]>,
+        out: &mut [f32],
+    ) {
+        let bias = self.bias.map(|b| b.get(o0..).unwrap_or(&[]));
+        match self.act {
+            Activation::Identity => f32_run(dots, bias, residual, out, |x| x),
+            Activation::Relu => f32_run(dots, bias, residual, out, |x| Activation::Relu.eval(x)),
+            act => f32_run(dots, bias, residual, out, |x| act.eval(x)),
+        }
+    }
     /// The tiled product on a SIMD `isa` (depth up to
     /// [`gemm::F32_MAX_K`]), else the per-output loop; identical bits.
     fn dense(&self, isa: Isa, d: &Dense<'_, f32, f32>, out: &mut [f32]) {
@@ -196,6 +214,28 @@ impl DotPolicy for F32Dot<'_> {
     ) -> bool {
         let start = |o| self.bias(o).unwrap_or(0.0);
         !isa.is_scalar() && gemm::for_each_tap_dot(isa, p, tiles, 0, start, emit)
+    }
+}
+
+/// [`F32Dot::finish_run`] for one activation: per output `d (+ bias[j],
+/// 0.0 past the bias's end as `bias()`) (+ residual[j])`, then `act`.
+#[inline(always)]
+fn f32_run(
+    dots: &[f32],
+    bias: Option<&[f32]>,
+    residual: Option<&[f32]>,
+    out: &mut [f32],
+    act: impl Fn(f32) -> f32,
+) {
+    for (j, (y, &d)) in out.iter_mut().zip(dots).enumerate() {
+        let mut a = d;
+        if let Some(b) = bias {
+            a += b.get(j).copied().unwrap_or(0.0);
+        }
+        if let Some(&r) = residual.and_then(|r| r.get(j)) {
+            a += r;
+        }
+        *y = act(a);
     }
 }
 
