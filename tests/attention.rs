@@ -6,7 +6,7 @@ use fourd_core::exec::{Executor, Sequential, MAX_PARTS};
 use fourd_core::fixedpoint::QuantParams;
 use fourd_core::kernels::attention::{
     attention_f32, attention_f32_scratch_bytes, attention_i8, attention_scratch_bytes,
-    AttentionConfig, AttentionI8, AttentionInputs, AttentionQuant, ATTENTION_MAX_KEYS,
+    AttentionConfig, AttentionI8, AttentionInputs, AttentionQuant, ATTENTION_MAX_KEYS, QK_ROWS,
 };
 use fourd_core::Error;
 use fourd_testkit::rng::Rng;
@@ -663,7 +663,8 @@ fn bad_shapes_and_params() {
     // Scratch: exactly attention_scratch_bytes fits, one byte less does not.
     let parts = ex.part_count(l.tq);
     let need = attention_scratch_bytes(l.nk, parts);
-    assert_eq!(need, 2 * 5 * 4); // i32 logit row per part, exps in place
+    // QK_ROWS i32 logit rows per part, exps in place.
+    assert_eq!(need, 2 * QK_ROWS * 5 * 4);
     assert!(with_arena(need, |a| attention_i8(&ex, &p, &l.inputs_i8(), &mut out, a)).is_ok());
     let r = with_arena(need - 1, |a| {
         attention_i8(&ex, &p, &l.inputs_i8(), &mut out, a)

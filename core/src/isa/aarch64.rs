@@ -11,10 +11,15 @@
 //! int8 NEON 2 rows x 8, `sdot` 4 rows x 4, f32 4 rows x 4).
 
 use core::arch::aarch64::{
-    float32x4_t, int32x4_t, int8x16_t, vaddq_f32, vaddq_s32, vdupq_n_f32, vdupq_n_s32, vget_low_s8,
-    vld1q_f32, vld1q_s32, vld1q_s8, vmovq_n_s32, vmull_high_s8, vmull_s8, vmulq_f32, vpadalq_s16,
-    vpaddq_s32, vreinterpretq_s8_s32, vst1q_f32, vst1q_s32,
+    float32x4_t, float64x2_t, int32x4_t, int64x2_t, int8x16_t, vaddq_f32, vaddq_f64, vaddq_s32,
+    vcvt_f64_f32, vcvt_high_f64_f32, vdupq_n_f32, vdupq_n_f64, vdupq_n_s32, vdupq_n_s64,
+    vget_low_f32, vget_low_s16, vget_low_s32, vget_low_s8, vld1q_f32, vld1q_f64, vld1q_s32,
+    vld1q_s64, vld1q_s8, vmlal_high_s32, vmlal_s32, vmovl_high_s16, vmovl_high_s8, vmovl_s16,
+    vmovl_s8, vmovq_n_s32, vmull_high_s8, vmull_s8, vmulq_f32, vmulq_f64, vpadalq_s16, vpaddq_s32,
+    vreinterpretq_s8_s32, vst1q_f32, vst1q_f64, vst1q_s32, vst1q_s64, vsubq_s32,
 };
+
+use super::PV_TILE;
 use core::arch::asm;
 
 /// Output channels per panel.
@@ -395,6 +400,236 @@ pub(super) unsafe fn gemm_f32_neon(
         // SAFETY: shapes checked; NEON is baseline.
         row_blocks!(m, r, [4, 2, 1], |R| rows_f32::<R>(
             x, x_stride, r, k, data, acc
+        ));
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Attention P.V (lanes = value columns, i64 / f64 accumulators)
+// ---------------------------------------------------------------------------
+//
+// Exactness: int8 `v - zv` in i32 lanes (|zv| <= 2^16) times the
+// broadcast `e_j` with `smlal` (signed 32 x 32 -> 64 multiply-accumulate,
+// wrapping, never the saturating `sqdmlal`): exact products, wrapping i64
+// sums. f32: `v` widened to f64 (exact), `fmul` by the broadcast `p_j` in
+// f64 (exact: 24 + 24 bits), then `fadd`, one addition per key in key
+// order, as the scalar `acc + p * v`. Rows in blocks of 2 (16 + 4 or 16 + 8
+// q-registers).
+
+/// Whether a P.V call's slices hold what the contract promises (checked
+/// again so no pointer below can leave its slice).
+fn pv_shapes_ok(
+    rows: usize,
+    keys: usize,
+    n: usize,
+    (p_stride, p_len): (usize, usize),
+    (v_stride, v_len): (usize, usize),
+) -> bool {
+    let fit = |cnt: usize, stride: usize, len: usize, total: usize| match cnt.checked_sub(1) {
+        None => true,
+        Some(last) => last
+            .checked_mul(stride)
+            .and_then(|o| o.checked_add(len))
+            .is_some_and(|end| end <= total),
+    };
+    rows <= 4 && n <= NR && fit(rows, p_stride, keys, p_len) && fit(keys, v_stride, n, v_len)
+}
+
+/// Value row `v[at .. at + n]`, `n <= 16`, as 16 bytes (0 above `n`).
+///
+/// # Safety
+/// `at + n <= v.len()`, `n <= 16`.
+#[inline(always)]
+unsafe fn v16_i8(v: &[i8], at: usize, n: usize) -> int8x16_t {
+    if n == 16 {
+        // SAFETY: 16 readable bytes at `at` (caller); NEON is baseline.
+        return unsafe { vld1q_s8(v.as_ptr().add(at)) };
+    }
+    let mut b = [0i8; 16];
+    // SAFETY: `at + n <= v.len()`, `n < 16`: both ranges in bounds.
+    unsafe { core::ptr::copy_nonoverlapping(v.as_ptr().add(at), b.as_mut_ptr(), n) };
+    // SAFETY: `b` is 16 bytes.
+    unsafe { vld1q_s8(b.as_ptr()) }
+}
+
+/// Value row `v[at .. at + n]`, `n <= 16`, as 4 q-registers (0.0 above `n`).
+///
+/// # Safety
+/// `at + n <= v.len()`, `n <= 16`.
+#[inline(always)]
+unsafe fn v16_f32(v: &[f32], at: usize, n: usize) -> [float32x4_t; 4] {
+    let mut b = [0f32; 16];
+    let src = if n == 16 {
+        v.as_ptr().wrapping_add(at)
+    } else {
+        // SAFETY: `at + n <= v.len()`, `n < 16`: both ranges in bounds.
+        unsafe { core::ptr::copy_nonoverlapping(v.as_ptr().add(at), b.as_mut_ptr(), n) };
+        b.as_ptr()
+    };
+    // SAFETY: `src` has 16 readable f32 (the row when n == 16, else `b`).
+    unsafe {
+        [
+            vld1q_f32(src),
+            vld1q_f32(src.add(4)),
+            vld1q_f32(src.add(8)),
+            vld1q_f32(src.add(12)),
+        ]
+    }
+}
+
+/// Rows `r0 .. r0 + R` of [`pv_i8_neon`].
+///
+/// # Safety
+/// Shapes checked by [`pv_shapes_ok`]; `r0 + R <= rows`, `|zv| <= 2^16`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn pv_i8_rows<const R: usize>(
+    e: &[i32],
+    e_stride: usize,
+    r0: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    let ep = e.as_ptr();
+    let z = vdupq_n_s32(zv);
+    let mut t: [[int64x2_t; 8]; R] = [[vdupq_n_s64(0); 8]; R];
+    for j in 0..keys {
+        // SAFETY: row j of v holds n <= 16 elements (checked).
+        let x = unsafe { v16_i8(v, j * v_stride, n) };
+        let (lo, hi) = (vmovl_s8(vget_low_s8(x)), vmovl_high_s8(x));
+        let xs: [int32x4_t; 4] = [
+            vsubq_s32(vmovl_s16(vget_low_s16(lo)), z),
+            vsubq_s32(vmovl_high_s16(lo), z),
+            vsubq_s32(vmovl_s16(vget_low_s16(hi)), z),
+            vsubq_s32(vmovl_high_s16(hi), z),
+        ];
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < rows, j < keys: inside that row of e.
+            let ed = vdupq_n_s32(unsafe { *ep.add((r0 + r) * e_stride + j) });
+            for (q, xq) in xs.iter().enumerate() {
+                tr[2 * q] = vmlal_s32(tr[2 * q], vget_low_s32(*xq), vget_low_s32(ed));
+                tr[2 * q + 1] = vmlal_high_s32(tr[2 * q + 1], *xq, ed);
+            }
+        }
+    }
+    let ap = acc.as_mut_ptr();
+    for (r, tr) in t.iter().enumerate() {
+        for (q, tq) in tr.iter().enumerate() {
+            // SAFETY: (r0 + r) * 16 + 2q + 2 <= 64: inside the tile.
+            unsafe {
+                let p = ap.add((r0 + r) * NR + 2 * q);
+                vst1q_s64(p, core::arch::aarch64::vaddq_s64(vld1q_s64(p), *tq));
+            }
+        }
+    }
+}
+
+/// int8 P.V, NEON (see `isa::pv_i8`), bit-identical with the scalar oracle.
+///
+/// # Safety
+/// NEON is present; the caller checked the lengths of `isa::pv_i8` and
+/// `|zv| <= 2^16`. The kernel re-checks the lengths and leaves `acc`
+/// untouched if they fail.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "neon")]
+pub(super) unsafe fn pv_i8_neon(
+    e: &[i32],
+    e_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    if pv_shapes_ok(rows, keys, n, (e_stride, e.len()), (v_stride, v.len())) {
+        // SAFETY: shapes checked; NEON is baseline; |zv| by the caller.
+        row_blocks!(rows, r, [2, 1], |R| pv_i8_rows::<R>(
+            e, e_stride, r, keys, v, v_stride, n, zv, acc
+        ));
+    }
+}
+
+/// Rows `r0 .. r0 + R` of [`pv_f32_neon`].
+///
+/// # Safety
+/// Shapes checked by [`pv_shapes_ok`]; `r0 + R <= rows`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn pv_f32_rows<const R: usize>(
+    p: &[f32],
+    p_stride: usize,
+    r0: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    let (pp, ap) = (p.as_ptr(), acc.as_mut_ptr());
+    let mut t: [[float64x2_t; 8]; R] = [[vdupq_n_f64(0.0); 8]; R];
+    for (r, tr) in t.iter_mut().enumerate() {
+        for (q, tq) in tr.iter_mut().enumerate() {
+            // SAFETY: (r0 + r) * 16 + 2q + 2 <= 64: inside the tile.
+            *tq = unsafe { vld1q_f64(ap.add((r0 + r) * NR + 2 * q)) };
+        }
+    }
+    for j in 0..keys {
+        // SAFETY: row j of v holds n <= 16 elements (checked).
+        let x = unsafe { v16_f32(v, j * v_stride, n) };
+        let xs: [float64x2_t; 8] = core::array::from_fn(|i| {
+            let q = x[i / 2];
+            if i % 2 == 0 {
+                vcvt_f64_f32(vget_low_f32(q))
+            } else {
+                vcvt_high_f64_f32(q)
+            }
+        });
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < rows, j < keys: inside that row of p.
+            let pd = vdupq_n_f64(unsafe { *pp.add((r0 + r) * p_stride + j) } as f64);
+            for (tq, xq) in tr.iter_mut().zip(&xs) {
+                // Separate multiply and add, as the scalar `acc + p * v`.
+                *tq = vaddq_f64(*tq, vmulq_f64(pd, *xq));
+            }
+        }
+    }
+    for (r, tr) in t.iter().enumerate() {
+        for (q, tq) in tr.iter().enumerate() {
+            // SAFETY: (r0 + r) * 16 + 2q + 2 <= 64: inside the tile.
+            unsafe { vst1q_f64(ap.add((r0 + r) * NR + 2 * q), *tq) };
+        }
+    }
+}
+
+/// f32 P.V, NEON (see `isa::pv_f32`), bit-identical with the scalar oracle.
+///
+/// # Safety
+/// NEON is present; the caller checked the lengths of `isa::pv_f32`. The
+/// kernel re-checks them and leaves `acc` untouched if they fail.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "neon")]
+pub(super) unsafe fn pv_f32_neon(
+    p: &[f32],
+    p_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    if pv_shapes_ok(rows, keys, n, (p_stride, p.len()), (v_stride, v.len())) {
+        // SAFETY: shapes checked; NEON is baseline.
+        row_blocks!(rows, r, [2, 1], |R| pv_f32_rows::<R>(
+            p, p_stride, r, keys, v, v_stride, n, acc
         ));
     }
 }

@@ -445,6 +445,140 @@ pub fn gemm_f32(
     Ok(())
 }
 
+/// Most probability rows of one P.V call ([`pv_i8`], [`pv_f32`]).
+pub const PV_ROWS: usize = 4;
+/// Entries of a P.V accumulator tile: `PV_ROWS` rows of `NR` columns,
+/// entry `r * NR + c`.
+pub const PV_TILE: usize = PV_ROWS * NR;
+
+/// Largest `|zv|` the vector P.V kernels take (`v - zv` then fits the
+/// 32-bit multiplier inputs); beyond it [`pv_i8`] runs the scalar oracle.
+const PV_MAX_ZV: u32 = 1 << 16;
+
+/// Checks a P.V call's lengths: `rows <= 4`, `n <= 16`, probability rows
+/// `0..rows` of `keys` at `p_stride` inside `p`, value rows `0..keys` of
+/// `n` at `v_stride` inside `v`.
+fn check_pv(
+    rows: usize,
+    keys: usize,
+    n: usize,
+    (p_stride, p_len): (usize, usize),
+    (v_stride, v_len): (usize, usize),
+) -> Result<()> {
+    if rows > PV_ROWS {
+        return Err(shape("isa.pv.rows", PV_ROWS, rows));
+    }
+    if n > NR {
+        return Err(shape("isa.pv.n", NR, n));
+    }
+    if !rows_fit(rows, p_stride, keys, p_len) {
+        return Err(shape("isa.pv.p", rows.saturating_mul(p_stride), p_len));
+    }
+    if !rows_fit(keys, v_stride, n, v_len) {
+        return Err(shape("isa.pv.v", keys.saturating_mul(v_stride), v_len));
+    }
+    Ok(())
+}
+
+/// Attention's int8 P.V: `acc[r * 16 + c] += sum_{j < keys} e_r[j] *
+/// (v[j * v_stride + c] - zv)` in wrapping i64, `e_r = e[r * e_stride ..]`,
+/// for rows `r < rows <= 4` and columns `c < n <= 16`, keys in ascending
+/// order (every order gives the same wrapping sum; it is exact whenever
+/// the true sum fits i64). Rows `>= rows` untouched, columns `>= n`
+/// unspecified. Runs `isa`'s kernel (the scalar oracle for `|zv| >
+/// 2^16`); every ISA gives the oracle's result.
+///
+/// Errors: `ShapeMismatch` (`isa.pv.*`) when `rows > 4`, `n > 16` or the
+/// rows do not fit `e` / `v`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn pv_i8(
+    isa: Isa,
+    e: &[i32],
+    e_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) -> Result<()> {
+    check_pv(rows, keys, n, (e_stride, e.len()), (v_stride, v.len()))?;
+    if rows == 0 || keys == 0 || n == 0 {
+        return Ok(());
+    }
+    let vec_ok = zv.unsigned_abs() <= PV_MAX_ZV;
+    match isa.kind() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa` proves AVX2 (AVX-VNNI implies it); lengths and
+        // |zv| checked above.
+        IsaKind::Avx2 | IsaKind::AvxVnni if vec_ok => unsafe {
+            x86::pv_i8_avx2(e, e_stride, rows, keys, v, v_stride, n, zv, acc)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa` proves AVX-512 F/BW/VL; lengths and |zv| checked above.
+        IsaKind::Avx512Vnni if vec_ok => unsafe {
+            x86::pv_i8_avx512(e, e_stride, rows, keys, v, v_stride, n, zv, acc)
+        },
+        #[cfg(target_arch = "aarch64")]
+        // SAFETY: NEON is part of every aarch64 target; lengths and |zv|
+        // checked above.
+        IsaKind::Neon | IsaKind::NeonDot if vec_ok => unsafe {
+            aarch64::pv_i8_neon(e, e_stride, rows, keys, v, v_stride, n, zv, acc)
+        },
+        _ => scalar::pv_i8(e, e_stride, rows, keys, v, v_stride, n, zv, acc),
+    }
+    Ok(())
+}
+
+/// Attention's f32 P.V: for `j = 0, 1, ..., keys - 1` in order,
+/// `acc[r * 16 + c] = acc[r * 16 + c] + p[r * p_stride + j] as f64 *
+/// v[j * v_stride + c] as f64` (the product of two f32 is exact in f64;
+/// one rounding per addition), rows `r < rows <= 4`, columns `c < n <=
+/// 16`. Rows `>= rows` untouched, columns `>= n` unspecified. Every ISA
+/// gives the scalar oracle's bits (lanes are columns: each output keeps
+/// its order of additions).
+///
+/// Errors: as [`pv_i8`].
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn pv_f32(
+    isa: Isa,
+    p: &[f32],
+    p_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) -> Result<()> {
+    check_pv(rows, keys, n, (p_stride, p.len()), (v_stride, v.len()))?;
+    if rows == 0 || keys == 0 || n == 0 {
+        return Ok(());
+    }
+    match isa.kind() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa` proves AVX2 (AVX-VNNI implies it); lengths checked above.
+        IsaKind::Avx2 | IsaKind::AvxVnni => unsafe {
+            x86::pv_f32_avx2(p, p_stride, rows, keys, v, v_stride, n, acc)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `isa` proves AVX-512 F/BW/VL; lengths checked above.
+        IsaKind::Avx512Vnni => unsafe {
+            x86::pv_f32_avx512(p, p_stride, rows, keys, v, v_stride, n, acc)
+        },
+        #[cfg(target_arch = "aarch64")]
+        // SAFETY: NEON is part of every aarch64 target; lengths checked above.
+        IsaKind::Neon | IsaKind::NeonDot => unsafe {
+            aarch64::pv_f32_neon(p, p_stride, rows, keys, v, v_stride, n, acc)
+        },
+        _ => scalar::pv_f32(p, p_stride, rows, keys, v, v_stride, n, acc),
+    }
+    Ok(())
+}
+
 /// The int8 output stage of a run of channels without a residual and
 /// with a clamp activation, on `isa`'s vector unit: `out[j] =
 /// clamp(requantize_i8(acc[j] +sat bias[j], rq[j], zp), min, max)` (an

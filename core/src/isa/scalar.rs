@@ -4,7 +4,7 @@
 //! [`super::gemm_f32`]) has checked the lengths, and short slices only
 //! shorten the loops here (never a panic).
 
-use super::{NR, TILE};
+use super::{NR, PV_TILE, TILE};
 
 /// Input row `r` (`k` elements at `x_stride`), empty when out of range.
 #[inline(always)]
@@ -55,6 +55,56 @@ pub fn gemm_f32(
                 s += xv * w;
             }
             *a = s;
+        }
+    }
+}
+
+/// Attention's int8 P.V (see [`super::pv_i8`]): `acc[r * 16 + c] += sum_j
+/// e[r][j] * (v[j][c] - zv)` in wrapping i64, keys ascending.
+#[allow(clippy::too_many_arguments)]
+pub fn pv_i8(
+    e: &[i32],
+    e_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    for (r, acc_r) in acc.chunks_exact_mut(NR).take(rows).enumerate() {
+        let er = x_row(e, r, e_stride, keys);
+        for (j, &ej) in er.iter().enumerate() {
+            let vr = x_row(v, j, v_stride, n);
+            for (a, &vv) in acc_r.iter_mut().zip(vr) {
+                // |v - zv| <= 2^31 + 127: the product fits i64.
+                *a = a.wrapping_add((ej as i64).wrapping_mul(vv as i64 - zv as i64));
+            }
+        }
+    }
+}
+
+/// Attention's f32 P.V (see [`super::pv_f32`]): `acc[r * 16 + c] =
+/// acc[r * 16 + c] + p[r][j] as f64 * v[j][c] as f64`, keys ascending.
+#[allow(clippy::too_many_arguments)]
+pub fn pv_f32(
+    p: &[f32],
+    p_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    for (r, acc_r) in acc.chunks_exact_mut(NR).take(rows).enumerate() {
+        let pr = x_row(p, r, p_stride, keys);
+        for (j, &pj) in pr.iter().enumerate() {
+            let vr = x_row(v, j, v_stride, n);
+            for (a, &vv) in acc_r.iter_mut().zip(vr) {
+                *a += pj as f64 * vv as f64;
+            }
         }
     }
 }

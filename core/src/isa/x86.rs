@@ -24,7 +24,7 @@
 
 use core::arch::x86_64::*;
 
-use super::{NR, TILE};
+use super::{NR, PV_TILE, TILE};
 use crate::fixedpoint::Requant;
 
 /// Calls `$f::<N>(args)` for the row count `$m` among the listed `N`s (the
@@ -512,4 +512,348 @@ unsafe fn requant8(
     let x = _mm512_srav_epi64(_mm512_add_epi64(prod, round), nsh);
     // sat_i8(x + zp): |x| < 2^61, exact in i64; vpmovsqb saturates.
     _mm512_cvtsepi64_epi8(_mm512_add_epi64(x, _mm512_set1_epi64(zp as i64)))
+}
+
+// ---------------------------------------------------------------------------
+// Attention P.V (lanes = value columns, i64 / f64 accumulators)
+// ---------------------------------------------------------------------------
+//
+// Exactness: int8 lanes hold `v - zv` (|zv| <= 2^16, so it fits the low
+// 32 bits `vpmuldq` multiplies) times the broadcast `e_j`, an exact i64
+// product, added in wrapping i64 (the oracle's sum in any order). f32
+// lanes hold `v` widened to f64 (exact) times the broadcast `p_j` in
+// f64 (exact: 24 + 24 bits), then one f64 addition per key in key order,
+// as the scalar `acc + p * v`. Columns `>= n` load as 0 (masked loads or
+// a zeroed copy) and are never read back by the caller.
+
+/// The `n <= 16` bytes of value row `v[at .. at + n]` in an xmm (0 above).
+///
+/// # Safety
+/// `at + n <= v.len()`, `n <= 16`.
+#[inline(always)]
+unsafe fn v16_i8(v: &[i8], at: usize, n: usize) -> __m128i {
+    if n == 16 {
+        // SAFETY: 16 readable bytes at `at` (the caller).
+        return unsafe { _mm_loadu_si128(v.as_ptr().add(at).cast()) };
+    }
+    if n == 8 {
+        // SAFETY: 8 readable bytes at `at` (the caller).
+        return unsafe { _mm_loadl_epi64(v.as_ptr().add(at).cast()) };
+    }
+    let mut b = [0i8; 16];
+    // SAFETY: `at + n <= v.len()` and `n < 16`: both ranges in bounds.
+    unsafe { core::ptr::copy_nonoverlapping(v.as_ptr().add(at), b.as_mut_ptr(), n) };
+    // SAFETY: `b` is 16 bytes.
+    unsafe { _mm_loadu_si128(b.as_ptr().cast()) }
+}
+
+/// int8 P.V on zmm (see `isa::pv_i8`): two zmm of 8 i64 per row.
+///
+/// # Safety
+/// The CPU has AVX-512 F/BW/VL; `rows <= 4`, `n <= 16`, rows `r < rows`
+/// of `keys` at `e_stride` inside `e`, rows `j < keys` of `n` at
+/// `v_stride` inside `v`, `|zv| <= 2^16`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+pub(super) unsafe fn pv_i8_avx512(
+    e: &[i32],
+    e_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    // SAFETY (every arm): same contract as this function, R == rows.
+    unsafe { by_rows!(rows => pv_i8_512(e, e_stride, keys, v, v_stride, n, zv, acc); 1 2 3 4) }
+}
+
+/// [`pv_i8_avx512`] for `R` rows.
+///
+/// # Safety
+/// As [`pv_i8_avx512`] with `rows == R`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+#[inline]
+unsafe fn pv_i8_512<const R: usize>(
+    e: &[i32],
+    e_stride: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    let (ep, vp) = (e.as_ptr(), v.as_ptr());
+    let mask = ((1u32 << n) - 1) as u16;
+    let z = _mm512_set1_epi64(zv as i64);
+    let mut t = [[_mm512_setzero_si512(); 2]; R];
+    for j in 0..keys {
+        // SAFETY: the mask reads bytes `j * v_stride + c`, c < n: inside v.
+        let x = unsafe { _mm_maskz_loadu_epi8(mask, vp.add(j * v_stride)) };
+        let lo = _mm512_sub_epi64(_mm512_cvtepi8_epi64(x), z);
+        let hi = _mm512_sub_epi64(_mm512_cvtepi8_epi64(_mm_srli_si128::<8>(x)), z);
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r < rows, j < keys: inside row r of e.
+            let eb = _mm512_set1_epi64(unsafe { *ep.add(r * e_stride + j) } as i64);
+            tr[0] = _mm512_add_epi64(tr[0], _mm512_mul_epi32(eb, lo));
+            tr[1] = _mm512_add_epi64(tr[1], _mm512_mul_epi32(eb, hi));
+        }
+    }
+    let ap = acc.as_mut_ptr();
+    for (r, tr) in t.iter().enumerate() {
+        for (h, th) in tr.iter().enumerate() {
+            // SAFETY: r < 4, h < 2: inside the 64-entry tile.
+            unsafe {
+                let p = ap.add(r * NR + h * 8);
+                let a = _mm512_loadu_si512(p.cast());
+                _mm512_storeu_si512(p.cast(), _mm512_add_epi64(a, *th));
+            }
+        }
+    }
+}
+
+/// f32 P.V on zmm (see `isa::pv_f32`): two zmm of 8 f64 per row.
+///
+/// # Safety
+/// The CPU has AVX-512 F/BW/VL; lengths as [`pv_i8_avx512`].
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+pub(super) unsafe fn pv_f32_avx512(
+    p: &[f32],
+    p_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    // SAFETY (every arm): same contract as this function, R == rows.
+    unsafe { by_rows!(rows => pv_f32_512(p, p_stride, keys, v, v_stride, n, acc); 1 2 3 4) }
+}
+
+/// [`pv_f32_avx512`] for `R` rows.
+///
+/// # Safety
+/// As [`pv_f32_avx512`] with `rows == R`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+#[inline]
+unsafe fn pv_f32_512<const R: usize>(
+    p: &[f32],
+    p_stride: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    let (pp, vp, ap) = (p.as_ptr(), v.as_ptr(), acc.as_mut_ptr());
+    let mask = ((1u32 << n) - 1) as u16;
+    let mut t = [[_mm512_setzero_pd(); 2]; R];
+    for (r, tr) in t.iter_mut().enumerate() {
+        for (h, th) in tr.iter_mut().enumerate() {
+            // SAFETY: r < 4, h < 2: inside the tile.
+            *th = unsafe { _mm512_loadu_pd(ap.add(r * NR + h * 8)) };
+        }
+    }
+    for j in 0..keys {
+        // SAFETY: the mask reads elements `j * v_stride + c`, c < n: inside v.
+        let x = unsafe { _mm512_maskz_loadu_ps(mask, vp.add(j * v_stride)) };
+        let lo = _mm512_cvtps_pd(_mm512_castps512_ps256(x));
+        let hi = _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(
+            _mm512_castps_pd(x),
+        )));
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r < rows, j < keys: inside row r of p.
+            let pb = _mm512_set1_pd(unsafe { *pp.add(r * p_stride + j) } as f64);
+            tr[0] = _mm512_add_pd(tr[0], _mm512_mul_pd(pb, lo));
+            tr[1] = _mm512_add_pd(tr[1], _mm512_mul_pd(pb, hi));
+        }
+    }
+    for (r, tr) in t.iter().enumerate() {
+        for (h, th) in tr.iter().enumerate() {
+            // SAFETY: r < 4, h < 2: inside the tile.
+            unsafe { _mm512_storeu_pd(ap.add(r * NR + h * 8), *th) };
+        }
+    }
+}
+
+/// int8 P.V on ymm (see `isa::pv_i8`): four ymm of 4 i64 per row, blocks
+/// of up to 2 rows.
+///
+/// # Safety
+/// The CPU has AVX2; lengths as [`pv_i8_avx512`].
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn pv_i8_avx2(
+    e: &[i32],
+    e_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    let mut r0 = 0;
+    while r0 < rows {
+        let b = (rows - r0).min(2);
+        // SAFETY (every arm): rows r0 .. r0 + R <= rows, lengths as this
+        // function's contract.
+        unsafe { by_rows!(b => pv_i8_256(e, e_stride, r0, keys, v, v_stride, n, zv, acc); 1 2) }
+        r0 += b;
+    }
+}
+
+/// Rows `r0 .. r0 + R` of [`pv_i8_avx2`].
+///
+/// # Safety
+/// As [`pv_i8_avx2`] with `r0 + R <= rows`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn pv_i8_256<const R: usize>(
+    e: &[i32],
+    e_stride: usize,
+    r0: usize,
+    keys: usize,
+    v: &[i8],
+    v_stride: usize,
+    n: usize,
+    zv: i32,
+    acc: &mut [i64; PV_TILE],
+) {
+    let ep = e.as_ptr();
+    let z = _mm256_set1_epi64x(zv as i64);
+    let mut t = [[_mm256_setzero_si256(); 4]; R];
+    for j in 0..keys {
+        // SAFETY: row j of v holds n <= 16 elements (the contract).
+        let x = unsafe { v16_i8(v, j * v_stride, n) };
+        let xs = [
+            _mm256_sub_epi64(_mm256_cvtepi8_epi64(x), z),
+            _mm256_sub_epi64(_mm256_cvtepi8_epi64(_mm_srli_si128::<4>(x)), z),
+            _mm256_sub_epi64(_mm256_cvtepi8_epi64(_mm_srli_si128::<8>(x)), z),
+            _mm256_sub_epi64(_mm256_cvtepi8_epi64(_mm_srli_si128::<12>(x)), z),
+        ];
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < rows, j < keys: inside that row of e.
+            let eb = _mm256_set1_epi64x(unsafe { *ep.add((r0 + r) * e_stride + j) } as i64);
+            for (tq, xq) in tr.iter_mut().zip(&xs) {
+                *tq = _mm256_add_epi64(*tq, _mm256_mul_epi32(eb, *xq));
+            }
+        }
+    }
+    let ap = acc.as_mut_ptr();
+    for (r, tr) in t.iter().enumerate() {
+        for (q, tq) in tr.iter().enumerate() {
+            // SAFETY: r0 + r < 4, q < 4: inside the tile.
+            unsafe {
+                let p = ap.add((r0 + r) * NR + q * 4);
+                let a = _mm256_loadu_si256(p.cast());
+                _mm256_storeu_si256(p.cast(), _mm256_add_epi64(a, *tq));
+            }
+        }
+    }
+}
+
+/// f32 P.V on ymm (see `isa::pv_f32`): four ymm of 4 f64 per row, blocks
+/// of up to 2 rows.
+///
+/// # Safety
+/// The CPU has AVX2; lengths as [`pv_i8_avx512`].
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn pv_f32_avx2(
+    p: &[f32],
+    p_stride: usize,
+    rows: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    let mut r0 = 0;
+    while r0 < rows {
+        let b = (rows - r0).min(2);
+        // SAFETY (every arm): rows r0 .. r0 + R <= rows, lengths as this
+        // function's contract.
+        unsafe { by_rows!(b => pv_f32_256(p, p_stride, r0, keys, v, v_stride, n, acc); 1 2) }
+        r0 += b;
+    }
+}
+
+/// The `_mm256_maskload_ps` mask of lanes `c < n` (`n` may exceed 8).
+#[target_feature(enable = "avx2")]
+#[inline]
+fn lanes8(n: usize) -> __m256i {
+    let n = n.min(8) as i32;
+    _mm256_cmpgt_epi32(
+        _mm256_set1_epi32(n),
+        _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+    )
+}
+
+/// Rows `r0 .. r0 + R` of [`pv_f32_avx2`].
+///
+/// # Safety
+/// As [`pv_f32_avx2`] with `r0 + R <= rows`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn pv_f32_256<const R: usize>(
+    p: &[f32],
+    p_stride: usize,
+    r0: usize,
+    keys: usize,
+    v: &[f32],
+    v_stride: usize,
+    n: usize,
+    acc: &mut [f64; PV_TILE],
+) {
+    let (pp, vp, ap) = (p.as_ptr(), v.as_ptr(), acc.as_mut_ptr());
+    let (m0, m1) = (lanes8(n), lanes8(n.saturating_sub(8)));
+    let mut t = [[_mm256_setzero_pd(); 4]; R];
+    for (r, tr) in t.iter_mut().enumerate() {
+        for (q, tq) in tr.iter_mut().enumerate() {
+            // SAFETY: r0 + r < 4, q < 4: inside the tile.
+            *tq = unsafe { _mm256_loadu_pd(ap.add((r0 + r) * NR + q * 4)) };
+        }
+    }
+    for j in 0..keys {
+        let row = vp.wrapping_add(j * v_stride);
+        // SAFETY: the masks read elements `j * v_stride + c`, c < n: inside
+        // v (masked-off lanes are not accessed).
+        let (x0, x1) = unsafe {
+            (
+                _mm256_maskload_ps(row, m0),
+                _mm256_maskload_ps(row.wrapping_add(8), m1),
+            )
+        };
+        let xs = [
+            _mm256_cvtps_pd(_mm256_castps256_ps128(x0)),
+            _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(x0)),
+            _mm256_cvtps_pd(_mm256_castps256_ps128(x1)),
+            _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(x1)),
+        ];
+        for (r, tr) in t.iter_mut().enumerate() {
+            // SAFETY: r0 + r < rows, j < keys: inside that row of p.
+            let pb = _mm256_set1_pd(unsafe { *pp.add((r0 + r) * p_stride + j) } as f64);
+            for (tq, xq) in tr.iter_mut().zip(&xs) {
+                *tq = _mm256_add_pd(*tq, _mm256_mul_pd(pb, *xq));
+            }
+        }
+    }
+    for (r, tr) in t.iter().enumerate() {
+        for (q, tq) in tr.iter().enumerate() {
+            // SAFETY: r0 + r < 4, q < 4: inside the tile.
+            unsafe { _mm256_storeu_pd(ap.add((r0 + r) * NR + q * 4), *tq) };
+        }
+    }
 }

@@ -10,8 +10,8 @@
 //! sum), then `out_c = sum_j p_j v_jc` in index order, blocks of 16
 //! columns, accumulated in f64 and rounded once to f32. So the
 //! output equals `quantize(attention_f32(dequantize(..)))` bit for bit.
-//! Per part scratch: one row of `Nk` f32 logits, the same bytes as the
-//! int8 kernel's `Nk` i32 logits ([`attention_dq_scratch_bytes`] ==
+//! Per part scratch: `QK_ROWS` rows of `Nk` f32 logits, the same bytes as the
+//! int8 kernel's i32 logits ([`attention_dq_scratch_bytes`] ==
 //! [`attention_scratch_bytes`]),
 //! so a kept attention fits the all-int8 arena plan.
 
@@ -87,6 +87,9 @@ pub struct DqAttentionIo {
 impl FloatIo for DqAttentionIo {
     type In = i8;
     type Out = i8;
+    /// K+E tiles and V blocks are dequantised into stack buffers for the
+    /// f32 micro-kernels (the same values the per-element lookups give).
+    const COPIES: bool = true;
     #[inline(always)]
     fn q(&self, x: i8) -> f32 {
         lookup(&self.q, x)
