@@ -19,12 +19,24 @@
 //! keeps the kernel free of an `Nk x D` scratch tensor.
 //!
 //! **Partitioning**: output (query) rows are split into parts through the
-//! executor; each part has its own scratch row of `Nk` logits (and `Nk` int8
-//! probabilities) and computes every head of its rows in a fixed order, so any
-//! part count gives bit-identical output. Scratch comes from an
+//! executor; each part has its own scratch of [`QK_ROWS`] rows of `Nk`
+//! logits (exponentials / probabilities in place) and computes each output
+//! with the per-query arithmetic below, whatever the grouping, so any part
+//! count gives bit-identical output. Scratch comes from an
 //! [`Arena`] frame sized by [`attention_scratch_bytes`] /
 //! [`attention_f32_scratch_bytes`] for `exec.part_count(Tq)` parts (at most
 //! [`MAX_PARTS`](crate::exec::MAX_PARTS)).
+//!
+//! **Vector path** (`exec.isa()`, every ISA bit-identical): a part takes
+//! its queries in groups of up to 16; per head, the group's query slices
+//! are one packed panel of the ISA's gemm ([`isa::pack_i8`] /
+//! [`isa::gemm_i8`], f32 likewise) and the keys stream through it as
+//! 8-row tiles, unpacked (int8 zero points by `sum (q - zq)(k - zke) =
+//! sum qk - zq sum k - zke sum q + d zq zke`, exact in wrapping i32; f32
+//! dots keep the index order from +0.0). P.V runs [`isa::pv_i8`] /
+//! [`isa::pv_f32`] on 4 probability rows x 16 value columns (lanes =
+//! columns, keys in order). The exponentials (integer `exp_q31`, f32
+//! `fmath::exp`) are still per element and now take most of the time.
 //!
 //! # int8
 //! Inputs int8 per tensor with zero points (`QuantParams`); `M` int8 too.
