@@ -225,11 +225,20 @@ pub fn mask_pool<B: Numerics, E: Executor, O: Observer>(
             channels: t,
         };
         B::scatter_mean(ctx.exec, layer, x, pooled)?;
-        // Transpose N_v x T -> T x N_v (exact copies, sequential).
-        for (v, row) in pooled.chunks_exact(t).enumerate() {
-            for (q, &x) in row.iter().enumerate() {
-                if let Some(o) = out.get_mut(q * nv + v) {
-                    *o = x;
+        // Transpose N_v x T -> T x N_v (exact copies, sequential), in
+        // blocks of voxels so both sides stay in cache.
+        const BLOCK: usize = 64;
+        for (b, rows) in pooled.chunks(BLOCK * t).enumerate() {
+            let v0 = b * BLOCK;
+            let nb = rows.len() / t;
+            for (q, orow) in out.chunks_exact_mut(nv).enumerate() {
+                let Some(o) = orow.get_mut(v0..v0 + nb) else {
+                    continue;
+                };
+                for (y, row) in o.iter_mut().zip(rows.chunks_exact(t)) {
+                    if let Some(&x) = row.get(q) {
+                        *y = x;
+                    }
                 }
             }
         }

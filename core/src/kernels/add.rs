@@ -134,15 +134,67 @@ where
     Ok(())
 }
 
+/// Each input's rescaled term for all 256 values (index `q as u8`): the
+/// same [`AddTerm::apply`] values as [`AddI8::eval`], looked up instead of
+/// multiplied per element (2 KiB on the stack, built per call: 512 terms
+/// against the tensor's elements).
+struct AddTables {
+    a: [i32; 256],
+    b: [i32; 256],
+    out_zp: i32,
+    /// The activation clamp (every [`AddI8`] has one: Identity or ReLU).
+    min: i8,
+    max: i8,
+}
+
+impl AddTables {
+    /// `None` for an activation that is not a clamp (not built by
+    /// [`AddI8::prepare`]); then callers use [`AddI8::eval`].
+    fn new(p: &AddI8) -> Option<Self> {
+        let ActI8::Clamp { min, max } = p.act else {
+            return None;
+        };
+        let mut t = AddTables {
+            a: [0; 256],
+            b: [0; 256],
+            out_zp: p.out_zp,
+            min,
+            max,
+        };
+        for q in i8::MIN..=i8::MAX {
+            t.a[q as u8 as usize] = p.a.apply(q);
+            t.b[q as u8 as usize] = p.b.apply(q);
+        }
+        Some(t)
+    }
+
+    /// [`AddI8::eval`] of `(u, v)` by the tables.
+    #[inline(always)]
+    fn eval(&self, u: i8, v: i8) -> i8 {
+        let q = add2_i8(
+            self.a[u as u8 as usize],
+            self.b[v as u8 as usize],
+            self.out_zp,
+        );
+        q.max(self.min).min(self.max)
+    }
+}
+
 /// `out[i] = act(a[i] + b[i])` in int8 (all three the same length).
 pub fn add_i8<E: Executor>(exec: &E, p: &AddI8, a: &[i8], b: &[i8], out: &mut [i8]) -> Result<()> {
-    add_run(exec, a, b, out, |u, v| p.eval(u, v))
+    match AddTables::new(p) {
+        Some(t) => add_run(exec, a, b, out, |u, v| t.eval(u, v)),
+        None => add_run(exec, a, b, out, |u, v| p.eval(u, v)),
+    }
 }
 
 /// `a[i] = act(a[i] + b[i])` in int8, in place (`a` takes the output
 /// parameters `p` was prepared with).
 pub fn add_i8_inplace<E: Executor>(exec: &E, p: &AddI8, a: &mut [i8], b: &[i8]) -> Result<()> {
-    add_run_inplace(exec, a, b, |u, v| p.eval(u, v))
+    match AddTables::new(p) {
+        Some(t) => add_run_inplace(exec, a, b, |u, v| t.eval(u, v)),
+        None => add_run_inplace(exec, a, b, |u, v| p.eval(u, v)),
+    }
 }
 
 /// `out[i] = act(a[i] + b[i])` in f32; `act` Identity or Relu.
@@ -154,7 +206,11 @@ pub fn add_f32<E: Executor>(
     act: Activation,
 ) -> Result<()> {
     check_act(act)?;
-    add_run(exec, a, b, out, |u, v| act.eval(u + v))
+    // One loop per activation, so the element loop has no branch on it.
+    match act {
+        Activation::Relu => add_run(exec, a, b, out, |u, v| Activation::Relu.eval(u + v)),
+        _ => add_run(exec, a, b, out, |u, v| Activation::Identity.eval(u + v)),
+    }
 }
 
 /// `a[i] = act(a[i] + b[i])` in f32, in place; `act` Identity or Relu.
@@ -165,5 +221,40 @@ pub fn add_f32_inplace<E: Executor>(
     act: Activation,
 ) -> Result<()> {
     check_act(act)?;
-    add_run_inplace(exec, a, b, |u, v| act.eval(u + v))
+    match act {
+        Activation::Relu => add_run_inplace(exec, a, b, |u, v| Activation::Relu.eval(u + v)),
+        _ => add_run_inplace(exec, a, b, |u, v| Activation::Identity.eval(u + v)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn qp(scale: f32, zero_point: i32) -> QuantParams {
+        QuantParams { scale, zero_point }
+    }
+
+    /// The tables give [`AddI8::eval`] for every input pair, both
+    /// activations, zero points at both ends and scale ratios around 1.
+    #[test]
+    fn tables_equal_eval_on_every_pair() {
+        let cases = [
+            (qp(0.1, 0), qp(0.1, 0), qp(0.1, 0)),
+            (qp(0.05, -128), qp(0.3, 127), qp(0.07, 3)),
+            (qp(0.9, 127), qp(0.011, -128), qp(0.02, -128)),
+            (qp(1e-3, 5), qp(2e-3, -7), qp(0.5, 127)),
+        ];
+        for (a, b, o) in cases {
+            for act in [Activation::Identity, Activation::Relu] {
+                let p = AddI8::prepare(a, b, o, act).unwrap();
+                let t = AddTables::new(&p).unwrap();
+                for u in i8::MIN..=i8::MAX {
+                    for v in i8::MIN..=i8::MAX {
+                        assert_eq!(t.eval(u, v), p.eval(u, v), "{u} {v} {act:?}");
+                    }
+                }
+            }
+        }
+    }
 }

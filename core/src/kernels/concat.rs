@@ -123,6 +123,11 @@ pub struct ConcatI8 {
     zp_a: i32,
     zp_b: i32,
     zp_out: i32,
+    /// `map_a` of every input value (index `q as u8`), filled at prepare:
+    /// one load per element instead of an i64 requantisation.
+    lut_a: [i8; 256],
+    /// `map_b`'s table likewise.
+    lut_b: [i8; 256],
 }
 
 impl ConcatI8 {
@@ -133,13 +138,31 @@ impl ConcatI8 {
         check_quant_params("concat.a", a)?;
         check_quant_params("concat.b", b)?;
         check_quant_params("concat.out", out)?;
-        Ok(ConcatI8 {
+        let mut p = ConcatI8 {
             rq_a: Requant::from_real(a.scale as f64 / out.scale as f64)?,
             rq_b: Requant::from_real(b.scale as f64 / out.scale as f64)?,
             zp_a: a.zero_point,
             zp_b: b.zero_point,
             zp_out: out.zero_point,
-        })
+            lut_a: [0; 256],
+            lut_b: [0; 256],
+        };
+        for q in i8::MIN..=i8::MAX {
+            p.lut_a[q as u8 as usize] = p.requant_a(q);
+            p.lut_b[q as u8 as usize] = p.requant_b(q);
+        }
+        Ok(p)
+    }
+
+    /// Element `q` of `a` in the output parameters (the tables' source).
+    fn requant_a(&self, q: i8) -> i8 {
+        // q - zp_a in [-255, 255] (Q8.0).
+        requantize_i8(q as i32 - self.zp_a, self.rq_a, self.zp_out)
+    }
+
+    /// Element `q` of `b` in the output parameters.
+    fn requant_b(&self, q: i8) -> i8 {
+        requantize_i8(q as i32 - self.zp_b, self.rq_b, self.zp_out)
     }
 }
 
@@ -148,12 +171,11 @@ impl ConcatPolicy for ConcatI8 {
     type T = i8;
     #[inline(always)]
     fn map_a(&self, q: i8) -> i8 {
-        // q - zp_a in [-255, 255] (Q8.0).
-        requantize_i8(q as i32 - self.zp_a, self.rq_a, self.zp_out)
+        self.lut_a[q as u8 as usize]
     }
     #[inline(always)]
     fn map_b(&self, q: i8) -> i8 {
-        requantize_i8(q as i32 - self.zp_b, self.rq_b, self.zp_out)
+        self.lut_b[q as u8 as usize]
     }
 }
 
@@ -175,4 +197,29 @@ pub fn concat<E: Executor, P: ConcatPolicy>(
 ) -> Result<()> {
     let (fa, fb) = (|x| p.map_a(x), |x| p.map_b(x));
     concat_run(exec, rows, (a, ca, fa), (b, cb, fb), out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tables hold the requantisation of every input value (zero
+    /// points at both ends, equal and unequal scales).
+    #[test]
+    fn tables_equal_requantisation() {
+        let qp = |scale, zero_point| QuantParams { scale, zero_point };
+        let cases = [
+            (qp(0.1, 0), qp(0.1, 0), qp(0.1, 0)),
+            (qp(0.05, -128), qp(0.3, 127), qp(0.07, 3)),
+            (qp(0.9, 127), qp(0.011, -128), qp(0.02, -128)),
+        ];
+        for (a, b, o) in cases {
+            let p = ConcatI8::prepare(a, b, o).unwrap();
+            for q in i8::MIN..=i8::MAX {
+                let wa = requantize_i8(q as i32 - a.zero_point, p.rq_a, o.zero_point);
+                let wb = requantize_i8(q as i32 - b.zero_point, p.rq_b, o.zero_point);
+                assert_eq!((p.map_a(q), p.map_b(q)), (wa, wb), "{q}");
+            }
+        }
+    }
 }

@@ -129,6 +129,11 @@ impl<'a> PosEnc<'a> {
 
     /// Evaluates one centre, calling `put(i, E[i])` for i in 0..D (values in
     /// f64, |.| <= 1). `p` must hold 3 finite, in-range coordinates.
+    ///
+    /// The `D/2` phases (Fourier rows, then depth frequencies) go through
+    /// [`sin_cos_lanes`] [`LANES`] at a time: the same operations as
+    /// [`fmath::sin_cos64`] on each, independent lanes the compiler
+    /// vectorises (its divisions dominate the cost).
     #[inline]
     fn encode(&self, p: &[f32], mut put: impl FnMut(usize, f64)) {
         let r4 = self.dim / 4;
@@ -136,20 +141,110 @@ impl<'a> PosEnc<'a> {
             [x, y, z] => (*x as f64, *y as f64, *z as f64),
             _ => return,
         };
-        for (k, bk) in self.b.chunks_exact(3).enumerate() {
-            // f32 x f32 products are exact in f64.
-            let phase = TAU * (bk[0] as f64 * x + bk[1] as f64 * y + bk[2] as f64 * z);
-            let (s, c) = fmath::sin_cos64(phase);
-            put(k, s);
-            put(r4 + k, c);
-        }
         let r = fmath::sqrt64(x * x + y * y + z * z);
-        for (k, &fk) in self.f.iter().enumerate() {
-            let (s, c) = fmath::sin_cos64(TAU * (fk as f64 * r));
-            put(2 * r4 + k, s);
-            put(3 * r4 + k, c);
+        // Phase j < r4: Fourier row j (outputs j, r4 + j); j >= r4: depth
+        // frequency j - r4 (outputs r4 + j, 2 r4 + j).
+        let phase = |j: usize| -> f64 {
+            if j < r4 {
+                match self.b.get(3 * j..3 * j + 3) {
+                    // f32 x f32 products are exact in f64.
+                    Some(&[b0, b1, b2]) => TAU * (b0 as f64 * x + b1 as f64 * y + b2 as f64 * z),
+                    _ => 0.0,
+                }
+            } else {
+                let fk = self.f.get(j - r4).copied().unwrap_or(0.0);
+                TAU * (fk as f64 * r)
+            }
+        };
+        let n = 2 * r4;
+        let mut j0 = 0;
+        while j0 < n {
+            let mut ph = [0.0f64; LANES];
+            let m = LANES.min(n - j0);
+            for (l, v) in ph.iter_mut().take(m).enumerate() {
+                *v = phase(j0 + l);
+            }
+            let (sv, cv) = sin_cos_lanes(&ph);
+            for l in 0..m {
+                let j = j0 + l;
+                let (si, ci) = if j < r4 {
+                    (j, r4 + j)
+                } else {
+                    (r4 + j, 2 * r4 + j)
+                };
+                put(si, sv[l]);
+                put(ci, cv[l]);
+            }
+            j0 += m;
         }
     }
+}
+
+/// Phases evaluated together by [`sin_cos_lanes`].
+const LANES: usize = 8;
+
+/// Largest |phase| the lane path takes: below it `|x / (pi/2)| < 2^31`, so
+/// the truncation through `i32` equals [`fmath::round64`]'s through `i64`.
+/// Phases inside the module's domain (`< 6.2e5`) are far below.
+const LANE_LIMIT: f64 = 1_000_000_000.0;
+
+/// [`fmath::sin_cos64`] of every lane, bit-identical: the same reduction
+/// (`k = round_half_away(x / (pi/2))`, the two-part pi/2), the same 10-step
+/// Horner recurrences with the same divisors, the same quadrant selection,
+/// each lane on its own, so the loops vectorise. The rounding goes through
+/// `i32` (equal to `round64`'s `i64` for `|x / (pi/2)| < 2^31`); a lane
+/// outside [`LANE_LIMIT`] or non-finite is recomputed by `sin_cos64`
+/// itself.
+#[inline]
+fn sin_cos_lanes(x: &[f64; LANES]) -> ([f64; LANES], [f64; LANES]) {
+    const PIO2_HI: f64 = f64::from_bits(0x3ff9_21fb_5440_0000);
+    const PIO2_LO: f64 = f64::from_bits(0x3dd0_b461_1a62_6331);
+    let mut k = [0.0f64; LANES];
+    let mut r = [0.0f64; LANES];
+    let mut r2 = [0.0f64; LANES];
+    for l in 0..LANES {
+        let q = x[l] / core::f64::consts::FRAC_PI_2;
+        // round64: truncate, then step by the remainder (|q| < 2^31 here;
+        // larger lanes are recomputed below).
+        let t = (q as i32) as f64;
+        let d = q - t;
+        let up = if d >= 0.5 { t + 1.0 } else { t };
+        k[l] = if d <= -0.5 { t - 1.0 } else { up };
+        r[l] = (x[l] - k[l] * PIO2_HI) - k[l] * PIO2_LO;
+        r2[l] = r[l] * r[l];
+    }
+    let mut s = [0.0f64; LANES];
+    let mut c = [0.0f64; LANES];
+    let mut i = 10;
+    while i > 0 {
+        let n = i as f64;
+        let ds = (2.0 * n) * (2.0 * n + 1.0);
+        let dc = (2.0 * n - 1.0) * (2.0 * n);
+        for l in 0..LANES {
+            s[l] = 1.0 - s[l] * r2[l] / ds;
+            c[l] = 1.0 - c[l] * r2[l] / dc;
+        }
+        i -= 1;
+    }
+    let mut so = [0.0f64; LANES];
+    let mut co = [0.0f64; LANES];
+    for l in 0..LANES {
+        let sl = s[l] * r[l];
+        let cl = c[l];
+        // (k as i64).rem_euclid(4) == (k as i32) & 3 for |k| < 2^31.
+        (so[l], co[l]) = match (k[l] as i32) & 3 {
+            0 => (sl, cl),
+            1 => (cl, -sl),
+            2 => (-sl, -cl),
+            _ => (-cl, sl),
+        };
+    }
+    for l in 0..LANES {
+        if !(x[l].abs() < LANE_LIMIT) {
+            (so[l], co[l]) = fmath::sin_cos64(x[l]);
+        }
+    }
+    (so, co)
 }
 
 /// Fills the deterministic default `B` (`3 * dim / 4`) and `f` (`dim / 4`).
@@ -278,4 +373,72 @@ pub fn posenc_i8<E: Executor>(
         }
     });
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::vec;
+
+    fn same(a: f64, b: f64) -> bool {
+        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    /// Every lane equals `fmath::sin_cos64` bit for bit: quadrant and
+    /// rounding boundaries, signed zeros, the domain's ends, beyond the
+    /// lane limit, non-finite values, and a deterministic sweep.
+    #[test]
+    fn lanes_equal_sin_cos64() {
+        let h = core::f64::consts::FRAC_PI_2;
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            1e-300,
+            -1e-300,
+            h,
+            -h,
+            0.5 * h,
+            -0.5 * h,
+            1.5 * h,
+            -1.5 * h,
+            2.5 * h,
+            -2.5 * h,
+            6.2e5,
+            -6.2e5,
+            LANE_LIMIT,
+            -LANE_LIMIT,
+            2.0 * LANE_LIMIT,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        for k in -20..=20 {
+            for e in [-1e-9, 0.0, 1e-9] {
+                xs.push((k as f64 + 0.5) * h * (1.0 + e));
+                xs.push(k as f64 * h * (1.0 + e));
+            }
+        }
+        let mut u: u64 = 0x9e37_79b9_7f4a_7c15;
+        for _ in 0..20_000 {
+            u ^= u << 13;
+            u ^= u >> 7;
+            u ^= u << 17;
+            let t = (u >> 11) as f64 / (1u64 << 53) as f64;
+            xs.push((t - 0.5) * 2.0 * 6.2e5 * t * t);
+        }
+        while xs.len() % LANES != 0 {
+            xs.push(1.0);
+        }
+        for chunk in xs.chunks_exact(LANES) {
+            let mut a = [0.0; LANES];
+            a.copy_from_slice(chunk);
+            let (s, c) = sin_cos_lanes(&a);
+            for l in 0..LANES {
+                let (ws, wc) = fmath::sin_cos64(a[l]);
+                assert!(same(s[l], ws) && same(c[l], wc), "x = {:e}", a[l]);
+            }
+        }
+    }
 }

@@ -221,9 +221,11 @@ impl MeanPolicy for ScatterMeanF32 {
     type T = f32;
     type Acc = f32;
     const ZERO: f32 = 0.0;
+    #[inline(always)]
     fn add(&self, acc: f32, x: f32) -> f32 {
         acc + x
     }
+    #[inline(always)]
     fn mean(&self, acc: f32, count: usize) -> f32 {
         if count == 0 {
             0.0
@@ -237,10 +239,12 @@ impl MeanPolicy for ScatterMeanI8 {
     type T = i8;
     type Acc = i32;
     const ZERO: i32 = 0;
+    #[inline(always)]
     fn add(&self, acc: i32, x: i8) -> i32 {
         // Q31.0; |sum| <= count x 255 < 2^31 (see `check`).
         acc + (x as i32 - self.zp_in)
     }
+    #[inline(always)]
     fn mean(&self, acc: i32, count: usize) -> i8 {
         // count <= MAX_POINTS_PER_VOXEL_I8 (checked below).
         ScatterMeanI8::mean(self, acc, count as u32)
@@ -284,22 +288,39 @@ pub fn scatter_mean<P: MeanPolicy>(
         &mut [] as &mut [u8],
         0,
         |part| {
-            for (j, v) in part.rows.clone().enumerate() {
+            if c_n == 0 {
+                return;
+            }
+            for (v, row) in part.rows.clone().zip(part.out.chunks_exact_mut(c_n)) {
                 let pts = map.points_of(v);
-                let row = &mut part.out[j * c_n..(j + 1) * c_n];
-                for (c, o) in row.iter_mut().enumerate() {
-                    let mut acc = P::ZERO;
+                for (cb, ob) in row.chunks_mut(MEAN_BLOCK).enumerate() {
+                    let c0 = cb * MEAN_BLOCK;
+                    let mut acc = [P::ZERO; MEAN_BLOCK];
+                    let acc = &mut acc[..ob.len()];
                     for &p in pts {
-                        // p < N (built from a length-N index) and c < C.
-                        acc = policy.add(acc, features[p as usize * c_n + c]);
+                        // p < N (built from a length-N index), so in range.
+                        let at = p as usize * c_n + c0;
+                        let Some(src) = features.get(at..at + ob.len()) else {
+                            continue;
+                        };
+                        for (a, &x) in acc.iter_mut().zip(src) {
+                            *a = policy.add(*a, x);
+                        }
                     }
-                    *o = policy.mean(acc, pts.len());
+                    for (o, &a) in ob.iter_mut().zip(acc.iter()) {
+                        *o = policy.mean(a, pts.len());
+                    }
                 }
             }
         },
     );
     Ok(())
 }
+
+/// Channels accumulated at once (a stack block of accumulators): each
+/// point adds its whole feature row slice into them, a vectorisable loop;
+/// every channel still sums its points in ascending order from zero.
+const MEAN_BLOCK: usize = 64;
 
 /// Prepared parameters of the int8 scatter-mean (one-time float math).
 ///

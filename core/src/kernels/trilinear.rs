@@ -294,6 +294,28 @@ pub fn trilinear_weights<T: From<TrilinearCorners> + Send>(
     }
 }
 
+/// The Q0.15 table of an f32 table built by [`trilinear_weights`]:
+/// `out[i] = TrilinearCornersQ15::from_f32(&table[i])`, which is exactly
+/// what [`trilinear_weights_q15`] writes for the same points (it quantises
+/// the same f32 corners), without the second round of voxel lookups. Rows
+/// split through `exec`. `ShapeMismatch` (`"trilinear.q15_table"`) unless
+/// both tables have the same length.
+pub fn trilinear_q15_from_f32(
+    exec: &impl Executor,
+    table: &[TrilinearCorners],
+    out: &mut [TrilinearCornersQ15],
+) -> Result<()> {
+    check_len("trilinear.q15_table", table.len(), out.len())?;
+    let n = out.len();
+    for_each_row_part(exec, n, 1, out, &mut [] as &mut [u8], 0, |part| {
+        let src = table.get(part.rows.clone()).unwrap_or(&[]);
+        for (o, c) in part.out.iter_mut().zip(src) {
+            *o = TrilinearCornersQ15::from_f32(c);
+        }
+    });
+    Ok(())
+}
+
 /// [`trilinear_weights`] of an f32 table.
 pub use self::trilinear_weights as trilinear_weights_f32;
 /// [`trilinear_weights`] of a Q0.15 table.
@@ -339,12 +361,16 @@ trait GatherPolicy: Sync {
     type T: Copy + Send + Sync;
     /// Accumulator of one point channel.
     type Acc: Copy;
+    /// A corner's weight as the multiply takes it.
+    type W: Copy;
     /// The corner indices of a row.
     fn index(c: &Self::Corners) -> [u32; 8];
+    /// The weight of corner `k` (< 8).
+    fn weight(c: &Self::Corners, k: usize) -> Self::W;
     /// The empty sum.
     const ZERO: Self::Acc;
-    /// `acc + weight_k x x` for present corner `k`.
-    fn mac(&self, acc: Self::Acc, c: &Self::Corners, k: usize, x: Self::T) -> Self::Acc;
+    /// `acc + w x x` for a present corner of weight `w`.
+    fn mac(&self, acc: Self::Acc, w: Self::W, x: Self::T) -> Self::Acc;
     /// The output element of a finished sum.
     fn finish(&self, acc: Self::Acc) -> Self::T;
 }
@@ -356,14 +382,20 @@ impl GatherPolicy for GatherF32 {
     type Corners = TrilinearCorners;
     type T = f32;
     type Acc = f32;
+    type W = f32;
     fn index(c: &TrilinearCorners) -> [u32; 8] {
         c.index
     }
+    #[inline(always)]
+    fn weight(c: &TrilinearCorners, k: usize) -> f32 {
+        c.weight.get(k).copied().unwrap_or(0.0)
+    }
     const ZERO: f32 = 0.0;
     #[inline(always)]
-    fn mac(&self, acc: f32, c: &TrilinearCorners, k: usize, x: f32) -> f32 {
-        acc + c.weight[k] * x
+    fn mac(&self, acc: f32, w: f32, x: f32) -> f32 {
+        acc + w * x
     }
+    #[inline(always)]
     fn finish(&self, acc: f32) -> f32 {
         acc
     }
@@ -373,19 +405,31 @@ impl GatherPolicy for TrilinearI8 {
     type Corners = TrilinearCornersQ15;
     type T = i8;
     type Acc = i32;
+    type W = i32;
     fn index(c: &TrilinearCornersQ15) -> [u32; 8] {
         c.index
     }
+    #[inline(always)]
+    fn weight(c: &TrilinearCornersQ15, k: usize) -> i32 {
+        c.weight.get(k).map_or(0, |&w| w as i32)
+    }
     const ZERO: i32 = 0;
     #[inline(always)]
-    fn mac(&self, acc: i32, c: &TrilinearCornersQ15, k: usize, x: i8) -> i32 {
+    fn mac(&self, acc: i32, w: i32, x: i8) -> i32 {
         // Q17.15, |acc| < 8 x 2^16 x 255 < 2^27.
-        acc + c.weight[k] as i32 * (x as i32 - self.zp_in)
+        acc + w * (x as i32 - self.zp_in)
     }
+    #[inline(always)]
     fn finish(&self, acc: i32) -> i8 {
         requantize_i8(acc, self.rq, self.zp_out)
     }
 }
+
+/// Channels accumulated at once (a stack block of accumulators): each
+/// present corner adds its whole feature row slice into them, a
+/// vectorisable loop; the per-channel sum order (corners in order, from
+/// zero) is the same as one channel at a time.
+const GATHER_BLOCK: usize = 64;
 
 /// The one gather loop: output point rows split through `exec`, each
 /// channel summing its present corners in corner order.
@@ -408,20 +452,34 @@ fn gather<P: GatherPolicy>(
         out.len(),
     )?;
     let c_n = channels;
+    if c_n == 0 {
+        return Ok(());
+    }
     for_each_row_part(exec, n, c_n, out, &mut [] as &mut [u8], 0, |part| {
-        for (j, i) in part.rows.clone().enumerate() {
-            let t = &table[i];
+        let rows = table.get(part.rows.clone()).unwrap_or(&[]);
+        for (t, row) in rows.iter().zip(part.out.chunks_exact_mut(c_n)) {
             let index = P::index(t);
-            let row = &mut part.out[j * c_n..(j + 1) * c_n];
-            for (c, o) in row.iter_mut().enumerate() {
-                let mut acc = P::ZERO;
+            for (cb, ob) in row.chunks_mut(GATHER_BLOCK).enumerate() {
+                let c0 = cb * GATHER_BLOCK;
+                let mut acc = [P::ZERO; GATHER_BLOCK];
+                let acc = &mut acc[..ob.len()];
                 for (k, &v) in index.iter().enumerate() {
-                    if v != NO_VOXEL {
-                        // v < n_voxels (checked), c < channels.
-                        acc = policy.mac(acc, t, k, voxel_features[v as usize * c_n + c]);
+                    if v == NO_VOXEL {
+                        continue;
+                    }
+                    // v < n_voxels (checked), so the slice is in range.
+                    let at = v as usize * c_n + c0;
+                    let Some(src) = voxel_features.get(at..at + ob.len()) else {
+                        continue;
+                    };
+                    let w = P::weight(t, k);
+                    for (a, &x) in acc.iter_mut().zip(src) {
+                        *a = policy.mac(*a, w, x);
                     }
                 }
-                *o = policy.finish(acc);
+                for (o, &a) in ob.iter_mut().zip(acc.iter()) {
+                    *o = policy.finish(a);
+                }
             }
         }
     });

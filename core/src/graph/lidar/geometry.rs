@@ -45,7 +45,8 @@ use crate::kernels::sparse::kernel_map::{
 };
 use crate::kernels::sparse::voxelize::{voxelize, VoxelGrid, NO_VOXEL};
 use crate::kernels::trilinear::{
-    trilinear_weights_f32, trilinear_weights_q15, TrilinearCorners, TrilinearCornersQ15,
+    trilinear_q15_from_f32, trilinear_weights_f32, trilinear_weights_q15, TrilinearCorners,
+    TrilinearCornersQ15,
 };
 
 /// Number of strides (1, 2, 4, 8, 16).
@@ -400,7 +401,10 @@ impl<'a> LidarGeometry<'a> {
                 if tables.f32() {
                     trilinear_weights_f32(exec, flat, 3, vs, nv, h, tf)?;
                 }
-                if tables.q15() {
+                if tables.f32() && tables.q15() {
+                    // The same corners quantised, without a second lookup.
+                    trilinear_q15_from_f32(exec, tf, tq)?;
+                } else if tables.q15() {
                     trilinear_weights_q15(exec, flat, 3, vs, nv, h, tq)?;
                 }
                 tf_out[slot] = tf;
