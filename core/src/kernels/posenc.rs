@@ -127,15 +127,17 @@ impl<'a> PosEnc<'a> {
         self.dim
     }
 
-    /// Evaluates one centre, calling `put(i, E[i])` for i in 0..D (values in
-    /// f64, |.| <= 1). `p` must hold 3 finite, in-range coordinates.
+    /// Evaluates one centre, calling `put(i, v)` with runs `v` of at most
+    /// [`LANES`] consecutive values `E[i..i + v.len()]` (in f64, |.| <= 1)
+    /// that together cover `0..D` once. `p` must hold 3 finite, in-range
+    /// coordinates.
     ///
     /// The `D/2` phases (Fourier rows, then depth frequencies) go through
     /// [`sin_cos_lanes`] [`LANES`] at a time: the same operations as
     /// [`fmath::sin_cos64`] on each, independent lanes the compiler
     /// vectorises (its divisions dominate the cost).
     #[inline]
-    fn encode(&self, p: &[f32], mut put: impl FnMut(usize, f64)) {
+    fn encode(&self, p: &[f32], mut put: impl FnMut(usize, &[f64])) {
         let r4 = self.dim / 4;
         let (x, y, z) = match p {
             [x, y, z] => (*x as f64, *y as f64, *z as f64),
@@ -143,7 +145,8 @@ impl<'a> PosEnc<'a> {
         };
         let r = fmath::sqrt64(x * x + y * y + z * z);
         // Phase j < r4: Fourier row j (outputs j, r4 + j); j >= r4: depth
-        // frequency j - r4 (outputs r4 + j, 2 r4 + j).
+        // frequency j - r4 (outputs r4 + j, 2 r4 + j). A run never crosses
+        // r4, so its sines and its cosines are each contiguous.
         let phase = |j: usize| -> f64 {
             if j < r4 {
                 match self.b.get(3 * j..3 * j + 3) {
@@ -159,24 +162,36 @@ impl<'a> PosEnc<'a> {
         let n = 2 * r4;
         let mut j0 = 0;
         while j0 < n {
+            let end = if j0 < r4 { r4 } else { n };
+            let m = LANES.min(end - j0);
             let mut ph = [0.0f64; LANES];
-            let m = LANES.min(n - j0);
             for (l, v) in ph.iter_mut().take(m).enumerate() {
                 *v = phase(j0 + l);
             }
             let (sv, cv) = sin_cos_lanes(&ph);
-            for l in 0..m {
-                let j = j0 + l;
-                let (si, ci) = if j < r4 {
-                    (j, r4 + j)
-                } else {
-                    (r4 + j, 2 * r4 + j)
-                };
-                put(si, sv[l]);
-                put(ci, cv[l]);
-            }
+            let (si, ci) = if j0 < r4 {
+                (j0, r4 + j0)
+            } else {
+                (r4 + j0, 2 * r4 + j0)
+            };
+            put(si, &sv[..m]);
+            put(ci, &cv[..m]);
             j0 += m;
         }
+    }
+}
+
+/// [`fmath::round64`] (half away from zero) for `|q| < 2^31`, through `i32`
+/// (which vectorises; `round64` truncates through `i64`, equal here).
+#[inline(always)]
+fn round_small(q: f64) -> f64 {
+    let t = (q as i32) as f64;
+    let d = q - t;
+    let up = if d >= 0.5 { t + 1.0 } else { t };
+    if d <= -0.5 {
+        t - 1.0
+    } else {
+        up
     }
 }
 
@@ -203,13 +218,8 @@ fn sin_cos_lanes(x: &[f64; LANES]) -> ([f64; LANES], [f64; LANES]) {
     let mut r = [0.0f64; LANES];
     let mut r2 = [0.0f64; LANES];
     for l in 0..LANES {
-        let q = x[l] / core::f64::consts::FRAC_PI_2;
-        // round64: truncate, then step by the remainder (|q| < 2^31 here;
-        // larger lanes are recomputed below).
-        let t = (q as i32) as f64;
-        let d = q - t;
-        let up = if d >= 0.5 { t + 1.0 } else { t };
-        k[l] = if d <= -0.5 { t - 1.0 } else { up };
+        // |q| < 2^31 here; larger lanes are recomputed below.
+        k[l] = round_small(x[l] / core::f64::consts::FRAC_PI_2);
         r[l] = (x[l] - k[l] * PIO2_HI) - k[l] * PIO2_LO;
         r2[l] = r[l] * r[l];
     }
@@ -335,7 +345,13 @@ pub fn posenc_f32<E: Executor>(
     for_each_row_part(exec, n, dim, out, &mut no_scratch, 0, |part| {
         for (o, r) in part.out.chunks_exact_mut(dim).zip(part.rows.clone()) {
             // r < n and centres.len() == 3 n.
-            pe.encode(&centres[3 * r..3 * r + 3], |i, v| o[i] = v as f32);
+            pe.encode(&centres[3 * r..3 * r + 3], |i, v| {
+                if let Some(o) = o.get_mut(i..i + v.len()) {
+                    for (y, &e) in o.iter_mut().zip(v) {
+                        *y = e as f32;
+                    }
+                }
+            });
         }
     });
     Ok(())
@@ -365,10 +381,15 @@ pub fn posenc_i8<E: Executor>(
     for_each_row_part(exec, n, dim, out, &mut no_scratch, 0, |part| {
         for (o, r) in part.out.chunks_exact_mut(dim).zip(part.rows.clone()) {
             pe.encode(&centres[3 * r..3 * r + 3], |i, v| {
-                // |v| <= 1 and scale >= 2^-149, so |v / scale| < 2^150:
-                // clamp before rounding keeps the cast in range.
-                let t = (v / scale).clamp(-512.0, 512.0);
-                o[i] = (fmath::round64(t) + zp).clamp(-128.0, 127.0) as i8;
+                if let Some(o) = o.get_mut(i..i + v.len()) {
+                    for (y, &e) in o.iter_mut().zip(v) {
+                        // |e| <= 1 and scale >= 2^-149, so |e / scale| <
+                        // 2^150: clamp before rounding keeps the cast in
+                        // range (and round_small equal to round64).
+                        let t = (e / scale).clamp(-512.0, 512.0);
+                        *y = (round_small(t) + zp).clamp(-128.0, 127.0) as i8;
+                    }
+                }
             });
         }
     });
@@ -383,6 +404,20 @@ mod tests {
 
     fn same(a: f64, b: f64) -> bool {
         a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+    }
+
+    /// `round_small` is `round64` on halves, near-halves, signed zeros and
+    /// the ends of its range.
+    #[test]
+    fn round_small_equals_round64() {
+        let mut xs = vec![0.0, -0.0, 512.0, -512.0, 2147483647.0, -2147483647.0];
+        for k in -600..=600 {
+            let h = k as f64 * 0.5;
+            xs.extend([h, h + 1e-12, h - 1e-12, h.next_up(), h.next_down()]);
+        }
+        for x in xs {
+            assert!(same(round_small(x), fmath::round64(x)), "x = {x:e}");
+        }
     }
 
     /// Every lane equals `fmath::sin_cos64` bit for bit: quadrant and
