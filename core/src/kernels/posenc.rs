@@ -250,7 +250,8 @@ fn sin_cos_lanes(x: &[f64; LANES]) -> ([f64; LANES], [f64; LANES]) {
         };
     }
     for l in 0..LANES {
-        if !(x[l].abs() < LANE_LIMIT) {
+        // NaN fails `<`: non-finite lanes go to sin_cos64 too.
+        if x[l].abs().partial_cmp(&LANE_LIMIT) != Some(core::cmp::Ordering::Less) {
             (so[l], co[l]) = fmath::sin_cos64(x[l]);
         }
     }

@@ -590,6 +590,37 @@ mod tests {
         }
     }
 
+    /// Quantising the f32 table gives the table `trilinear_weights_q15`
+    /// builds from the points (missing corners, points on voxel centres
+    /// and between them, a point outside the grid).
+    #[test]
+    fn q15_from_f32_equals_q15_weights() {
+        // Voxels: every (i, j, k) in 0..4 with (i + 2 j + k) % 3 != 0.
+        let lookup = |c: [i32; 3]| {
+            let ok = c.iter().all(|&v| (0..4).contains(&v)) && (c[0] + 2 * c[1] + c[2]) % 3 != 0;
+            ok.then_some((c[0] * 16 + c[1] * 4 + c[2]) as u32)
+        };
+        let mut pts = [0f32; 3 * 40];
+        let mut u: u32 = 12345;
+        for v in pts.iter_mut() {
+            u = u.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            *v = (u >> 8) as f32 / (1u32 << 24) as f32 * 2.2 - 0.1;
+        }
+        pts[0..3].copy_from_slice(&[0.25, 0.75, 1.25]);
+        pts[3..6].copy_from_slice(&[1e12, 0.0, 0.0]);
+        let (n, vs) = (40, 0.5);
+        let mut tf = [TrilinearCorners::EMPTY; 40];
+        let mut tq = [TrilinearCornersQ15::EMPTY; 40];
+        let mut tc = [TrilinearCornersQ15::EMPTY; 40];
+        trilinear_weights_f32(&SingleThread, &pts, 3, vs, 64, &lookup, &mut tf).unwrap();
+        trilinear_weights_q15(&SingleThread, &pts, 3, vs, 64, &lookup, &mut tq).unwrap();
+        trilinear_q15_from_f32(&SingleThread, &tf, &mut tc).unwrap();
+        assert_eq!(tc, tq);
+        assert!(tq.iter().filter(|c| c.index.contains(&NO_VOXEL)).count() > n / 2);
+        assert!(tq.iter().filter(|c| c.weight.iter().any(|&w| w > 0)).count() > n / 2);
+        assert!(trilinear_q15_from_f32(&SingleThread, &tf, &mut tc[..1]).is_err());
+    }
+
     #[test]
     fn centre_point_takes_its_voxel() {
         let lookup = |c: [i32; 3]| (c == [1, 2, 3]).then_some(0u32);
