@@ -617,7 +617,12 @@ mod tests {
         trilinear_q15_from_f32(&SingleThread, &tf, &mut tc).unwrap();
         assert_eq!(tc, tq);
         assert!(tq.iter().filter(|c| c.index.contains(&NO_VOXEL)).count() > n / 2);
-        assert!(tq.iter().filter(|c| c.weight.iter().any(|&w| w > 0)).count() > n / 2);
+        assert!(
+            tq.iter()
+                .filter(|c| c.weight.iter().any(|&w| w > 0))
+                .count()
+                > n / 2
+        );
         assert!(trilinear_q15_from_f32(&SingleThread, &tf, &mut tc[..1]).is_err());
     }
 
