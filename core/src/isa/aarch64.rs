@@ -27,10 +27,11 @@ const NR: usize = 16;
 /// Most rows per call.
 const MR_MAX: usize = 8;
 
-/// Whether the slices hold what the contract promises (`m <= 8`,
-/// `x_stride >= k`, rows in range, `data_len` >= the panel's length). The
-/// caller checks this already; the kernels check again so that no pointer
-/// below can leave its slice, and do nothing when it fails.
+/// Whether the slices hold what the contract promises (`m <= 8`, rows in
+/// range, `data_len` >= the panel's length). Rows may overlap (`x_stride
+/// < k`: conv2d's pixels along a row share inputs); the kernels only read
+/// `x`. The caller checks this already; the kernels check again so that no
+/// pointer below can leave its slice, and do nothing when it fails.
 fn shapes_ok(
     x_len: usize,
     x_stride: usize,
@@ -46,7 +47,7 @@ fn shapes_ok(
             .and_then(|o| o.checked_add(k))
             .is_some_and(|end| end <= x_len),
     };
-    m <= MR_MAX && x_stride >= k && rows_ok && panel_len.is_some_and(|p| data_len >= p)
+    m <= MR_MAX && rows_ok && panel_len.is_some_and(|p| data_len >= p)
 }
 
 /// Bytes of an i8 panel of depth `k`: `round_up(k, 4) * 16`.
@@ -189,7 +190,7 @@ unsafe fn rows_i8_neon<const R: usize>(
 ///
 /// # Safety
 /// NEON is present (every aarch64 target has it); the caller checked the
-/// lengths of the contract (`m <= 8`, `x_stride >= k`, the `m` rows inside
+/// lengths of the contract (`m <= 8`, the `m` rows of `k` at `x_stride` inside
 /// `x`, `data.len() == round_up(k, 4) * 16`). The kernel re-checks them and
 /// leaves `acc` untouched if they fail.
 #[target_feature(enable = "neon")]
@@ -384,7 +385,7 @@ unsafe fn rows_f32<const R: usize>(
 ///
 /// # Safety
 /// NEON is present (every aarch64 target has it); the caller checked the
-/// lengths of the contract (`m <= 8`, `x_stride >= k`, the `m` rows inside
+/// lengths of the contract (`m <= 8`, the `m` rows of `k` at `x_stride` inside
 /// `x`, `data.len() == k * 16`). The kernel re-checks them and leaves `acc`
 /// untouched if they fail.
 #[target_feature(enable = "neon")]
