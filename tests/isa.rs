@@ -583,7 +583,10 @@ fn epilogue_run(isa: Isa, c: &Case) -> Result<(), TestCaseError> {
     let n = c.c_out + c.rows;
     let rq: Vec<Requant> = (0..n + 8)
         .map(|_| {
-            let e = rng.range_i64(-40, 8) as i32;
+            // Mostly the usual scales; every other one up to the largest
+            // shift (30: n = 1), where only small accumulators do not saturate.
+            let top = if rng.range_i64(0, 1) == 0 { 8 } else { 31 };
+            let e = rng.range_i64(-40, top) as i32;
             let m = rng.uniform(0.5, 1.0) as f64;
             Requant::from_real(m * 2f64.powi(e)).unwrap_or(Requant::ZERO)
         })

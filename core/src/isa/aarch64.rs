@@ -399,6 +399,150 @@ pub(super) unsafe fn gemm_f32_neon(
     }
 }
 
+/// Channels per step of [`requant_clamp_i8_neon`].
+const RQ_STEP: usize = 16;
+
+/// The int8 output stage without residual, clamp activation, 16 channels
+/// per step: `out[j] = clamp(sat_i8(x + zp), min, max)`, `x = (a * M +
+/// 2^(n-1)) >> n`, `a = acc[j] +sat bias[j]` (an empty `bias` is none),
+/// bit-exact with the scalar `requantize_i8` then `.max(min).min(max)`.
+/// A tail of fewer than 16 channels runs on zero-padded copies. Each step
+/// equals the scalar integer math (see [`requant16_neon`]).
+///
+/// # Safety
+/// NEON (every aarch64 target); none on the lengths: channels beyond
+/// `acc`, `rq` or a non-empty `bias` leave `out` untouched.
+#[target_feature(enable = "neon")]
+pub(super) unsafe fn requant_clamp_i8_neon(
+    acc: &[i32],
+    bias: &[i32],
+    rq: &[crate::fixedpoint::Requant],
+    zp: i32,
+    min: i8,
+    max: i8,
+    out: &mut [i8],
+) {
+    use crate::fixedpoint::Requant;
+    use core::arch::aarch64::{vdupq_n_s64, vdupq_n_s8, vmaxq_s8, vminq_s8, vst1q_s8};
+    let n = out.len();
+    let (Some(acc), Some(rq)) = (acc.get(..n), rq.get(..n)) else {
+        return;
+    };
+    let bias = match bias.get(..n) {
+        _ if bias.is_empty() => None,
+        Some(b) => Some(b),
+        None => return,
+    };
+    let zpv = vdupq_n_s64(i64::from(zp));
+    let (vmin, vmax) = (vdupq_n_s8(min), vdupq_n_s8(max));
+    let full = n - n % RQ_STEP;
+    let mut j = 0;
+    while j < full {
+        // SAFETY: channels j .. j + 16 <= n of acc, rq and bias (sliced
+        // to n above).
+        let q = unsafe {
+            requant16_neon(
+                acc.as_ptr().add(j),
+                bias.map(|b| b.as_ptr().add(j)),
+                rq.as_ptr().add(j),
+                zpv,
+            )
+        };
+        // SAFETY: bytes j .. j + 16 <= n of out.
+        unsafe { vst1q_s8(out.as_mut_ptr().add(j), vminq_s8(vmaxq_s8(q, vmin), vmax)) };
+        j += RQ_STEP;
+    }
+    if full < n {
+        // The tail on zero-padded copies (the padding lanes are discarded).
+        let (mut a, mut b, mut r) = ([0i32; RQ_STEP], [0i32; RQ_STEP], [Requant::ZERO; RQ_STEP]);
+        for (d, s) in a.iter_mut().zip(&acc[full..]) {
+            *d = *s;
+        }
+        for (d, s) in r.iter_mut().zip(&rq[full..]) {
+            *d = *s;
+        }
+        if let Some(bias) = bias {
+            for (d, s) in b.iter_mut().zip(&bias[full..]) {
+                *d = *s;
+            }
+        }
+        let mut o = [0i8; RQ_STEP];
+        // SAFETY: 16 elements of each local array.
+        unsafe {
+            let q = requant16_neon(a.as_ptr(), Some(b.as_ptr()), r.as_ptr(), zpv);
+            vst1q_s8(o.as_mut_ptr(), vminq_s8(vmaxq_s8(q, vmin), vmax));
+        }
+        for (d, s) in out[full..].iter_mut().zip(&o) {
+            *d = *s;
+        }
+    }
+}
+
+/// 16 channels of [`requant_clamp_i8_neon`] before the clamp. Why each
+/// step is the scalar's integer math (`Requant::apply`, `requantize_i8`):
+/// - `vqaddq_s32` (SQADD) adds with signed saturation to i32: exactly
+///   `i32::saturating_add`.
+/// - `vmull_s32` / `vmull_high_s32` (SMULL): the full i64 product `a * M`
+///   (`|a * M| <= 2^62`), as the scalar `acc as i64 * M as i64`.
+/// - `n = 31 - clamp(shift, -31, 30)`, in [1, 62]: the scalar's
+///   `(31 - shift).clamp(1, 62)` (for every shift where `31 - shift`
+///   does not overflow i32).
+/// - `vrshlq_s64(p, -n)` (SRSHL, a negative count shifts right with
+///   rounding): the Arm ARM defines it as `(p + 2^(n-1)) >> n` computed on
+///   unbounded integers, then truncated to 64 bits; the result (`|.| <=
+///   2^61`) fits, so it is the scalar's `(prod + (1 << (n - 1))) >> n`
+///   (arithmetic: floor, half towards +infinity), which does not overflow
+///   either. The count is the low signed byte of each i64 lane: -62..=-1
+///   fits. (Not `vqrdmulh`, which doubles and rounds the high half, nor
+///   `vrshr` by an immediate.)
+/// - `+ zp` in i64 is exact (`|x| <= 2^61`, `|zp| <= 128`).
+/// - `vqmovn` i64 -> i32 -> i16 -> i8 (SQXTN): each step clamps to a
+///   narrower interval nested in the previous one, so the chain is one
+///   clamp to [-128, 127]: `sat_i8(x + zp)`, which equals the scalar's
+///   `sat_i8(sat_i32(x) +sat zp)` for `|zp| <= 128` (see
+///   `isa::requant_clamp_i8`).
+///
+/// # Safety
+/// NEON; `acc`, `rq` and `bias` (when given) point to 16 readable
+/// elements.
+#[target_feature(enable = "neon")]
+#[inline]
+unsafe fn requant16_neon(
+    acc: *const i32,
+    bias: Option<*const i32>,
+    rq: *const crate::fixedpoint::Requant,
+    zp: core::arch::aarch64::int64x2_t,
+) -> int8x16_t {
+    use core::arch::aarch64::{
+        vaddq_s64, vget_low_s32, vld2q_s32, vmaxq_s32, vminq_s32, vmovl_high_s32, vmovl_s32,
+        vmull_high_s32, vmull_s32, vqaddq_s32, vqmovn_high_s16, vqmovn_high_s32, vqmovn_high_s64,
+        vqmovn_s16, vqmovn_s32, vqmovn_s64, vrshlq_s64, vsubq_s32,
+    };
+    let mut q32 = [vdupq_n_s32(0); 4];
+    for (g, q) in q32.iter_mut().enumerate() {
+        // SAFETY: 4 i32 at 4g + 4 <= 16 (the contract).
+        let mut a = unsafe { vld1q_s32(acc.add(4 * g)) };
+        if let Some(b) = bias {
+            // SAFETY: as above.
+            a = vqaddq_s32(a, unsafe { vld1q_s32(b.add(4 * g)) });
+        }
+        // SAFETY: Requant is repr(C) (multiplier, shift), two i32: 4 of
+        // them are 8 i32 at 4g + 4 <= 16; LD2 splits them into the 4
+        // multipliers (.0) and the 4 shifts (.1).
+        let p = unsafe { vld2q_s32(rq.add(4 * g).cast::<i32>()) };
+        let s = vminq_s32(vmaxq_s32(p.1, vdupq_n_s32(-31)), vdupq_n_s32(30));
+        let neg_n = vsubq_s32(s, vdupq_n_s32(31));
+        let lo = vmull_s32(vget_low_s32(a), vget_low_s32(p.0));
+        let hi = vmull_high_s32(a, p.0);
+        let lo = vrshlq_s64(lo, vmovl_s32(vget_low_s32(neg_n)));
+        let hi = vrshlq_s64(hi, vmovl_high_s32(neg_n));
+        *q = vqmovn_high_s64(vqmovn_s64(vaddq_s64(lo, zp)), vaddq_s64(hi, zp));
+    }
+    let h0 = vqmovn_high_s32(vqmovn_s32(q32[0]), q32[1]);
+    let h1 = vqmovn_high_s32(vqmovn_s32(q32[2]), q32[3]);
+    vqmovn_high_s16(vqmovn_s16(h0), h1)
+}
+
 #[cfg(test)]
 mod tests {
     //! Bit-exact checks of the three kernels against a local scalar oracle

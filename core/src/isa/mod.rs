@@ -456,7 +456,10 @@ pub fn gemm_f32(
 /// +sat zp)` with `x = (acc * M + 2^(n-1)) >> n` in i64; for `|zp| <= 128`
 /// that equals `sat_i8(x + zp)` (any `x` beyond i32 saturates to the same
 /// end either way), which the vector code computes exactly in i64 lanes
-/// and narrows with a saturating `vpmovsqb`.
+/// and narrows with saturation (AVX-512 `vpmovsqb`; AVX2 a compare-blend
+/// to i32 then `packssdw` / `packsswb`; NEON the `sqxtn` chain). AVX2 and
+/// NEON shift with rounding by their own exact means (the proofs at
+/// `x86::requant16_avx2` and `aarch64::requant16_neon`).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn requant_clamp_i8(
@@ -474,14 +477,28 @@ pub fn requant_clamp_i8(
     if !fits || !(-128..=128).contains(&zp) {
         return false;
     }
-    // Only x86_64 has a vector version so far.
-    #[cfg(not(target_arch = "x86_64"))]
+    // Only x86_64 and aarch64 have vector versions.
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
     let _ = (min, max);
     match isa.kind() {
         #[cfg(target_arch = "x86_64")]
         IsaKind::Avx512Vnni => {
             // SAFETY: `isa` proves AVX-512 F/BW/VL; lengths checked above.
             unsafe { x86::requant_clamp_i8_avx512(acc, bias, rq, zp, min, max, out) };
+            true
+        }
+        #[cfg(target_arch = "x86_64")]
+        IsaKind::Avx2 | IsaKind::AvxVnni => {
+            // SAFETY: `isa` proves AVX2 (AVX-VNNI implies it); lengths
+            // checked above.
+            unsafe { x86::requant_clamp_i8_avx2(acc, bias, rq, zp, min, max, out) };
+            true
+        }
+        #[cfg(target_arch = "aarch64")]
+        IsaKind::Neon | IsaKind::NeonDot => {
+            // SAFETY: NEON is part of every aarch64 target (NeonDot
+            // includes it); lengths checked above.
+            unsafe { aarch64::requant_clamp_i8_neon(acc, bias, rq, zp, min, max, out) };
             true
         }
         _ => false,

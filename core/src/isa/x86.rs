@@ -513,3 +513,163 @@ unsafe fn requant8(
     // sat_i8(x + zp): |x| < 2^61, exact in i64; vpmovsqb saturates.
     _mm512_cvtsepi64_epi8(_mm512_add_epi64(x, _mm512_set1_epi64(zp as i64)))
 }
+
+/// Channels per step of [`requant_clamp_i8_avx2`].
+const RQ_STEP: usize = 16;
+
+/// [`requant_clamp_i8_avx512`] on AVX2 (and AVX-VNNI), 16 channels per
+/// step, the same results bit for bit; a tail of fewer than 16 channels
+/// runs on zero-padded copies. AVX2 has neither `vpsraq` nor `vpmovsqb`:
+/// see [`requant16_avx2`] for the exact replacements.
+///
+/// # Safety
+/// The CPU has AVX2; none on the lengths: channels beyond `acc`, `rq` or
+/// a non-empty `bias` leave `out` untouched.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn requant_clamp_i8_avx2(
+    acc: &[i32],
+    bias: &[i32],
+    rq: &[Requant],
+    zp: i32,
+    min: i8,
+    max: i8,
+    out: &mut [i8],
+) {
+    let n = out.len();
+    let (Some(acc), Some(rq)) = (acc.get(..n), rq.get(..n)) else {
+        return;
+    };
+    let bias = match bias.get(..n) {
+        _ if bias.is_empty() => None,
+        Some(b) => Some(b),
+        None => return,
+    };
+    let zpv = _mm256_set1_epi64x(i64::from(zp));
+    let (vmin, vmax) = (_mm_set1_epi8(min), _mm_set1_epi8(max));
+    let full = n - n % RQ_STEP;
+    let mut j = 0;
+    while j < full {
+        // SAFETY: channels j .. j + 16 <= n of acc, rq and bias (sliced
+        // to n above).
+        let q = unsafe {
+            requant16_avx2(
+                acc.as_ptr().add(j),
+                bias.map(|b| b.as_ptr().add(j)),
+                rq.as_ptr().add(j),
+                zpv,
+            )
+        };
+        let q = _mm_min_epi8(_mm_max_epi8(q, vmin), vmax);
+        // SAFETY: bytes j .. j + 16 <= n of out.
+        unsafe { _mm_storeu_si128(out.as_mut_ptr().add(j).cast(), q) };
+        j += RQ_STEP;
+    }
+    if full < n {
+        // The tail on zero-padded copies (the padding lanes are discarded).
+        let (mut a, mut b, mut r) = ([0i32; RQ_STEP], [0i32; RQ_STEP], [Requant::ZERO; RQ_STEP]);
+        for (d, s) in a.iter_mut().zip(&acc[full..]) {
+            *d = *s;
+        }
+        for (d, s) in r.iter_mut().zip(&rq[full..]) {
+            *d = *s;
+        }
+        if let Some(bias) = bias {
+            for (d, s) in b.iter_mut().zip(&bias[full..]) {
+                *d = *s;
+            }
+        }
+        let mut o = [0i8; RQ_STEP];
+        // SAFETY: 16 elements of each local array.
+        unsafe {
+            let q = requant16_avx2(a.as_ptr(), Some(b.as_ptr()), r.as_ptr(), zpv);
+            let q = _mm_min_epi8(_mm_max_epi8(q, vmin), vmax);
+            _mm_storeu_si128(o.as_mut_ptr().cast(), q);
+        }
+        for (d, s) in out[full..].iter_mut().zip(&o) {
+            *d = *s;
+        }
+    }
+}
+
+/// 16 channels of [`requant_clamp_i8_avx2`] before the clamp, one i64
+/// lane per channel (4 channels per ymm). Why each step is the scalar's
+/// integer math (`Requant::apply`, `requantize_i8`):
+/// - `acc +sat bias` in i32: the wrapping sum `s` overflowed iff `acc`
+///   and `bias` share a sign that `s` lacks (`!(a ^ b) & (a ^ s)` < 0),
+///   and then `i32::saturating_add` gives `i32::MAX` for `a >= 0`,
+///   `i32::MIN` for `a < 0`, i.e. `(a >> 31) ^ i32::MAX`.
+/// - `vpmuldq` multiplies the signed low halves of each i64 lane, `a`
+///   (sign-extended) by `M` (the low half of the `Requant` pair): the
+///   exact `a * M`, `|a * M| <= 2^62`.
+/// - `n = 31 - clamp(shift, -31, 30)` in [1, 62] (the shift is the high
+///   half of the pair; the subtraction is done per i32, then shifted down),
+///   the scalar's `(31 - shift).clamp(1, 62)`.
+/// - the arithmetic shift `v >> n` of `v = a * M + 2^(n-1)` (`-2^62 < v <=
+///   2^62 + 2^61`) without `vpsraq`: `u = v + 2^63` (setting bit 63 of the
+///   rounding constant, which is below bit 62, then a wrapping add) is in
+///   `(2^62, 2^64)`, so as unsigned it is `v + 2^63` exactly; `vpsrlvq`
+///   gives `floor(u / 2^n) = floor(v / 2^n) + 2^(63-n)` (`2^n` divides
+///   `2^63`), and subtracting `2^63 >> n` leaves `floor(v / 2^n)`, the
+///   scalar's `(prod + (1 << (n - 1))) >> n`.
+/// - `+ zp` in i64 is exact (`|x| <= 2^61`, `|zp| <= 128`).
+/// - saturation to i32 by `vpcmpgtq` + blend, then `packssdw` (i32 ->
+///   i16) and `packsswb` (i16 -> i8), each saturating: nested clamps, so
+///   one clamp to [-128, 127], `sat_i8(x + zp)`, which equals the scalar's
+///   `sat_i8(sat_i32(x) +sat zp)` for `|zp| <= 128` (see
+///   `isa::requant_clamp_i8`).
+///
+/// # Safety
+/// AVX2; `acc`, `rq` and `bias` (when given) point to 16 readable
+/// elements.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn requant16_avx2(
+    acc: *const i32,
+    bias: Option<*const i32>,
+    rq: *const Requant,
+    zp: __m256i,
+) -> __m128i {
+    let one = _mm256_set1_epi64x(1);
+    let sign = _mm256_set1_epi64x(i64::MIN);
+    let (lo, hi) = (
+        _mm256_set1_epi64x(i32::MIN as i64),
+        _mm256_set1_epi64x(i32::MAX as i64),
+    );
+    let mut q = [_mm_setzero_si128(); 4];
+    for (g, qg) in q.iter_mut().enumerate() {
+        // SAFETY: 4 i32 at 4g + 4 <= 16 (the contract).
+        let mut a = unsafe { _mm_loadu_si128(acc.add(4 * g).cast()) };
+        if let Some(b) = bias {
+            // SAFETY: as above.
+            let b = unsafe { _mm_loadu_si128(b.add(4 * g).cast()) };
+            let s = _mm_add_epi32(a, b);
+            let ovf = _mm_srai_epi32(
+                _mm_andnot_si128(_mm_xor_si128(a, b), _mm_xor_si128(a, s)),
+                31,
+            );
+            let sat = _mm_xor_si128(_mm_srai_epi32(a, 31), _mm_set1_epi32(i32::MAX));
+            a = _mm_blendv_epi8(s, sat, ovf);
+        }
+        let a = _mm256_cvtepi32_epi64(a);
+        // SAFETY: Requant is repr(C) (multiplier, shift): 4 of them are
+        // 32 bytes at 4g + 4 <= 16, one (M, shift) pair per i64 lane.
+        let p = unsafe { _mm256_loadu_si256(rq.add(4 * g).cast()) };
+        let s = _mm256_min_epi32(
+            _mm256_max_epi32(p, _mm256_set1_epi32(-31)),
+            _mm256_set1_epi32(30),
+        );
+        let nsh = _mm256_srli_epi64(_mm256_sub_epi32(_mm256_set1_epi32(31), s), 32);
+        let prod = _mm256_mul_epi32(a, p);
+        let round = _mm256_sllv_epi64(one, _mm256_sub_epi64(nsh, one));
+        let u = _mm256_add_epi64(prod, _mm256_or_si256(round, sign));
+        let x = _mm256_sub_epi64(_mm256_srlv_epi64(u, nsh), _mm256_srlv_epi64(sign, nsh));
+        let x = _mm256_add_epi64(x, zp);
+        let x = _mm256_blendv_epi8(x, hi, _mm256_cmpgt_epi64(x, hi));
+        let x = _mm256_blendv_epi8(x, lo, _mm256_cmpgt_epi64(lo, x));
+        // The low i32 of each lane (the value, now in i32 range) to the
+        // low 128 bits.
+        let x = _mm256_permutevar8x32_epi32(x, _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7));
+        *qg = _mm256_castsi256_si128(x);
+    }
+    _mm_packs_epi16(_mm_packs_epi32(q[0], q[1]), _mm_packs_epi32(q[2], q[3]))
+}
