@@ -508,6 +508,11 @@ pub fn pv_i8(
     if rows == 0 || keys == 0 || n == 0 {
         return Ok(());
     }
+    // Read only by the vector arms, which targets without SIMD kernels lack.
+    #[cfg_attr(
+        not(any(target_arch = "x86_64", target_arch = "aarch64")),
+        allow(unused_variables)
+    )]
     let vec_ok = zv.unsigned_abs() <= PV_MAX_ZV;
     match isa.kind() {
         #[cfg(target_arch = "x86_64")]
